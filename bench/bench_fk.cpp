@@ -1,0 +1,80 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Forward kinematics on the LOA-1 skeleton, frames per second on one core: the job beside the
+// plain scalar matrix reference (equations 19-22 with 4x4 matrices), measured in the same run.
+#include <benchmark/benchmark.h>
+
+#include <random>
+#include <string>
+
+#include "microcap/kinematics.h"
+#include "microcap/skeleton.h"
+
+namespace {
+
+using namespace microcap;
+
+const Skeleton& loa1() {
+  static const Skeleton skeleton = [] {
+    std::string error;
+    auto rig = load_rig_file(std::string(MICROCAP_SOURCE_DIR) + "/rigs/hanim/loa1.json", &error);
+    if (!rig) throw std::runtime_error(error);
+    auto sk = build_skeleton(*rig, {}, &error);
+    if (!sk) throw std::runtime_error(error);
+    return *sk;
+  }();
+  return skeleton;
+}
+
+struct Batch {
+  std::vector<Quat> local, rot;
+  std::vector<Vec3> translation, pos;
+  explicit Batch(std::size_t frames) {
+    const std::size_t n = frames * loa1().joint_count();
+    std::mt19937 rng(7);
+    std::normal_distribution<float> normal;
+    local.resize(n);
+    for (Quat& q : local) q = glm::normalize(Quat(normal(rng), normal(rng), normal(rng), normal(rng)));
+    translation.resize(frames);
+    for (Vec3& t : translation) t = Vec3(normal(rng), normal(rng), normal(rng));
+    rot.resize(n);
+    pos.resize(n);
+  }
+};
+
+void report(benchmark::State& state, std::size_t frames) {
+  const double done = double(state.iterations()) * double(frames);
+  state.counters["frames/s"] = benchmark::Counter(done, benchmark::Counter::kIsRate);
+  state.counters["joints/s"] =
+      benchmark::Counter(done * double(loa1().joint_count()), benchmark::Counter::kIsRate);
+}
+
+void BM_FK_Job(benchmark::State& state) {
+  const std::size_t frames = std::size_t(state.range(0));
+  Batch b(frames);
+  ForwardKinematicsJob job{&loa1(), frames, b.local, b.translation, b.rot, b.pos};
+  for (auto _ : state) {
+    job.Run();
+    benchmark::DoNotOptimize(b.pos.data());
+    benchmark::ClobberMemory();
+  }
+  report(state, frames);
+}
+
+void BM_FK_ScalarReference(benchmark::State& state) {
+  const std::size_t frames = std::size_t(state.range(0));
+  Batch b(frames);
+  for (auto _ : state) {
+    forward_kinematics_reference<float>(loa1(), frames, b.local, b.translation, b.rot, b.pos);
+    benchmark::DoNotOptimize(b.pos.data());
+    benchmark::ClobberMemory();
+  }
+  report(state, frames);
+}
+
+// 256 frames stay in L2; 64 k frames (48 MB in and out) stream from memory.
+BENCHMARK(BM_FK_Job)->Arg(256)->Arg(65536);
+BENCHMARK(BM_FK_ScalarReference)->Arg(256)->Arg(65536);
+
+}  // namespace
+
+BENCHMARK_MAIN();

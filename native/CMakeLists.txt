@@ -1,0 +1,28 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+add_library(microcap_core STATIC
+  src/quat.cpp
+  src/rig.cpp
+  src/skeleton.cpp
+  src/dynamics.cpp
+  src/kinematics.cpp
+  src/jacobian.cpp
+)
+target_include_directories(microcap_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(microcap_core PUBLIC glm::glm PRIVATE nlohmann_json::nlohmann_json)
+target_compile_options(microcap_core PRIVATE -Wall -Wextra -Wpedantic)
+
+if(MICROCAP_PYTHON)
+  set(PYBIND11_FINDPYTHON ON)
+  find_package(Python 3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
+  find_package(pybind11 CONFIG REQUIRED)
+  set(MICROCAP_PYTHON_DIR ${PROJECT_BINARY_DIR}/python CACHE PATH "Where the importable microcap package is assembled")
+  pybind11_add_module(_core MODULE python/bindings.cpp)
+  target_link_libraries(_core PRIVATE microcap_core)
+  target_compile_options(_core PRIVATE -Wall -Wextra)
+  set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${MICROCAP_PYTHON_DIR}/microcap)
+  # The pure-Python part of the package and the rig files travel with the module.
+  add_custom_command(TARGET _core POST_BUILD
+    COMMAND ${CMAKE_COMMAND} -E copy_directory ${CMAKE_CURRENT_SOURCE_DIR}/python/microcap ${MICROCAP_PYTHON_DIR}/microcap
+    COMMAND ${CMAKE_COMMAND} -E copy_directory ${PROJECT_SOURCE_DIR}/rigs ${MICROCAP_PYTHON_DIR}/microcap/rigs
+    COMMENT "Assembling the microcap Python package in ${MICROCAP_PYTHON_DIR}")
+endif()

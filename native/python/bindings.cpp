@@ -1,0 +1,581 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// microcap._core: the native core for Python. Arrays cross without copies when they are already
+// C-contiguous float32 (anything else is converted once); every shape is checked and a mismatch
+// says "expected ..., got ..."; the GIL is released around native loops. No C++ exception leaves
+// a binding except the ones pybind11 turns into Python exceptions (ValueError, KeyError, ...).
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <cmath>
+#include <memory>
+#include <optional>
+#include <sstream>
+
+#include "microcap/dynamics.h"
+#include "microcap/jacobian.h"
+#include "microcap/kinematics.h"
+#include "microcap/quat.h"
+#include "microcap/skeleton.h"
+
+namespace py = pybind11;
+using namespace microcap;
+
+namespace {
+
+using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
+
+std::string shape_string(const py::array& a) {
+  std::ostringstream s;
+  s << "(";
+  for (py::ssize_t i = 0; i < a.ndim(); ++i) s << (i ? ", " : "") << a.shape(i);
+  s << (a.ndim() == 1 ? ",)" : ")");
+  return s.str();
+}
+
+// Checks `a` against `expected`, where -1 means "any size" and is printed as `wildcard`.
+void check_shape(const py::array& a, const char* name, std::initializer_list<py::ssize_t> expected,
+                 const char* wildcard = "N") {
+  bool ok = a.ndim() == py::ssize_t(expected.size());
+  std::ostringstream want;
+  want << "(";
+  py::ssize_t i = 0;
+  for (py::ssize_t e : expected) {
+    want << (i ? ", " : "");
+    if (e < 0) {
+      want << wildcard;
+    } else {
+      want << e;
+    }
+    if (ok && e >= 0 && a.shape(i) != e) ok = false;
+    ++i;
+  }
+  want << (expected.size() == 1 ? ",)" : ")");
+  if (!ok) {
+    throw py::value_error(std::string(name) + ": expected shape " + want.str() + ", got " +
+                          shape_string(a));
+  }
+}
+
+// An output buffer: the caller's (checked: float32, C-contiguous, writeable, exact shape) or new.
+FloatArray output_array(const std::optional<py::array>& given, const char* name,
+                        const std::vector<py::ssize_t>& shape) {
+  if (!given) return FloatArray(shape);
+  const py::array& a = *given;
+  if (!a.dtype().is(py::dtype::of<float>())) {
+    throw py::type_error(std::string(name) + ": expected dtype float32, got " +
+                         std::string(py::str(a.dtype())));
+  }
+  if (!(a.flags() & py::array::c_style)) {
+    throw py::value_error(std::string(name) + ": expected a C-contiguous array");
+  }
+  if (!a.writeable()) throw py::value_error(std::string(name) + ": array is read-only");
+  bool same = a.ndim() == py::ssize_t(shape.size());
+  for (std::size_t i = 0; same && i < shape.size(); ++i) same = a.shape(py::ssize_t(i)) == shape[i];
+  if (!same) {
+    py::array expected_shape(py::dtype::of<float>(), shape);
+    throw py::value_error(std::string(name) + ": expected shape " + shape_string(expected_shape) +
+                          ", got " + shape_string(a));
+  }
+  return py::reinterpret_borrow<FloatArray>(a);
+}
+
+const Quat* quats(const FloatArray& a) { return reinterpret_cast<const Quat*>(a.data()); }
+Quat* quats(FloatArray& a) { return reinterpret_cast<Quat*>(a.mutable_data()); }
+const Vec3* vecs(const FloatArray& a) { return reinterpret_cast<const Vec3*>(a.data()); }
+Vec3* vecs(FloatArray& a) { return reinterpret_cast<Vec3*>(a.mutable_data()); }
+
+// The first quaternion that is not finite or not of unit length (within 1e-3), as a message
+// naming frame and joint; empty when all are good. Runs without the GIL.
+std::string find_bad_rotation(const Quat* q, std::size_t frames, const Skeleton& sk,
+                              const char* name) {
+  const std::size_t joints = sk.joint_count();
+  for (std::size_t f = 0; f < frames; ++f) {
+    for (std::size_t j = 0; j < joints; ++j) {
+      const Quat& r = q[f * joints + j];
+      const float n = norm(r);
+      if (!is_finite(r) || !(std::abs(n - 1.0f) < 1e-3f)) {
+        std::ostringstream s;
+        s << name << "[frame " << f << ", joint '" << sk.names()[j] << "']";
+        if (!is_finite(r)) {
+          s << " is not finite (" << r.x << ", " << r.y << ", " << r.z << ", " << r.w << ")";
+        } else {
+          s << " has norm " << n << "; expected unit quaternions (x, y, z, w): see "
+            << "microcap.quat.normalize";
+        }
+        return s.str();
+      }
+    }
+  }
+  return {};
+}
+
+std::size_t frames_of(const py::array& a, const char* name, py::ssize_t joints, int inner) {
+  // Accepts (F, J, inner) or one frame (J, inner).
+  if (a.ndim() == 2) {
+    check_shape(a, name, {joints, inner});
+    return 1;
+  }
+  check_shape(a, name, {-1, joints, inner}, "F");
+  return std::size_t(a.shape(0));
+}
+
+std::vector<py::ssize_t> leading_shape(const py::array& a, py::ssize_t drop) {
+  return {a.shape(), a.shape() + (a.ndim() - drop)};
+}
+
+std::vector<py::ssize_t> with_tail(std::vector<py::ssize_t> shape,
+                                   std::initializer_list<py::ssize_t> tail) {
+  shape.insert(shape.end(), tail);
+  return shape;
+}
+
+// A batch of quaternions (..., 4): its count and leading shape.
+std::size_t quat_count(const py::array& a, const char* name) {
+  if (a.ndim() < 1 || a.shape(a.ndim() - 1) != 4) {
+    throw py::value_error(std::string(name) + ": expected shape (..., 4) of (x, y, z, w) "
+                          "quaternions, got " + shape_string(a));
+  }
+  return std::size_t(a.size() / 4);
+}
+
+// Two batches that must match, or one of them a single quaternion/vector broadcast to the other.
+struct Pair {
+  std::size_t count, step_a, step_b;
+  std::vector<py::ssize_t> leading;
+};
+Pair pair_batches(const py::array& a, const char* name_a, int width_a, const py::array& b,
+                  const char* name_b, int width_b) {
+  const std::size_t na = std::size_t(a.size() / width_a), nb = std::size_t(b.size() / width_b);
+  const auto la = leading_shape(a, 1), lb = leading_shape(b, 1);
+  if (la == lb) return {na, 1, 1, la};
+  if (nb == 1 && b.ndim() == 1) return {na, 1, 0, la};
+  if (na == 1 && a.ndim() == 1) return {nb, 0, 1, lb};
+  throw py::value_error(std::string(name_b) + ": expected shape " +
+                        shape_string(py::array(py::dtype::of<float>(), with_tail(la, {width_b}))) +
+                        " to match " + name_a + ", or a single value, got " + shape_string(b));
+}
+
+void check_width(const py::array& a, const char* name, int width, const char* what) {
+  if (a.ndim() < 1 || a.shape(a.ndim() - 1) != width) {
+    throw py::value_error(std::string(name) + ": expected shape (..., " + std::to_string(width) +
+                          ") of " + what + ", got " + shape_string(a));
+  }
+}
+
+std::shared_ptr<Skeleton> build_or_raise(std::optional<RigDescription> rig, const std::string& error,
+                                         float height,
+                                         const std::map<std::string, float>& segment_lengths) {
+  if (!rig) throw py::value_error(error);
+  BuildOptions options;
+  options.height = height;
+  options.segment_lengths.assign(segment_lengths.begin(), segment_lengths.end());
+  std::string why;
+  std::optional<Skeleton> sk = build_skeleton(*rig, options, &why);
+  if (!sk) throw py::value_error(why);
+  return std::make_shared<Skeleton>(std::move(*sk));
+}
+
+int joint_or_raise(const Skeleton& sk, const std::string& name) {
+  const int j = sk.find_joint(name);
+  if (j < 0) {
+    throw py::key_error("no joint '" + name + "' in skeleton '" + sk.name() + "'");
+  }
+  return j;
+}
+
+FloatArray vec3_rows(std::span<const Vec3> v) {
+  FloatArray out({py::ssize_t(v.size()), py::ssize_t(3)});
+  std::copy_n(reinterpret_cast<const float*>(v.data()), v.size() * 3, out.mutable_data());
+  return out;
+}
+
+void bind_quat(py::module_& m) {
+  py::module_ q = m.def_submodule("quat", "Quaternion conversion (paper section 3.1) and "
+                                          "operations. Quaternions are (x, y, z, w), float32.");
+
+  q.def("norm", [](const FloatArray& a) {
+    const std::size_t n = quat_count(a, "q");
+    py::array_t<float> out(leading_shape(a, 1));
+    const Quat* in = quats(a);
+    float* o = out.mutable_data();
+    {
+      py::gil_scoped_release release;
+      for (std::size_t i = 0; i < n; ++i) o[i] = norm(in[i]);
+    }
+    return out;
+  }, py::arg("q"), "Equation 13: the norm of each quaternion (..., 4) -> (...).");
+
+  q.def("normalize", [](const FloatArray& a) {
+    const std::size_t n = quat_count(a, "q");
+    FloatArray out(leading_shape(a, 0));
+    py::array_t<std::uint8_t> status(leading_shape(a, 1));
+    const Quat* in = quats(a);
+    Quat* o = quats(out);
+    std::uint8_t* s = status.mutable_data();
+    {
+      py::gil_scoped_release release;
+      for (std::size_t i = 0; i < n; ++i) {
+        o[i] = Quat(1, 0, 0, 0);
+        s[i] = std::uint8_t(normalize(in[i], o[i]));
+      }
+    }
+    return py::make_tuple(out, status);
+  }, py::arg("q"),
+     "Equation 14. Returns (unit quaternions, status); status 0 is ok, 1 not finite, 2 zero "
+     "norm, and refused entries come back as the identity (0, 0, 0, 1).");
+
+  q.def("to_axis_angle", [](const FloatArray& a) {
+    const std::size_t n = quat_count(a, "q");
+    FloatArray axis(with_tail(leading_shape(a, 1), {3}));
+    py::array_t<float> angle(leading_shape(a, 1));
+    py::array_t<std::uint8_t> status(leading_shape(a, 1));
+    const Quat* in = quats(a);
+    Vec3* ax = vecs(axis);
+    float* an = angle.mutable_data();
+    std::uint8_t* s = status.mutable_data();
+    {
+      py::gil_scoped_release release;
+      for (std::size_t i = 0; i < n; ++i) {
+        AxisAngle r;
+        s[i] = std::uint8_t(to_axis_angle(in[i], r));
+        ax[i] = r.axis;
+        an[i] = r.angle;
+      }
+    }
+    return py::make_tuple(axis, angle, status);
+  }, py::arg("q"),
+     "Equations 15-18. Returns (axis (..., 3), angle (...) in radians [0, 2 pi], status). "
+     "Refused entries (status != 0) give axis (1, 0, 0) and angle 0.");
+
+  q.def("from_axis_angle", [](const FloatArray& axis, const FloatArray& angle) {
+    check_width(axis, "axis", 3, "axes");
+    const auto lead = leading_shape(axis, 1);
+    const std::size_t n = std::size_t(axis.size() / 3);
+    if (std::size_t(angle.size()) != n) {
+      throw py::value_error("angle: expected " + std::to_string(n) + " angles, got " +
+                            std::to_string(angle.size()));
+    }
+    FloatArray out(with_tail(lead, {4}));
+    const Vec3* ax = vecs(axis);
+    const float* an = angle.data();
+    Quat* o = quats(out);
+    {
+      py::gil_scoped_release release;
+      for (std::size_t i = 0; i < n; ++i) o[i] = from_axis_angle(ax[i], an[i]);
+    }
+    return out;
+  }, py::arg("axis"), py::arg("angle"), "Axis (..., 3) and angle (...) in radians -> (..., 4).");
+
+  q.def("multiply", [](const FloatArray& a, const FloatArray& b) {
+    quat_count(a, "a");
+    quat_count(b, "b");
+    const Pair p = pair_batches(a, "a", 4, b, "b", 4);
+    FloatArray out(with_tail(p.leading, {4}));
+    const Quat *qa = quats(a), *qb = quats(b);
+    Quat* o = quats(out);
+    {
+      py::gil_scoped_release release;
+      for (std::size_t i = 0; i < p.count; ++i) o[i] = hamilton(qa[i * p.step_a], qb[i * p.step_b]);
+    }
+    return out;
+  }, py::arg("a"), py::arg("b"), "Hamilton product a * b (rotate by b, then by a).");
+
+  q.def("conjugate", [](const FloatArray& a) {
+    const std::size_t n = quat_count(a, "q");
+    FloatArray out(leading_shape(a, 0));
+    const Quat* in = quats(a);
+    Quat* o = quats(out);
+    for (std::size_t i = 0; i < n; ++i) o[i] = conjugate(in[i]);
+    return out;
+  }, py::arg("q"));
+
+  q.def("rotate", [](const FloatArray& a, const FloatArray& v) {
+    quat_count(a, "q");
+    check_width(v, "v", 3, "vectors");
+    const Pair p = pair_batches(a, "q", 4, v, "v", 3);
+    FloatArray out(with_tail(p.leading, {3}));
+    const Quat* qa = quats(a);
+    const Vec3* va = vecs(v);
+    Vec3* o = vecs(out);
+    {
+      py::gil_scoped_release release;
+      for (std::size_t i = 0; i < p.count; ++i) o[i] = rotate(qa[i * p.step_a], va[i * p.step_b]);
+    }
+    return out;
+  }, py::arg("q"), py::arg("v"), "Active rotation q v q* of vectors (..., 3).");
+
+  q.def("slerp", [](const FloatArray& a, const FloatArray& b, float t) {
+    quat_count(a, "a");
+    quat_count(b, "b");
+    const Pair p = pair_batches(a, "a", 4, b, "b", 4);
+    FloatArray out(with_tail(p.leading, {4}));
+    const Quat *qa = quats(a), *qb = quats(b);
+    Quat* o = quats(out);
+    for (std::size_t i = 0; i < p.count; ++i) o[i] = slerp(qa[i * p.step_a], qb[i * p.step_b], t);
+    return out;
+  }, py::arg("a"), py::arg("b"), py::arg("t"), "Shortest-arc interpolation, t in [0, 1].");
+
+  q.def("to_matrix", [](const FloatArray& a) {
+    const std::size_t n = quat_count(a, "q");
+    FloatArray out(with_tail(leading_shape(a, 1), {3, 3}));
+    const Quat* in = quats(a);
+    float* o = out.mutable_data();
+    for (std::size_t i = 0; i < n; ++i) {
+      const Mat3 m = to_matrix(in[i]);
+      for (int r = 0; r < 3; ++r) {
+        for (int c = 0; c < 3; ++c) o[9 * i + 3 * std::size_t(r) + std::size_t(c)] = m[c][r];
+      }
+    }
+    return out;
+  }, py::arg("q"), "Rotation matrices (..., 3, 3), numpy row-major: m[row, col].");
+
+  q.def("from_matrix", [](const FloatArray& m) {
+    if (m.ndim() < 2 || m.shape(m.ndim() - 1) != 3 || m.shape(m.ndim() - 2) != 3) {
+      throw py::value_error("m: expected shape (..., 3, 3), got " + shape_string(m));
+    }
+    const std::size_t n = std::size_t(m.size() / 9);
+    FloatArray out(with_tail(leading_shape(m, 2), {4}));
+    const float* in = m.data();
+    Quat* o = quats(out);
+    for (std::size_t i = 0; i < n; ++i) {
+      Mat3 mat;
+      for (int r = 0; r < 3; ++r) {
+        for (int c = 0; c < 3; ++c) mat[c][r] = in[9 * i + 3 * std::size_t(r) + std::size_t(c)];
+      }
+      o[i] = from_matrix(mat);
+    }
+    return out;
+  }, py::arg("m"), "Quaternions (w >= 0) from rotation matrices (..., 3, 3).");
+
+  q.def("swing_twist", [](const FloatArray& a, const FloatArray& axis) {
+    const std::size_t n = quat_count(a, "q");
+    check_shape(axis, "axis", {3});
+    const Vec3 ax(axis.data()[0], axis.data()[1], axis.data()[2]);
+    if (!(std::abs(glm::length(ax) - 1.0f) < 1e-4f)) {
+      throw py::value_error("axis: expected a unit vector, got length " +
+                            std::to_string(glm::length(ax)));
+    }
+    FloatArray swing(leading_shape(a, 0)), twist(leading_shape(a, 0));
+    const Quat* in = quats(a);
+    Quat *s = quats(swing), *t = quats(twist);
+    for (std::size_t i = 0; i < n; ++i) {
+      const SwingTwistT<float> st = swing_twist(in[i], ax);
+      s[i] = st.swing;
+      t[i] = st.twist;
+    }
+    return py::make_tuple(swing, twist);
+  }, py::arg("q"), py::arg("axis"), "q = swing * twist, twist about the unit axis.");
+
+  q.def("make_continuous", [](const FloatArray& a) {
+    const std::size_t n = quat_count(a, "q");
+    FloatArray out(leading_shape(a, 0));
+    std::copy_n(a.data(), 4 * n, out.mutable_data());
+    make_continuous(std::span<Quat>(quats(out), n));
+    return out;
+  }, py::arg("q"),
+     "A copy of the sequence with each quaternion negated where needed to stay in the "
+     "previous one's hemisphere.");
+
+  q.def("status_message", [](int code) {
+    if (code < 0 || code > 2) throw py::value_error("unknown status " + std::to_string(code));
+    return std::string(to_string(QuatStatus(code)));
+  }, py::arg("code"));
+}
+
+void bind_skeleton(py::module_& m) {
+  py::class_<Skeleton, std::shared_ptr<Skeleton>>(m, "Skeleton",
+      "An immutable runtime skeleton, joints in an order where parents come before children.")
+      .def_static("load", [](const std::string& path, float height,
+                             const std::map<std::string, float>& segment_lengths) {
+        std::string error;
+        auto rig = load_rig_file(path, &error);
+        return build_or_raise(std::move(rig), error, height, segment_lengths);
+      }, py::arg("path"), py::arg("height") = 0.0f,
+         py::arg("segment_lengths") = std::map<std::string, float>{},
+         "Reads a rig file; height (metres, 0 keeps the file's) and segment_lengths "
+         "({segment or joint: metres}) fit it to a subject.")
+      .def_static("from_json", [](const std::string& text, const std::string& source, float height,
+                                  const std::map<std::string, float>& segment_lengths) {
+        std::string error;
+        auto rig = parse_rig_json(text, source, &error);
+        return build_or_raise(std::move(rig), error, height, segment_lengths);
+      }, py::arg("text"), py::arg("source") = "<string>", py::arg("height") = 0.0f,
+         py::arg("segment_lengths") = std::map<std::string, float>{})
+      .def_property_readonly("name", &Skeleton::name)
+      .def_property_readonly("height", &Skeleton::height)
+      .def_property_readonly("joint_count", &Skeleton::joint_count)
+      .def("__len__", &Skeleton::joint_count)
+      .def_property_readonly("joint_names", [](const Skeleton& s) {
+        return std::vector<std::string>(s.names().begin(), s.names().end());
+      })
+      .def_property_readonly("segment_names", [](const Skeleton& s) {
+        return std::vector<std::string>(s.segments().begin(), s.segments().end());
+      })
+      .def_property_readonly("parents", [](const Skeleton& s) {
+        py::array_t<std::int16_t> out(py::ssize_t(s.joint_count()));
+        std::copy(s.parents().begin(), s.parents().end(), out.mutable_data());
+        return out;
+      }, "Parent index per joint, -1 for the root.")
+      .def_property_readonly("rest_positions", [](const Skeleton& s) {
+        return vec3_rows(s.rest_positions());
+      }, "(J, 3) rest joint centres, H-Anim frame, metres.")
+      .def_property_readonly("rest_offsets", [](const Skeleton& s) {
+        return vec3_rows(s.rest_offsets());
+      })
+      .def_property_readonly("joint_frames", [](const Skeleton& s) {
+        FloatArray out({py::ssize_t(s.joint_count()), py::ssize_t(4)});
+        std::copy_n(reinterpret_cast<const float*>(s.joint_frames().data()), 4 * s.joint_count(),
+                    out.mutable_data());
+        return out;
+      }, "(J, 4) rotation from each joint frame (X along the segment) to the H-Anim frame.")
+      .def_property_readonly("dof_limits", [](const Skeleton& s) {
+        FloatArray out({py::ssize_t(s.joint_count()), py::ssize_t(3), py::ssize_t(2)});
+        float* o = out.mutable_data();
+        for (std::size_t j = 0; j < s.joint_count(); ++j) {
+          for (std::size_t a = 0; a < 3; ++a) {
+            o[6 * j + 2 * a] = s.dofs()[j].axes[a].min;
+            o[6 * j + 2 * a + 1] = s.dofs()[j].axes[a].max;
+          }
+        }
+        return out;
+      }, "(J, 3, 2) [min, max] radians about joint-frame X, Y, Z; [0, 0] is locked.")
+      .def_property_readonly("dof_counts", [](const Skeleton& s) {
+        std::vector<int> counts;
+        for (const JointDof& d : s.dofs()) counts.push_back(d.count());
+        return counts;
+      })
+      .def_property_readonly("centre_of_gravity", [](const Skeleton& s) {
+        return s.names()[std::size_t(s.centre_of_gravity())];
+      })
+      .def_property_readonly("site_names", [](const Skeleton& s) {
+        return std::vector<std::string>(s.site_names().begin(), s.site_names().end());
+      })
+      .def_property_readonly("site_positions", [](const Skeleton& s) {
+        return vec3_rows(s.site_positions());
+      })
+      .def_property_readonly("site_joints", [](const Skeleton& s) {
+        return std::vector<int>(s.site_joints().begin(), s.site_joints().end());
+      })
+      .def("index", [](const Skeleton& s, const std::string& name) { return joint_or_raise(s, name); },
+           py::arg("name"), "Index of a joint by name; KeyError if there is none.")
+      .def("__repr__", [](const Skeleton& s) {
+        return "<microcap.Skeleton '" + s.name() + "': " + std::to_string(s.joint_count()) +
+               " joints, " + std::to_string(s.site_count()) + " sites, height " +
+               std::to_string(s.height()) + " m>";
+      });
+}
+
+void bind_jobs(py::module_& m) {
+  m.def("forward_kinematics", [](const Skeleton& sk, const FloatArray& local,
+                                 const std::optional<FloatArray>& root_translations,
+                                 const std::optional<py::array>& out_rotations,
+                                 const std::optional<py::array>& out_positions) {
+    const auto joints = py::ssize_t(sk.joint_count());
+    const std::size_t frames = frames_of(local, "local_rotations", joints, 4);
+    const bool single = local.ndim() == 2;
+    if (root_translations) {
+      if (single) {
+        check_shape(*root_translations, "root_translations", {3});
+      } else {
+        check_shape(*root_translations, "root_translations", {py::ssize_t(frames), 3});
+      }
+    }
+    const auto rot_shape = single ? std::vector<py::ssize_t>{joints, 4}
+                                  : std::vector<py::ssize_t>{py::ssize_t(frames), joints, 4};
+    const auto pos_shape = single ? std::vector<py::ssize_t>{joints, 3}
+                                  : std::vector<py::ssize_t>{py::ssize_t(frames), joints, 3};
+    FloatArray rot = output_array(out_rotations, "out_rotations", rot_shape);
+    FloatArray pos = output_array(out_positions, "out_positions", pos_shape);
+    ForwardKinematicsJob job;
+    job.skeleton = &sk;
+    job.frame_count = frames;
+    job.local_rotations = {quats(local), frames * sk.joint_count()};
+    if (root_translations) job.root_translations = {vecs(*root_translations), frames};
+    job.world_rotations = {quats(rot), frames * sk.joint_count()};
+    job.world_positions = {vecs(pos), frames * sk.joint_count()};
+    std::string why;
+    bool ok;
+    {
+      py::gil_scoped_release release;
+      why = find_bad_rotation(quats(local), frames, sk, "local_rotations");
+      ok = why.empty() && job.Run(&why);
+    }
+    if (!ok) throw py::value_error(why);
+    return py::make_tuple(rot, pos);
+  }, py::arg("skeleton"), py::arg("local_rotations"), py::arg("root_translations") = py::none(),
+     py::arg("out_rotations") = py::none(), py::arg("out_positions") = py::none(),
+     "Equations 19-22 over frames. local_rotations (F, J, 4) or (J, 4), unit (x, y, z, w), "
+     "relative to the parent in the rest frame; root_translations (F, 3) displaces the root from "
+     "its rest position. Returns (world_rotations (F, J, 4), world_positions (F, J, 3)), written "
+     "into out_rotations/out_positions when given.");
+
+  m.def("restrict_rotations", [](const Skeleton& sk, const FloatArray& local,
+                                 const std::optional<py::array>& out) {
+    const auto joints = py::ssize_t(sk.joint_count());
+    const std::size_t frames = frames_of(local, "local_rotations", joints, 4);
+    const auto lead = leading_shape(local, 1);
+    FloatArray restricted = output_array(out, "out", leading_shape(local, 0));
+    py::array_t<float> removed(lead);
+    RestrictJob job;
+    job.skeleton = &sk;
+    job.frame_count = frames;
+    job.local_rotations = {quats(local), frames * sk.joint_count()};
+    job.restricted = {quats(restricted), frames * sk.joint_count()};
+    job.removed_angles = {removed.mutable_data(), frames * sk.joint_count()};
+    std::string why;
+    bool ok;
+    {
+      py::gil_scoped_release release;
+      why = find_bad_rotation(quats(local), frames, sk, "local_rotations");
+      ok = why.empty() && job.Run(&why);
+    }
+    if (!ok) throw py::value_error(why);
+    return py::make_tuple(restricted, removed);
+  }, py::arg("skeleton"), py::arg("local_rotations"), py::arg("out") = py::none(),
+     "Restricts each joint's rotation to its degrees of freedom and limits (swing-twist). "
+     "Returns (restricted (F, J, 4), removed angle (F, J) in radians).");
+
+  m.def("jacobian", [](const Skeleton& sk, const FloatArray& world_rotations,
+                       const FloatArray& world_positions, const std::string& end) {
+    const auto joints = py::ssize_t(sk.joint_count());
+    check_shape(world_rotations, "world_rotations", {joints, 4});
+    check_shape(world_positions, "world_positions", {joints, 3});
+    JacobianJob job;
+    job.skeleton = &sk;
+    if (const int site = sk.find_site(end); site >= 0) {
+      job.end_joint = sk.site_joints()[std::size_t(site)];
+      job.end_offset = sk.site_positions()[std::size_t(site)] -
+                       sk.rest_positions()[std::size_t(job.end_joint)];
+    } else if (const int j = sk.find_joint(end); j >= 0) {
+      job.end_joint = j;
+    } else {
+      throw py::key_error("no joint or site '" + end + "' in skeleton '" + sk.name() + "'");
+    }
+    const std::size_t n = job.chain_length();
+    FloatArray jac({py::ssize_t(6), py::ssize_t(3 * n)});
+    std::vector<JointIndex> chain(n);
+    job.world_rotations = {quats(world_rotations), sk.joint_count()};
+    job.world_positions = {vecs(world_positions), sk.joint_count()};
+    job.jacobian = {jac.mutable_data(), 6 * 3 * n};
+    job.chain = chain;
+    std::string why;
+    if (!job.Run(&why)) throw py::value_error(why);
+    std::vector<std::string> names;
+    for (JointIndex j : chain) names.push_back(sk.names()[std::size_t(j)]);
+    return py::make_tuple(jac, names);
+  }, py::arg("skeleton"), py::arg("world_rotations"), py::arg("world_positions"), py::arg("end"),
+     "Equations 7-9 for the chain from the root to `end` (a joint or site name), one frame of "
+     "forward_kinematics output. Returns (J (6, 3n), chain joint names root first); columns 3i..3i+2 "
+     "are rates about joint i's frame axes X, Y, Z.");
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_core, m) {
+  m.doc() = "MicroCap native core: quaternions, H-Anim skeleton, dynamics model, kinematics.";
+  m.attr("__version__") = "0.1.0";
+  bind_quat(m);
+  bind_skeleton(m);
+  bind_jobs(m);
+}

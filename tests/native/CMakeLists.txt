@@ -1,0 +1,14 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+add_executable(microcap_tests
+  quat_test.cpp
+  rig_test.cpp
+  skeleton_test.cpp
+  dynamics_test.cpp
+  kinematics_test.cpp
+  jacobian_test.cpp
+)
+target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main)
+target_compile_definitions(microcap_tests PRIVATE
+  MICROCAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+include(GoogleTest)
+gtest_discover_tests(microcap_tests DISCOVERY_TIMEOUT 60)

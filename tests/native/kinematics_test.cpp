@@ -1,0 +1,185 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "microcap/kinematics.h"
+
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <cstdlib>
+#include <new>
+
+#include "microcap/fp_env.h"
+#include "test_support.h"
+
+// Counts heap allocations so a test can show Run() makes none.
+static std::atomic<long> g_allocations{0};
+void* operator new(std::size_t size) {
+  ++g_allocations;
+  if (void* p = std::malloc(size ? size : 1)) return p;
+  throw std::bad_alloc();
+}
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+
+namespace microcap {
+namespace {
+
+using testing::load_loa1;
+using testing::RandomRotations;
+
+// The paper's arm (figure 2, equations 4-6): shoulder at the origin, upper arm and forearm
+// along the shoulder's X axis.
+Skeleton paper_arm(float upper, float lower) {
+  RigDescription rig;
+  rig.name = "paper arm";
+  rig.height = 1.0f;
+  rig.joints = {{"shoulder", "", "upperarm", {0, 0, 0}, "", {0, 0, 1}, {}},
+                {"elbow", "shoulder", "forearm", {upper, 0, 0}, "", {0, 0, 1}, {}},
+                {"wrist", "elbow", "hand", {upper + lower, 0, 0}, "", {0, 0, 1}, {}}};
+  std::string error;
+  auto sk = build_skeleton(rig, {}, &error);
+  EXPECT_TRUE(sk) << error;
+  return *sk;
+}
+
+struct Pose {
+  std::vector<Quat> rotations;
+  std::vector<Vec3> positions;
+};
+Pose run_fk(const Skeleton& sk, const std::vector<Quat>& local, Vec3 translation) {
+  Pose out{std::vector<Quat>(local.size()), std::vector<Vec3>(local.size())};
+  const std::vector<Vec3> t{translation};
+  ForwardKinematicsJob job{&sk, 1, local, t, out.rotations, out.positions};
+  std::string why;
+  EXPECT_TRUE(job.Run(&why)) << why;
+  return out;
+}
+
+void expect_near(Vec3 actual, Vec3 expected, float tolerance, const char* what) {
+  EXPECT_NEAR(glm::length(actual - expected), 0.0f, tolerance)
+      << what << ": got (" << actual.x << ", " << actual.y << ", " << actual.z << "), expected ("
+      << expected.x << ", " << expected.y << ", " << expected.z << ")";
+}
+
+TEST(ForwardKinematics, PaperArmWorkedByHand) {
+  const float upper = 0.30f, lower = 0.25f;
+  const Skeleton arm = paper_arm(upper, lower);
+  const Vec3 t(1, 2, 3);
+  const Quat z90 = from_axis_angle(Vec3(0, 0, 1), float(M_PI / 2));
+  const Quat y90 = from_axis_angle(Vec3(0, 1, 0), float(M_PI / 2));
+  const Quat id(1, 0, 0, 0);
+
+  // q_shoulder = q_elbow = 90 deg about Z. Equation 5: the upper arm (0.3, 0, 0) turns to
+  // (0, 0.3, 0). Equation 6: the forearm turns by q_s q_e = 180 deg about Z, (0.25, 0, 0) ->
+  // (-0.25, 0, 0). Elbow (1, 2.3, 3), wrist (0.75, 2.3, 3).
+  Pose p = run_fk(arm, {z90, z90, id}, t);
+  expect_near(p.positions[0], {1, 2, 3}, 1e-6f, "shoulder (4)");
+  expect_near(p.positions[1], {1, 2.3f, 3}, 1e-6f, "elbow (5)");
+  expect_near(p.positions[2], {0.75f, 2.3f, 3}, 1e-6f, "wrist (6)");
+
+  // q_shoulder = 90 deg about Y sends X to -Z: elbow (1, 2, 2.7). q_elbow = 90 deg about Z sends
+  // the forearm to +Y, which q_shoulder leaves alone: wrist (1, 2.25, 2.7).
+  p = run_fk(arm, {y90, z90, id}, t);
+  expect_near(p.positions[1], {1, 2, 2.7f}, 1e-6f, "elbow (5)");
+  expect_near(p.positions[2], {1, 2.25f, 2.7f}, 1e-6f, "wrist (6)");
+  EXPECT_NEAR(angle_between(p.rotations[2], y90 * z90), 0.0f, 1e-6f);
+}
+
+TEST(ForwardKinematics, RestPoseGivesTheJointCentres) {
+  const Skeleton sk = load_loa1();
+  const Pose p = run_fk(sk, std::vector<Quat>(sk.joint_count(), Quat(1, 0, 0, 0)), Vec3(0));
+  for (std::size_t j = 0; j < sk.joint_count(); ++j) {
+    expect_near(p.positions[j], sk.rest_positions()[j], 1e-6f, sk.names()[j].c_str());
+    EXPECT_EQ(p.rotations[j], Quat(1, 0, 0, 0));
+  }
+}
+
+TEST(ForwardKinematics, MatchesTheDoubleMatrixReference) {
+  const Skeleton sk = load_loa1();
+  const std::size_t frames = 300, joints = sk.joint_count();
+  RandomRotations random(21);
+  std::vector<Quat> local(frames * joints);
+  std::vector<DQuat> local_d(frames * joints);
+  std::vector<Vec3> t(frames);
+  std::vector<DVec3> t_d(frames);
+  for (std::size_t i = 0; i < local.size(); ++i) {
+    local[i] = random.next_float();
+    local_d[i] = DQuat(local[i]);
+  }
+  for (std::size_t f = 0; f < frames; ++f) {
+    t[f] = Vec3(random.uniform(-3, 3), random.uniform(-1, 1), random.uniform(-3, 3));
+    t_d[f] = DVec3(t[f]);
+  }
+  std::vector<Quat> rot(local.size());
+  std::vector<Vec3> pos(local.size());
+  ForwardKinematicsJob job{&sk, frames, local, t, rot, pos};
+  std::string why;
+  ASSERT_TRUE(job.Run(&why)) << why;
+  std::vector<DQuat> rot_d(local.size());
+  std::vector<DVec3> pos_d(local.size());
+  forward_kinematics_reference<double>(sk, frames, local_d, t_d, rot_d, pos_d);
+  double worst_pos = 0, worst_rot = 0;
+  for (std::size_t i = 0; i < local.size(); ++i) {
+    worst_pos = std::max(worst_pos, glm::length(DVec3(pos[i]) - pos_d[i]));
+    worst_rot = std::max(worst_rot, testing::quat_distance(DQuat(rot[i]), rot_d[i]));
+  }
+  EXPECT_LT(worst_pos, 1e-5) << "metres";
+  EXPECT_LT(worst_rot, 1e-5) << "radians";
+}
+
+TEST(ForwardKinematics, InverseRotationsCarryEverySegmentHome) {
+  const Skeleton sk = load_loa1();
+  RandomRotations random(22);
+  std::vector<Quat> local(sk.joint_count());
+  for (Quat& q : local) q = random.next_float();
+  const Pose p = run_fk(sk, local, Vec3(0.5f, 0.1f, -2.0f));
+  for (std::size_t j = 1; j < sk.joint_count(); ++j) {
+    const std::size_t parent = std::size_t(sk.parents()[j]);
+    // Undoing the parent's world rotation brings the segment back to its rest offset...
+    const Vec3 home = rotate(conjugate(p.rotations[parent]), p.positions[j] - p.positions[parent]);
+    expect_near(home, sk.rest_offsets()[j], 1e-5f, sk.names()[j].c_str());
+    // ...and the local rotation is recovered from the world ones.
+    const Quat recovered = conjugate(p.rotations[parent]) * p.rotations[j];
+    EXPECT_NEAR(angle_between(recovered, local[j]), 0.0f, 1e-3f) << sk.names()[j];
+  }
+  // Feeding each joint the inverse of its rotation composed with itself is the rest pose.
+  std::vector<Quat> undone(local.size());
+  for (std::size_t j = 0; j < local.size(); ++j) undone[j] = conjugate(local[j]) * local[j];
+  const Pose rest = run_fk(sk, undone, Vec3(0));
+  for (std::size_t j = 0; j < sk.joint_count(); ++j) {
+    expect_near(rest.positions[j], sk.rest_positions()[j], 1e-5f, sk.names()[j].c_str());
+  }
+}
+
+TEST(ForwardKinematics, RunAllocatesNothingAndRestoresTheFloatingPointMode) {
+  const Skeleton sk = load_loa1();
+  const std::size_t frames = 64;
+  std::vector<Quat> local(frames * sk.joint_count(), Quat(1, 0, 0, 0));
+  std::vector<Quat> rot(local.size());
+  std::vector<Vec3> pos(local.size());
+  ForwardKinematicsJob job{&sk, frames, local, {}, rot, pos};
+  const unsigned before = _mm_getcsr();
+  const long allocations = g_allocations.load();
+  ASSERT_TRUE(job.Run());
+  EXPECT_EQ(g_allocations.load(), allocations);
+  EXPECT_EQ(_mm_getcsr(), before);
+}
+
+TEST(ForwardKinematics, ValidateNamesTheWrongBuffer) {
+  const Skeleton sk = load_loa1();
+  std::vector<Quat> local(2 * sk.joint_count()), rot(2 * sk.joint_count());
+  std::vector<Vec3> pos(2 * sk.joint_count() - 1), t(3);
+  std::string why;
+  ForwardKinematicsJob job{&sk, 2, local, {}, rot, pos};
+  EXPECT_FALSE(job.Validate(&why));
+  EXPECT_EQ(why, "ForwardKinematicsJob: world_positions: expected 34, got 33");
+  pos.resize(34);
+  job.world_positions = pos;
+  job.root_translations = t;
+  EXPECT_FALSE(job.Run(&why));
+  EXPECT_EQ(why, "ForwardKinematicsJob: root_translations: expected 2 or none, got 3");
+  job.skeleton = nullptr;
+  EXPECT_FALSE(job.Validate(&why));
+}
+
+}  // namespace
+}  // namespace microcap
