@@ -1,0 +1,51 @@
+#!/usr/bin/env bash
+# SPDX-License-Identifier: GPL-3.0-or-later
+# Installs every Debian package MicroCap needs (only what is missing; quiet when all is there),
+# then configures and builds into build/. Safe to run again: it does only what is left to do.
+#   scripts/setup.sh              release build in build/
+#   scripts/setup.sh --sanitize   also the C++ tests with ASan + UBSan in build-sanitize/
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+packages=(
+  build-essential cmake ninja-build pkg-config
+  libglm-dev nlohmann-json3-dev pybind11-dev python3-dev python3-numpy python3-pytest
+  libgtest-dev libbenchmark-dev libsqlite3-dev libusb-1.0-0-dev libhidapi-dev
+  blender
+)
+
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  echo "microcap setup: installing ${missing[*]}"
+  as_root=()
+  if [ "$(id -u)" -ne 0 ]; then
+    command -v sudo >/dev/null || { echo "microcap setup: run as root or install sudo to install: ${missing[*]}" >&2; exit 1; }
+    as_root=(sudo)
+  fi
+  export DEBIAN_FRONTEND=noninteractive
+  "${as_root[@]}" apt-get update -qq
+  "${as_root[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+# The system's Python (the one Blender 3.4 from Debian embeds), not any other python3 on PATH.
+python=/usr/bin/python3
+
+configure_and_build() {  # dir, extra cmake args...
+  local dir=$1; shift
+  if [ ! -f "$dir/build.ninja" ]; then
+    cmake -S . -B "$dir" -G Ninja -DPython_EXECUTABLE="$python" "$@" >"$dir/configure.log" 2>&1 ||
+      { cat "$dir/configure.log" >&2; echo "microcap setup: configuring $dir failed" >&2; exit 1; }
+  fi
+  ninja -C "$dir" --quiet || { echo "microcap setup: building $dir failed" >&2; exit 1; }
+}
+
+mkdir -p build
+configure_and_build build -DCMAKE_BUILD_TYPE=Release
+if [ "${1:-}" = "--sanitize" ]; then
+  mkdir -p build-sanitize
+  configure_and_build build-sanitize -DCMAKE_BUILD_TYPE=RelWithDebInfo -DMICROCAP_SANITIZE=ON \
+    -DMICROCAP_PYTHON=OFF -DMICROCAP_BENCH=OFF
+fi

@@ -1,0 +1,22 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+import os
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SHARED = os.path.join(os.path.dirname(ROOT), "shared")
+
+
+@pytest.fixture
+def shared_data():
+    """Path of ../shared/data (real third-party data, read in place), or a skip saying why."""
+    path = os.path.join(SHARED, "data")
+    if not os.path.isdir(path):
+        pytest.skip(f"real test data not present: {path} is missing (it sits beside the project)")
+    return path
+
+
+@pytest.fixture(scope="session")
+def loa1():
+    import microcap
+    return microcap.load_skeleton()
