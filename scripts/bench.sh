@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# SPDX-License-Identifier: GPL-3.0-or-later
+# Runs the benchmarks on one core (taskset), each beside its baseline measured in the same run.
+#   scripts/bench.sh [extra Google Benchmark flags, e.g. --benchmark_filter=FK]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh
+pin=()
+command -v taskset >/dev/null && pin=(taskset -c 0)
+for bench in build/bench/bench_*; do
+  [ -x "$bench" ] || continue
+  echo "=== $(basename "$bench")"
+  "${pin[@]}" "$bench" --benchmark_min_time=0.5 "$@"
+done
