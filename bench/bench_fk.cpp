@@ -6,6 +6,7 @@
 #include <random>
 #include <string>
 
+#include "../native/src/kinematics_simd.h"  // run_forward_kinematics on a chosen path
 #include "microcap/kinematics.h"
 #include "microcap/skeleton.h"
 
@@ -60,6 +61,20 @@ void BM_FK_Job(benchmark::State& state) {
   report(state, frames);
 }
 
+// The job held to one path (SSE2 blocks, or the scalar per-frame loop), to compare with the
+// widest one BM_FK_Job picks.
+void BM_FK_Job_Path(benchmark::State& state, detail::FkIsa isa) {
+  const std::size_t frames = std::size_t(state.range(0));
+  Batch b(frames);
+  ForwardKinematicsJob job{&loa1(), frames, b.local, b.translation, b.rot, b.pos};
+  for (auto _ : state) {
+    detail::run_forward_kinematics(job, isa, nullptr);
+    benchmark::DoNotOptimize(b.pos.data());
+    benchmark::ClobberMemory();
+  }
+  report(state, frames);
+}
+
 void BM_FK_ScalarReference(benchmark::State& state) {
   const std::size_t frames = std::size_t(state.range(0));
   Batch b(frames);
@@ -73,6 +88,8 @@ void BM_FK_ScalarReference(benchmark::State& state) {
 
 // 256 frames stay in L2; 64 k frames (48 MB in and out) stream from memory.
 BENCHMARK(BM_FK_Job)->Arg(256)->Arg(65536);
+BENCHMARK_CAPTURE(BM_FK_Job_Path, sse2, detail::FkIsa::sse2)->Arg(256)->Arg(65536);
+BENCHMARK_CAPTURE(BM_FK_Job_Path, scalar, detail::FkIsa::scalar)->Arg(256)->Arg(65536);
 BENCHMARK(BM_FK_ScalarReference)->Arg(256)->Arg(65536);
 
 }  // namespace

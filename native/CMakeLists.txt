@@ -5,6 +5,7 @@ add_library(microcap_core STATIC
   src/skeleton.cpp
   src/dynamics.cpp
   src/kinematics.cpp
+  src/kinematics_simd.cpp
   src/jacobian.cpp
 )
 target_include_directories(microcap_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

@@ -46,6 +46,8 @@ mkdir -p build
 configure_and_build build -DCMAKE_BUILD_TYPE=Release
 if [ "${1:-}" = "--sanitize" ]; then
   mkdir -p build-sanitize
-  configure_and_build build-sanitize -DCMAKE_BUILD_TYPE=RelWithDebInfo -DMICROCAP_SANITIZE=ON \
+  # -O1 is what the sanitizers recommend, and it builds faster than -O2.
+  configure_and_build build-sanitize -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+    -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g" -DMICROCAP_SANITIZE=ON \
     -DMICROCAP_PYTHON=OFF -DMICROCAP_BENCH=OFF
 fi

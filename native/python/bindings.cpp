@@ -110,6 +110,19 @@ std::string find_bad_rotation(const Quat* q, std::size_t frames, const Skeleton&
   return {};
 }
 
+// Checks the local rotations and runs a batch job with the GIL released; ValueError on failure.
+template <typename Job>
+void run_without_gil(const Job& job, const Quat* local, std::size_t frames, const Skeleton& sk) {
+  std::string why;
+  bool ok;
+  {
+    py::gil_scoped_release release;
+    why = find_bad_rotation(local, frames, sk, "local_rotations");
+    ok = why.empty() && job.Run(&why);
+  }
+  if (!ok) throw py::value_error(why);
+}
+
 std::size_t frames_of(const py::array& a, const char* name, py::ssize_t joints, int inner) {
   // Accepts (F, J, inner) or one frame (J, inner).
   if (a.ndim() == 2) {
@@ -494,14 +507,7 @@ void bind_jobs(py::module_& m) {
     if (root_translations) job.root_translations = {vecs(*root_translations), frames};
     job.world_rotations = {quats(rot), frames * sk.joint_count()};
     job.world_positions = {vecs(pos), frames * sk.joint_count()};
-    std::string why;
-    bool ok;
-    {
-      py::gil_scoped_release release;
-      why = find_bad_rotation(quats(local), frames, sk, "local_rotations");
-      ok = why.empty() && job.Run(&why);
-    }
-    if (!ok) throw py::value_error(why);
+    run_without_gil(job, quats(local), frames, sk);
     return py::make_tuple(rot, pos);
   }, py::arg("skeleton"), py::arg("local_rotations"), py::arg("root_translations") = py::none(),
      py::arg("out_rotations") = py::none(), py::arg("out_positions") = py::none(),
@@ -523,14 +529,7 @@ void bind_jobs(py::module_& m) {
     job.local_rotations = {quats(local), frames * sk.joint_count()};
     job.restricted = {quats(restricted), frames * sk.joint_count()};
     job.removed_angles = {removed.mutable_data(), frames * sk.joint_count()};
-    std::string why;
-    bool ok;
-    {
-      py::gil_scoped_release release;
-      why = find_bad_rotation(quats(local), frames, sk, "local_rotations");
-      ok = why.empty() && job.Run(&why);
-    }
-    if (!ok) throw py::value_error(why);
+    run_without_gil(job, quats(local), frames, sk);
     return py::make_tuple(restricted, removed);
   }, py::arg("skeleton"), py::arg("local_rotations"), py::arg("out") = py::none(),
      "Restricts each joint's rotation to its degrees of freedom and limits (swing-twist). "

@@ -1,8 +1,11 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "microcap/kinematics.h"
 
+#include <algorithm>
+
 #include <glm/mat4x4.hpp>
 
+#include "kinematics_simd.h"
 #include "microcap/fp_env.h"
 
 namespace microcap {
@@ -53,19 +56,64 @@ bool ForwardKinematicsJob::Validate(std::string* why) const {
   return true;
 }
 
+namespace detail {
+
+FkIsa fk_best_isa() {
+  static const FkIsa best = [] {
+#if MICROCAP_FK_SIMD
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return FkIsa::avx2;
+    return FkIsa::sse2;  // always there on x86-64
+#else
+    return FkIsa::scalar;
+#endif
+  }();
+  return best;
+}
+
+namespace {
+
+// A validated job: whole SIMD blocks first, the tail frames (fewer than a block) one by one.
+void run_validated(const ForwardKinematicsJob& job, FkIsa isa) {
+  const FkArrays a{job.skeleton->joint_count(),
+                   job.skeleton->parents().data(),
+                   job.skeleton->rest_offsets().data(),
+                   job.local_rotations.data(),
+                   job.root_translations.empty() ? nullptr : job.root_translations.data(),
+                   job.world_rotations.data(),
+                   job.world_positions.data()};
+  if (a.joints == 0) return;
+  if (a.joints > kFkSimdMaxJoints) isa = FkIsa::scalar;
+  std::size_t f = 0;
+#if MICROCAP_FK_SIMD
+  if (isa == FkIsa::avx2) f = fk_blocks_avx2(a, f, job.frame_count);
+  // Also takes a block of 4 from the AVX2 kernel's tail of up to 7 frames.
+  if (isa != FkIsa::scalar) f = fk_blocks_sse2(a, f, job.frame_count);
+#endif
+  const Vec3 no_translation(0.0f);
+  for (; f < job.frame_count; ++f) {
+    const std::size_t base = f * a.joints;
+    fk_frame(a.joints, a.parents, a.offsets, a.local + base,
+             a.root_translations ? a.root_translations[f] : no_translation,
+             a.world_rotations + base, a.world_positions + base);
+  }
+}
+
+}  // namespace
+
+bool run_forward_kinematics(const ForwardKinematicsJob& job, FkIsa isa, std::string* why) {
+  if (!job.Validate(why)) return false;
+  const ScopedFlushDenormals flush;
+  run_validated(job, std::min(isa, fk_best_isa()));
+  return true;
+}
+
+}  // namespace detail
+
 bool ForwardKinematicsJob::Run(std::string* why) const {
   if (!Validate(why)) return false;
   const ScopedFlushDenormals flush;
-  const std::size_t joints = skeleton->joint_count();
-  const JointIndex* parents = skeleton->parents().data();
-  const Vec3* offsets = skeleton->rest_offsets().data();
-  const Vec3 no_translation(0.0f);
-  for (std::size_t f = 0; f < frame_count; ++f) {
-    const std::size_t base = f * joints;
-    fk_frame(joints, parents, offsets, local_rotations.data() + base,
-             root_translations.empty() ? no_translation : root_translations[f],
-             world_rotations.data() + base, world_positions.data() + base);
-  }
+  detail::run_validated(*this, detail::fk_best_isa());
   return true;
 }
 

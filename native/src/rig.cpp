@@ -5,6 +5,7 @@
 #include "microcap/rig.h"
 
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <numbers>
 #include <sstream>
@@ -225,6 +226,11 @@ std::optional<RigDescription> parse_rig_json(std::string_view text, std::string_
 }
 
 std::optional<RigDescription> load_rig_file(const std::string& path, std::string* error) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(path, ec)) {
+    if (error) *error = path + ": is a directory, not a rig file";
+    return std::nullopt;
+  }
   std::ifstream in(path, std::ios::binary);
   if (!in) {
     if (error) *error = path + ": cannot open rig file";

@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <new>
 
+#include "../../native/src/kinematics_simd.h"  // the ISA hook and the SIMD joint cap
 #include "microcap/fp_env.h"
 #include "test_support.h"
 
@@ -124,6 +125,84 @@ TEST(ForwardKinematics, MatchesTheDoubleMatrixReference) {
   }
   EXPECT_LT(worst_pos, 1e-5) << "metres";
   EXPECT_LT(worst_rot, 1e-5) << "radians";
+}
+
+// A binary tree of `joints` joints (shallow, so float error stays small at any size).
+Skeleton tree_skeleton(std::size_t joints) {
+  RigDescription rig;
+  rig.name = "tree";
+  rig.height = 1.0f;
+  for (std::size_t j = 0; j < joints; ++j) {
+    const std::string parent = j == 0 ? "" : "j" + std::to_string((j - 1) / 2);
+    const float s = float(j);
+    rig.joints.push_back({"j" + std::to_string(j), parent, "s" + std::to_string(j),
+                          {0.1f * std::sin(s), 1.0f + 0.05f * std::cos(2 * s), 0.02f * s},
+                          "", {0, 0, 1}, {}});
+  }
+  std::string error;
+  auto sk = build_skeleton(rig, {}, &error);
+  EXPECT_TRUE(sk) << error;
+  return *sk;
+}
+
+// Every path (scalar, SSE2 blocks of 4, AVX2 blocks of 8, each with its tails) against the double
+// reference, for every frame count up to 20, with and without root translations. The outputs sit
+// between guard elements, which the 16-byte position stores must leave alone.
+void expect_all_paths_match(const Skeleton& sk, std::size_t max_frames) {
+  const std::size_t joints = sk.joint_count();
+  RandomRotations random(23);
+  const Quat guard_rot(7, 7, 7, 7);
+  const Vec3 guard_pos(7, 7, 7);
+  for (detail::FkIsa isa : {detail::FkIsa::scalar, detail::FkIsa::sse2, detail::FkIsa::avx2}) {
+    for (std::size_t frames = 1; frames <= max_frames; ++frames) {
+      for (bool translate : {false, true}) {
+        const std::size_t n = frames * joints;
+        std::vector<Quat> local(n);
+        std::vector<DQuat> local_d(n);
+        for (std::size_t i = 0; i < n; ++i) local_d[i] = DQuat(local[i] = random.next_float());
+        std::vector<Vec3> t;
+        std::vector<DVec3> t_d;
+        for (std::size_t f = 0; translate && f < frames; ++f) {
+          t.emplace_back(random.uniform(-3, 3), random.uniform(-1, 1), random.uniform(-3, 3));
+          t_d.emplace_back(t.back());
+        }
+        std::vector<Quat> rot(n + 2, guard_rot);
+        std::vector<Vec3> pos(n + 2, guard_pos);
+        ForwardKinematicsJob job{&sk, frames, local, t, std::span(rot).subspan(1, n),
+                                 std::span(pos).subspan(1, n)};
+        std::string why;
+        ASSERT_TRUE(detail::run_forward_kinematics(job, isa, &why)) << why;
+        std::vector<DQuat> rot_d(n);
+        std::vector<DVec3> pos_d(n);
+        forward_kinematics_reference<double>(sk, frames, local_d, t_d, rot_d, pos_d);
+        double worst_pos = 0, worst_rot = 0;
+        for (std::size_t i = 0; i < n; ++i) {
+          worst_pos = std::max(worst_pos, glm::length(DVec3(pos[i + 1]) - pos_d[i]));
+          worst_rot = std::max(worst_rot, testing::quat_distance(DQuat(rot[i + 1]), rot_d[i]));
+        }
+        const std::string where = "isa " + std::to_string(int(isa)) + ", " +
+                                  std::to_string(frames) + " frames" +
+                                  (translate ? ", translated" : "");
+        EXPECT_LT(worst_pos, 1e-5) << where;
+        EXPECT_LT(worst_rot, 1e-5) << where;
+        EXPECT_EQ(rot.front(), guard_rot) << where;
+        EXPECT_EQ(rot.back(), guard_rot) << where;
+        EXPECT_EQ(pos.front(), guard_pos) << where;
+        EXPECT_EQ(pos.back(), guard_pos) << where;
+      }
+    }
+  }
+}
+
+TEST(ForwardKinematics, EveryPathAndFrameCountMatchesTheReference) {
+  expect_all_paths_match(load_loa1(), 20);
+  expect_all_paths_match(tree_skeleton(1), 20);
+  expect_all_paths_match(tree_skeleton(2), 20);
+}
+
+TEST(ForwardKinematics, SkeletonsAtAndPastTheSimdJointCapMatchTheReference) {
+  expect_all_paths_match(tree_skeleton(detail::kFkSimdMaxJoints), 10);
+  expect_all_paths_match(tree_skeleton(detail::kFkSimdMaxJoints + 1), 10);
 }
 
 TEST(ForwardKinematics, InverseRotationsCarryEverySegmentHome) {

@@ -150,6 +150,8 @@ TEST(RigLoader, MissingFileIsNamed) {
   std::string error;
   EXPECT_FALSE(load_rig_file("/nonexistent/rig.json", &error));
   EXPECT_EQ(error, "/nonexistent/rig.json: cannot open rig file");
+  EXPECT_FALSE(load_rig_file(testing::source_path("rigs"), &error));
+  EXPECT_NE(error.find("is a directory, not a rig file"), std::string::npos) << error;
 }
 
 TEST(RigLoader, BadBuildOptions) {
