@@ -10,5 +10,7 @@ command -v taskset >/dev/null && pin=(taskset -c 0)
 for bench in build/bench/bench_*; do
   [ -x "$bench" ] || continue
   echo "=== $(basename "$bench")"
-  "${pin[@]}" "$bench" --benchmark_min_time=0.5 "$@"
+  # Medians of 3 repetitions: one run on a shared 2-core machine is too noisy to quote.
+  "${pin[@]}" "$bench" --benchmark_min_time=0.5 --benchmark_repetitions=3 \
+    --benchmark_report_aggregates_only=true "$@"
 done

@@ -15,7 +15,10 @@ root=${MICROCAP_TRIXIE_ROOT:-/var/cache/microcap/trixie}
 packages=blender,python3-numpy,python3-pytest,g++,cmake,ninja-build,pybind11-dev,python3-dev,libglm-dev,nlohmann-json3-dev
 
 die() { echo "blender43.sh: $*" >&2; exit 1; }
-[ "$(id -u)" -eq 0 ] || die "needs root (debootstrap, chroot and mounts)"
+if [ "$(id -u)" -ne 0 ]; then
+  command -v sudo >/dev/null || die "needs root (debootstrap, chroot and mounts): run as root or install sudo"
+  exec sudo "$0" "$@"
+fi
 
 debian_mirror() {
   # The first Debian archive URI in apt's own sources (deb822 or one-line format).
@@ -29,6 +32,8 @@ debian_mirror() {
 }
 
 in_root() {  # command... : run inside the root with the project bind-mounted at /src
+  # A private mount namespace needs / to be a mount; inside a plain chroot it is only a folder.
+  mountpoint -q / || die "/ is not a mount point (a plain chroot?): bind-mount the chroot onto itself first (mount --bind DIR DIR; mount --make-private DIR)"
   unshare --mount --propagation private -- bash -euc '
     root=$1; project=$2; shift 2
     mkdir -p "$root/src"

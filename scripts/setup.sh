@@ -3,7 +3,8 @@
 # Installs every Debian package MicroCap needs (only what is missing; quiet when all is there),
 # then configures and builds into build/. Safe to run again: it does only what is left to do.
 #   scripts/setup.sh              release build in build/
-#   scripts/setup.sh --sanitize   also the C++ tests with ASan + UBSan in build-sanitize/
+#   scripts/setup.sh --sanitize   also an ASan + UBSan build (C++ tests and Python module) in
+#                                 build-sanitize/
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -35,19 +36,21 @@ python=/usr/bin/python3
 
 configure_and_build() {  # dir, extra cmake args...
   local dir=$1; shift
-  if [ ! -f "$dir/build.ninja" ]; then
-    cmake -S . -B "$dir" -G Ninja -DPython_EXECUTABLE="$python" "$@" >"$dir/configure.log" 2>&1 ||
-      { cat "$dir/configure.log" >&2; echo "microcap setup: configuring $dir failed" >&2; exit 1; }
-  fi
-  ninja -C "$dir" --quiet || { echo "microcap setup: building $dir failed" >&2; exit 1; }
+  mkdir -p "$dir"
+  # Configuring again is cheap and picks up changed options; its chatter goes to a log.
+  cmake -S . -B "$dir" -G Ninja -DPython_EXECUTABLE="$python" "$@" >"$dir/configure.log" 2>&1 ||
+    { cat "$dir/configure.log" >&2; echo "microcap setup: configuring $dir failed" >&2; exit 1; }
+  local out
+  out=$(ninja -C "$dir" --quiet 2>&1) ||
+    { echo "$out" >&2; echo "microcap setup: building $dir failed" >&2; exit 1; }
+  # Quiet when there was nothing to do; compiler warnings are shown when there was.
+  case "$out" in *"no work to do"*) ;; *) [ -z "$out" ] || echo "$out" ;; esac
 }
 
-mkdir -p build
-configure_and_build build -DCMAKE_BUILD_TYPE=Release
+configure_and_build build -DCMAKE_BUILD_TYPE=Release -DMICROCAP_SANITIZE=OFF
 if [ "${1:-}" = "--sanitize" ]; then
-  mkdir -p build-sanitize
   # -O1 is what the sanitizers recommend, and it builds faster than -O2.
   configure_and_build build-sanitize -DCMAKE_BUILD_TYPE=RelWithDebInfo \
     -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O1 -g" -DMICROCAP_SANITIZE=ON \
-    -DMICROCAP_PYTHON=OFF -DMICROCAP_BENCH=OFF
+    -DMICROCAP_PYTHON=ON -DMICROCAP_TESTS=ON -DMICROCAP_BENCH=OFF
 fi

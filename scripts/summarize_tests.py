@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Sums JUnit XML reports (ctest, pytest) into one closing line: 'tests: N passed, N failed'."""
+"""Sums JUnit XML reports (ctest, pytest) into one closing line: 'tests: N passed, N failed'.
+A report that is missing or unreadable (its suite died before writing it) counts as one failure."""
 import sys
 import xml.etree.ElementTree as ET
 
@@ -8,7 +9,7 @@ for path in sys.argv[1:]:
     try:
         root = ET.parse(path).getroot()
     except (OSError, ET.ParseError) as exc:
-        print(f"{path}: unreadable report ({exc}); counted as one failure")
+        print(f"{path}: missing or unreadable report ({exc}); counted as one failure")
         failed += 1
         continue
     for case in root.iter("testcase"):

@@ -15,21 +15,30 @@ results=build/test-results
 rm -rf "$results"
 mkdir -p "$results"
 failed_suites=()
+reports=()  # every report a suite should write: one that is missing counts as a failure
 
-run_suite() {  # name, command...
-  local name=$1; shift
+run_suite() {  # name, report, command...
+  local name=$1 report=$2; shift 2
+  reports+=("$report")
   echo
   echo "=== $name"
   if ! "$@"; then failed_suites+=("$name"); fi
 }
 
-run_suite "C++ tests" ctest --test-dir build --output-on-failure -j2 --output-junit "$root/$results/cpp.xml"
-run_suite "C++ tests, ASan + UBSan" env ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
+run_suite "C++ tests" "$results/cpp.xml" ctest --test-dir build --output-on-failure -j2 --output-junit "$root/$results/cpp.xml"
+run_suite "C++ tests, ASan + UBSan" "$results/cpp-sanitize.xml" env ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
   UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
   ctest --test-dir build-sanitize --output-on-failure -j2 --output-junit "$root/$results/cpp-sanitize.xml"
-run_suite "Python tests" env PYTHONPATH="$root/build/python" /usr/bin/python3 -m pytest -q \
+# The sanitized module runs in the system's (unsanitized) Python with the runtimes preloaded;
+# leak checking is off there, since the interpreter itself keeps memory until exit.
+sanitizer_runtimes="$(gcc -print-file-name=libasan.so) $(gcc -print-file-name=libubsan.so)"
+run_suite "Python tests, ASan + UBSan" "$results/python-sanitize.xml" env LD_PRELOAD="$sanitizer_runtimes" \
+  ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+  PYTHONPATH="$root/build-sanitize/python" /usr/bin/python3 -m pytest -q -p no:cacheprovider \
+  tests/python --junitxml="$results/python-sanitize.xml"
+run_suite "Python tests" "$results/python.xml" env PYTHONPATH="$root/build/python" /usr/bin/python3 -m pytest -q \
   -p no:cacheprovider tests/python --junitxml="$results/python.xml"
-run_suite "Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2) tests" \
+run_suite "Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2) tests" "$results/blender.xml" \
   blender -b --factory-startup --python-exit-code 1 --python tests/blender/run_in_blender.py -- \
   --build "$root/build/python" --junitxml "$results/blender.xml" tests/blender
 
@@ -37,7 +46,7 @@ if [ "${MICROCAP_SKIP_BLENDER43:-}" = 1 ]; then
   echo
   echo "=== Blender 4.3 tests: SKIPPED because MICROCAP_SKIP_BLENDER43=1 (CI always runs them)"
 else
-  run_suite "Blender 4.3 tests (Debian 13 root, scripts/blender43.sh)" \
+  run_suite "Blender 4.3 tests (Debian 13 root, scripts/blender43.sh)" "$results/blender43.xml" \
     scripts/blender43.sh test --junitxml /src/$results/blender43.xml
 fi
 
@@ -47,5 +56,5 @@ if ((${#failed_suites[@]})); then
 else
   echo "microcap tests: all suites passed"
 fi
-/usr/bin/python3 scripts/summarize_tests.py "$results"/*.xml
+/usr/bin/python3 scripts/summarize_tests.py "${reports[@]}"
 ((${#failed_suites[@]} == 0))

@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "microcap/dynamics.h"
+#include "microcap/fp_env.h"
 #include "microcap/jacobian.h"
 #include "microcap/kinematics.h"
 #include "microcap/quat.h"
@@ -62,7 +63,7 @@ FloatArray output_array(const std::optional<py::array>& given, const char* name,
                         const std::vector<py::ssize_t>& shape) {
   if (!given) return FloatArray(shape);
   const py::array& a = *given;
-  if (!a.dtype().is(py::dtype::of<float>())) {
+  if (!a.dtype().equal(py::dtype::of<float>())) {
     throw py::type_error(std::string(name) + ": expected dtype float32, got " +
                          std::string(py::str(a.dtype())));
   }
@@ -70,6 +71,9 @@ FloatArray output_array(const std::optional<py::array>& given, const char* name,
     throw py::value_error(std::string(name) + ": expected a C-contiguous array");
   }
   if (!a.writeable()) throw py::value_error(std::string(name) + ": array is read-only");
+  if (reinterpret_cast<std::uintptr_t>(a.data()) % alignof(float) != 0) {
+    throw py::value_error(std::string(name) + ": the array's data is not aligned to 4 bytes");
+  }
   bool same = a.ndim() == py::ssize_t(shape.size());
   for (std::size_t i = 0; same && i < shape.size(); ++i) same = a.shape(py::ssize_t(i)) == shape[i];
   if (!same) {
@@ -80,44 +84,103 @@ FloatArray output_array(const std::optional<py::array>& given, const char* name,
   return py::reinterpret_borrow<FloatArray>(a);
 }
 
-const Quat* quats(const FloatArray& a) { return reinterpret_cast<const Quat*>(a.data()); }
+// Input data, viewed in place. numpy can make float32 views that are not 4-byte aligned (from
+// byte buffers); reading those as floats is undefined, so they are refused by name.
+const float* floats(const FloatArray& a, const char* name) {
+  if (reinterpret_cast<std::uintptr_t>(a.data()) % alignof(float) != 0) {
+    throw py::value_error(std::string(name) + ": the array's data is not aligned to 4 bytes; "
+                          "np.require(" + name + ", np.float32, 'AC') makes an aligned copy");
+  }
+  return a.data();
+}
+const Quat* quats(const FloatArray& a, const char* name) {
+  return reinterpret_cast<const Quat*>(floats(a, name));
+}
+const Vec3* vecs(const FloatArray& a, const char* name) {
+  return reinterpret_cast<const Vec3*>(floats(a, name));
+}
+// Arrays made here (or checked by output_array) are aligned.
 Quat* quats(FloatArray& a) { return reinterpret_cast<Quat*>(a.mutable_data()); }
-const Vec3* vecs(const FloatArray& a) { return reinterpret_cast<const Vec3*>(a.data()); }
 Vec3* vecs(FloatArray& a) { return reinterpret_cast<Vec3*>(a.mutable_data()); }
 
-// The first quaternion that is not finite or not of unit length (within 1e-3), as a message
-// naming frame and joint; empty when all are good. Runs without the GIL.
-std::string find_bad_rotation(const Quat* q, std::size_t frames, const Skeleton& sk,
-                              const char* name) {
+// Native work runs without the GIL and with denormals flushed, like the core's own jobs.
+template <typename Work>
+void run_native(Work&& work) {
+  py::gil_scoped_release release;
+  const ScopedFlushDenormals flush;
+  work();
+}
+
+// Refuses NaN or infinity anywhere in `a`, naming the first bad group of `width` values by its
+// flat index over the leading axes.
+void require_finite(const FloatArray& a, const char* name, std::size_t width) {
+  const float* data = floats(a, name);
+  const std::size_t n = std::size_t(a.size());
+  std::size_t bad = n;
+  run_native([&] {
+    for (std::size_t i = 0; i < n && bad == n; ++i) {
+      if (!std::isfinite(data[i])) bad = i;
+    }
+  });
+  if (bad < n) {
+    throw py::value_error(std::string(name) + "[" + std::to_string(bad / width) +
+                          "] (flat index over the leading axes) is not finite");
+  }
+}
+
+// The first local rotation that is not finite or not of unit length (within 1e-3), as a message
+// naming frame and joint; empty when all are good. `*off` is set when some are further from
+// unit length than float rounding explains, so the caller normalises a copy.
+std::string find_bad_rotation(std::span<const Quat> q, const Skeleton& sk, bool* off) {
   const std::size_t joints = sk.joint_count();
-  for (std::size_t f = 0; f < frames; ++f) {
-    for (std::size_t j = 0; j < joints; ++j) {
-      const Quat& r = q[f * joints + j];
-      const float n = norm(r);
-      if (!is_finite(r) || !(std::abs(n - 1.0f) < 1e-3f)) {
-        std::ostringstream s;
-        s << name << "[frame " << f << ", joint '" << sk.names()[j] << "']";
-        if (!is_finite(r)) {
-          s << " is not finite (" << r.x << ", " << r.y << ", " << r.z << ", " << r.w << ")";
-        } else {
-          s << " has norm " << n << "; expected unit quaternions (x, y, z, w): see "
-            << "microcap.quat.normalize";
-        }
-        return s.str();
-      }
+  for (std::size_t k = 0; k < q.size(); ++k) {
+    const Quat& r = q[k];
+    const float error = std::abs(norm(r) - 1.0f);
+    if (is_finite(r) && error < 1e-3f) {
+      *off = *off || error > 1e-6f;
+      continue;
+    }
+    std::ostringstream s;
+    s << "local_rotations[frame " << k / joints << ", joint '" << sk.names()[k % joints] << "']";
+    if (!is_finite(r)) {
+      s << " is not finite (" << r.x << ", " << r.y << ", " << r.z << ", " << r.w << ")";
+    } else {
+      s << " has norm " << norm(r) << "; expected unit quaternions (x, y, z, w): see "
+        << "microcap.quat.normalize";
+    }
+    return s.str();
+  }
+  return {};
+}
+
+std::string find_bad_translation(std::span<const Vec3> t) {
+  for (std::size_t f = 0; f < t.size(); ++f) {
+    if (!std::isfinite(t[f].x) || !std::isfinite(t[f].y) || !std::isfinite(t[f].z)) {
+      return "root_translations[frame " + std::to_string(f) + "] is not finite";
     }
   }
   return {};
 }
 
-// Checks the local rotations and runs a batch job with the GIL released; ValueError on failure.
+// Checks a batch job's local rotations (and root translations, where it has them), normalises a
+// copy of rotations that are slightly off, and runs the job without the GIL; ValueError on failure.
 template <typename Job>
-void run_without_gil(const Job& job, const Quat* local, std::size_t frames, const Skeleton& sk) {
+void run_checked(Job& job, const Skeleton& sk) {
   std::string why;
   bool ok;
+  std::vector<Quat> normalized;
   {
     py::gil_scoped_release release;
-    why = find_bad_rotation(local, frames, sk, "local_rotations");
+    bool off = false;
+    why = find_bad_rotation(job.local_rotations, sk, &off);
+    if constexpr (requires { job.root_translations; }) {
+      if (why.empty()) why = find_bad_translation(job.root_translations);
+    }
+    if (why.empty() && off) {
+      normalized.assign(job.local_rotations.begin(), job.local_rotations.end());
+      for (Quat& r : normalized) r = glm::normalize(r);
+      job.local_rotations = normalized;
+    }
     ok = why.empty() && job.Run(&why);
   }
   if (!ok) throw py::value_error(why);
@@ -210,12 +273,11 @@ void bind_quat(py::module_& m) {
   q.def("norm", [](const FloatArray& a) {
     const std::size_t n = quat_count(a, "q");
     py::array_t<float> out(leading_shape(a, 1));
-    const Quat* in = quats(a);
+    const Quat* in = quats(a, "q");
     float* o = out.mutable_data();
-    {
-      py::gil_scoped_release release;
+    run_native([&] {
       for (std::size_t i = 0; i < n; ++i) o[i] = norm(in[i]);
-    }
+    });
     return out;
   }, py::arg("q"), "Equation 13: the norm of each quaternion (..., 4) -> (...).");
 
@@ -223,16 +285,15 @@ void bind_quat(py::module_& m) {
     const std::size_t n = quat_count(a, "q");
     FloatArray out(leading_shape(a, 0));
     py::array_t<std::uint8_t> status(leading_shape(a, 1));
-    const Quat* in = quats(a);
+    const Quat* in = quats(a, "q");
     Quat* o = quats(out);
     std::uint8_t* s = status.mutable_data();
-    {
-      py::gil_scoped_release release;
+    run_native([&] {
       for (std::size_t i = 0; i < n; ++i) {
         o[i] = Quat(1, 0, 0, 0);
         s[i] = std::uint8_t(normalize(in[i], o[i]));
       }
-    }
+    });
     return py::make_tuple(out, status);
   }, py::arg("q"),
      "Equation 14. Returns (unit quaternions, status); status 0 is ok, 1 not finite, 2 zero "
@@ -243,19 +304,18 @@ void bind_quat(py::module_& m) {
     FloatArray axis(with_tail(leading_shape(a, 1), {3}));
     py::array_t<float> angle(leading_shape(a, 1));
     py::array_t<std::uint8_t> status(leading_shape(a, 1));
-    const Quat* in = quats(a);
+    const Quat* in = quats(a, "q");
     Vec3* ax = vecs(axis);
     float* an = angle.mutable_data();
     std::uint8_t* s = status.mutable_data();
-    {
-      py::gil_scoped_release release;
+    run_native([&] {
       for (std::size_t i = 0; i < n; ++i) {
         AxisAngle r;
         s[i] = std::uint8_t(to_axis_angle(in[i], r));
         ax[i] = r.axis;
         an[i] = r.angle;
       }
-    }
+    });
     return py::make_tuple(axis, angle, status);
   }, py::arg("q"),
      "Equations 15-18. Returns (axis (..., 3), angle (...) in radians [0, 2 pi], status). "
@@ -265,41 +325,48 @@ void bind_quat(py::module_& m) {
     check_width(axis, "axis", 3, "axes");
     const auto lead = leading_shape(axis, 1);
     const std::size_t n = std::size_t(axis.size() / 3);
-    if (std::size_t(angle.size()) != n) {
-      throw py::value_error("angle: expected " + std::to_string(n) + " angles, got " +
+    if (std::size_t(angle.size()) != n && angle.size() != 1) {
+      throw py::value_error("angle: expected " + std::to_string(n) + " angles or one, got " +
                             std::to_string(angle.size()));
     }
+    require_finite(axis, "axis", 3);
+    require_finite(angle, "angle", 1);
+    const std::size_t angle_step = angle.size() == 1 ? 0 : 1;
     FloatArray out(with_tail(lead, {4}));
-    const Vec3* ax = vecs(axis);
-    const float* an = angle.data();
+    const Vec3* ax = vecs(axis, "axis");
+    const float* an = floats(angle, "angle");
     Quat* o = quats(out);
-    {
-      py::gil_scoped_release release;
-      for (std::size_t i = 0; i < n; ++i) o[i] = from_axis_angle(ax[i], an[i]);
-    }
+    run_native([&] {
+      for (std::size_t i = 0; i < n; ++i) o[i] = from_axis_angle(ax[i], an[i * angle_step]);
+    });
     return out;
-  }, py::arg("axis"), py::arg("angle"), "Axis (..., 3) and angle (...) in radians -> (..., 4).");
+  }, py::arg("axis"), py::arg("angle"),
+     "Axis (..., 3) and angle (...) or one angle, radians -> (..., 4).");
 
   q.def("multiply", [](const FloatArray& a, const FloatArray& b) {
     quat_count(a, "a");
     quat_count(b, "b");
     const Pair p = pair_batches(a, "a", 4, b, "b", 4);
+    require_finite(a, "a", 4);
+    require_finite(b, "b", 4);
     FloatArray out(with_tail(p.leading, {4}));
-    const Quat *qa = quats(a), *qb = quats(b);
+    const Quat *qa = quats(a, "a"), *qb = quats(b, "b");
     Quat* o = quats(out);
-    {
-      py::gil_scoped_release release;
+    run_native([&] {
       for (std::size_t i = 0; i < p.count; ++i) o[i] = hamilton(qa[i * p.step_a], qb[i * p.step_b]);
-    }
+    });
     return out;
   }, py::arg("a"), py::arg("b"), "Hamilton product a * b (rotate by b, then by a).");
 
   q.def("conjugate", [](const FloatArray& a) {
     const std::size_t n = quat_count(a, "q");
+    require_finite(a, "q", 4);
     FloatArray out(leading_shape(a, 0));
-    const Quat* in = quats(a);
+    const Quat* in = quats(a, "q");
     Quat* o = quats(out);
-    for (std::size_t i = 0; i < n; ++i) o[i] = conjugate(in[i]);
+    run_native([&] {
+      for (std::size_t i = 0; i < n; ++i) o[i] = conjugate(in[i]);
+    });
     return out;
   }, py::arg("q"));
 
@@ -307,39 +374,48 @@ void bind_quat(py::module_& m) {
     quat_count(a, "q");
     check_width(v, "v", 3, "vectors");
     const Pair p = pair_batches(a, "q", 4, v, "v", 3);
+    require_finite(a, "q", 4);
+    require_finite(v, "v", 3);
     FloatArray out(with_tail(p.leading, {3}));
-    const Quat* qa = quats(a);
-    const Vec3* va = vecs(v);
+    const Quat* qa = quats(a, "q");
+    const Vec3* va = vecs(v, "v");
     Vec3* o = vecs(out);
-    {
-      py::gil_scoped_release release;
+    run_native([&] {
       for (std::size_t i = 0; i < p.count; ++i) o[i] = rotate(qa[i * p.step_a], va[i * p.step_b]);
-    }
+    });
     return out;
-  }, py::arg("q"), py::arg("v"), "Active rotation q v q* of vectors (..., 3).");
+  }, py::arg("q"), py::arg("v"), "Active rotation q v q* of vectors (..., 3) by unit q.");
 
   q.def("slerp", [](const FloatArray& a, const FloatArray& b, float t) {
     quat_count(a, "a");
     quat_count(b, "b");
     const Pair p = pair_batches(a, "a", 4, b, "b", 4);
+    require_finite(a, "a", 4);
+    require_finite(b, "b", 4);
+    if (!std::isfinite(t)) throw py::value_error("t: expected a finite number, got " + std::to_string(t));
     FloatArray out(with_tail(p.leading, {4}));
-    const Quat *qa = quats(a), *qb = quats(b);
+    const Quat *qa = quats(a, "a"), *qb = quats(b, "b");
     Quat* o = quats(out);
-    for (std::size_t i = 0; i < p.count; ++i) o[i] = slerp(qa[i * p.step_a], qb[i * p.step_b], t);
+    run_native([&] {
+      for (std::size_t i = 0; i < p.count; ++i) o[i] = slerp(qa[i * p.step_a], qb[i * p.step_b], t);
+    });
     return out;
   }, py::arg("a"), py::arg("b"), py::arg("t"), "Shortest-arc interpolation, t in [0, 1].");
 
   q.def("to_matrix", [](const FloatArray& a) {
     const std::size_t n = quat_count(a, "q");
+    require_finite(a, "q", 4);
     FloatArray out(with_tail(leading_shape(a, 1), {3, 3}));
-    const Quat* in = quats(a);
+    const Quat* in = quats(a, "q");
     float* o = out.mutable_data();
-    for (std::size_t i = 0; i < n; ++i) {
-      const Mat3 m = to_matrix(in[i]);
-      for (int r = 0; r < 3; ++r) {
-        for (int c = 0; c < 3; ++c) o[9 * i + 3 * std::size_t(r) + std::size_t(c)] = m[c][r];
+    run_native([&] {
+      for (std::size_t i = 0; i < n; ++i) {
+        const Mat3 m = to_matrix(in[i]);
+        for (int r = 0; r < 3; ++r) {
+          for (int c = 0; c < 3; ++c) o[9 * i + 3 * std::size_t(r) + std::size_t(c)] = m[c][r];
+        }
       }
-    }
+    });
     return out;
   }, py::arg("q"), "Rotation matrices (..., 3, 3), numpy row-major: m[row, col].");
 
@@ -347,48 +423,61 @@ void bind_quat(py::module_& m) {
     if (m.ndim() < 2 || m.shape(m.ndim() - 1) != 3 || m.shape(m.ndim() - 2) != 3) {
       throw py::value_error("m: expected shape (..., 3, 3), got " + shape_string(m));
     }
+    require_finite(m, "m", 9);
     const std::size_t n = std::size_t(m.size() / 9);
     FloatArray out(with_tail(leading_shape(m, 2), {4}));
-    const float* in = m.data();
+    const float* in = floats(m, "m");
     Quat* o = quats(out);
-    for (std::size_t i = 0; i < n; ++i) {
-      Mat3 mat;
-      for (int r = 0; r < 3; ++r) {
-        for (int c = 0; c < 3; ++c) mat[c][r] = in[9 * i + 3 * std::size_t(r) + std::size_t(c)];
+    run_native([&] {
+      for (std::size_t i = 0; i < n; ++i) {
+        Mat3 mat;
+        for (int r = 0; r < 3; ++r) {
+          for (int c = 0; c < 3; ++c) mat[c][r] = in[9 * i + 3 * std::size_t(r) + std::size_t(c)];
+        }
+        o[i] = from_matrix(mat);
       }
-      o[i] = from_matrix(mat);
-    }
+    });
     return out;
   }, py::arg("m"), "Quaternions (w >= 0) from rotation matrices (..., 3, 3).");
 
   q.def("swing_twist", [](const FloatArray& a, const FloatArray& axis) {
     const std::size_t n = quat_count(a, "q");
     check_shape(axis, "axis", {3});
+    require_finite(a, "q", 4);
     const Vec3 ax(axis.data()[0], axis.data()[1], axis.data()[2]);
     if (!(std::abs(glm::length(ax) - 1.0f) < 1e-4f)) {
       throw py::value_error("axis: expected a unit vector, got length " +
                             std::to_string(glm::length(ax)));
     }
     FloatArray swing(leading_shape(a, 0)), twist(leading_shape(a, 0));
-    const Quat* in = quats(a);
+    const Quat* in = quats(a, "q");
     Quat *s = quats(swing), *t = quats(twist);
-    for (std::size_t i = 0; i < n; ++i) {
-      const SwingTwistT<float> st = swing_twist(in[i], ax);
-      s[i] = st.swing;
-      t[i] = st.twist;
-    }
+    run_native([&] {
+      for (std::size_t i = 0; i < n; ++i) {
+        const SwingTwistT<float> st = swing_twist(in[i], ax);
+        s[i] = st.swing;
+        t[i] = st.twist;
+      }
+    });
     return py::make_tuple(swing, twist);
   }, py::arg("q"), py::arg("axis"), "q = swing * twist, twist about the unit axis.");
 
   q.def("make_continuous", [](const FloatArray& a) {
     const std::size_t n = quat_count(a, "q");
+    require_finite(a, "q", 4);
+    // Axis 0 is time; everything between it and the last axis (e.g. joints) is a separate stream.
+    const std::size_t streams = a.ndim() <= 2 ? 1 : n / std::size_t(a.shape(0));
     FloatArray out(leading_shape(a, 0));
-    std::copy_n(a.data(), 4 * n, out.mutable_data());
-    make_continuous(std::span<Quat>(quats(out), n));
+    const float* in = floats(a, "q");
+    Quat* o = quats(out);
+    run_native([&] {
+      std::copy_n(in, 4 * n, reinterpret_cast<float*>(o));
+      make_continuous(std::span<Quat>(o, n), streams);
+    });
     return out;
   }, py::arg("q"),
-     "A copy of the sequence with each quaternion negated where needed to stay in the "
-     "previous one's hemisphere.");
+     "A copy of a sequence (T, ..., 4), axis 0 being time, with each quaternion negated where "
+     "needed to stay in its own stream's previous hemisphere (each joint of (T, J, 4) on its own).");
 
   q.def("status_message", [](int code) {
     if (code < 0 || code > 2) throw py::value_error("unknown status " + std::to_string(code));
@@ -503,11 +592,13 @@ void bind_jobs(py::module_& m) {
     ForwardKinematicsJob job;
     job.skeleton = &sk;
     job.frame_count = frames;
-    job.local_rotations = {quats(local), frames * sk.joint_count()};
-    if (root_translations) job.root_translations = {vecs(*root_translations), frames};
+    job.local_rotations = {quats(local, "local_rotations"), frames * sk.joint_count()};
+    if (root_translations) {
+      job.root_translations = {vecs(*root_translations, "root_translations"), frames};
+    }
     job.world_rotations = {quats(rot), frames * sk.joint_count()};
     job.world_positions = {vecs(pos), frames * sk.joint_count()};
-    run_without_gil(job, quats(local), frames, sk);
+    run_checked(job, sk);
     return py::make_tuple(rot, pos);
   }, py::arg("skeleton"), py::arg("local_rotations"), py::arg("root_translations") = py::none(),
      py::arg("out_rotations") = py::none(), py::arg("out_positions") = py::none(),
@@ -526,10 +617,10 @@ void bind_jobs(py::module_& m) {
     RestrictJob job;
     job.skeleton = &sk;
     job.frame_count = frames;
-    job.local_rotations = {quats(local), frames * sk.joint_count()};
+    job.local_rotations = {quats(local, "local_rotations"), frames * sk.joint_count()};
     job.restricted = {quats(restricted), frames * sk.joint_count()};
     job.removed_angles = {removed.mutable_data(), frames * sk.joint_count()};
-    run_without_gil(job, quats(local), frames, sk);
+    run_checked(job, sk);
     return py::make_tuple(restricted, removed);
   }, py::arg("skeleton"), py::arg("local_rotations"), py::arg("out") = py::none(),
      "Restricts each joint's rotation to its degrees of freedom and limits (swing-twist). "
@@ -540,6 +631,8 @@ void bind_jobs(py::module_& m) {
     const auto joints = py::ssize_t(sk.joint_count());
     check_shape(world_rotations, "world_rotations", {joints, 4});
     check_shape(world_positions, "world_positions", {joints, 3});
+    require_finite(world_rotations, "world_rotations", 4);
+    require_finite(world_positions, "world_positions", 3);
     JacobianJob job;
     job.skeleton = &sk;
     if (const int site = sk.find_site(end); site >= 0) {
@@ -554,8 +647,8 @@ void bind_jobs(py::module_& m) {
     const std::size_t n = job.chain_length();
     FloatArray jac({py::ssize_t(6), py::ssize_t(3 * n)});
     std::vector<JointIndex> chain(n);
-    job.world_rotations = {quats(world_rotations), sk.joint_count()};
-    job.world_positions = {vecs(world_positions), sk.joint_count()};
+    job.world_rotations = {quats(world_rotations, "world_rotations"), sk.joint_count()};
+    job.world_positions = {vecs(world_positions, "world_positions"), sk.joint_count()};
     job.jacobian = {jac.mutable_data(), 6 * 3 * n};
     job.chain = chain;
     std::string why;

@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "microcap/jacobian.h"
 
+#include "microcap/fp_env.h"
+
 namespace microcap {
 
 std::size_t JacobianJob::chain_length() const {
@@ -39,6 +41,7 @@ bool JacobianJob::Validate(std::string* why) const {
 
 bool JacobianJob::Run(std::string* why) const {
   if (!Validate(why)) return false;
+  const ScopedFlushDenormals flush;
   const std::size_t n = chain.size();
   const std::size_t cols = 3 * n;
   const auto parents = skeleton->parents();

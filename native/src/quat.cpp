@@ -12,9 +12,12 @@ const char* to_string(QuatStatus status) {
   return "unknown quaternion status";
 }
 
-void make_continuous(std::span<Quat> sequence) {
-  HemisphereTracker tracker;
-  for (Quat& q : sequence) q = tracker.next(q);
+void make_continuous(std::span<Quat> frames, std::size_t streams) {
+  if (streams == 0) return;
+  for (std::size_t s = 0; s < streams; ++s) {
+    HemisphereTracker tracker;
+    for (std::size_t k = s; k < frames.size(); k += streams) frames[k] = tracker.next(frames[k]);
+  }
 }
 
 }  // namespace microcap

@@ -37,6 +37,32 @@ std::string type_of(const json& value) {
   return value.is_null() ? "null" : std::string(value.type_name());
 }
 
+// Rig numbers are lengths in metres or angles in degrees; anything past this is a typo, and
+// narrowing a larger double to float would be undefined.
+constexpr double kLargestNumber = 1e6;
+
+bool is_sane_number(const json& value) {
+  if (!value.is_number()) return false;
+  const double d = value.get<double>();
+  return std::isfinite(d) && std::abs(d) <= kLargestNumber;
+}
+
+// Fields a rig object may have; anything else is most likely a typo ("frmae") that would
+// otherwise change the model silently.
+bool check_keys(const json& object, std::initializer_list<std::string_view> allowed,
+                const Context& ctx, const std::string& where) {
+  for (const auto& [key, value] : object.items()) {
+    bool known = false;
+    for (std::string_view a : allowed) known = known || key == a;
+    if (!known) {
+      std::string list;
+      for (std::string_view a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
+      return ctx.fail(where, "unknown field '" + key + "' (expected one of: " + list + ")");
+    }
+  }
+  return true;
+}
+
 bool read_vec3(const json& value, glm::vec3& out, const Context& ctx, const std::string& where,
                const char* field) {
   if (!value.is_array() || value.size() != 3) {
@@ -50,11 +76,11 @@ bool read_vec3(const json& value, glm::vec3& out, const Context& ctx, const std:
       return ctx.fail(where, std::string("field '") + field + "': element " + std::to_string(i) +
                                  " is " + type_of(value[i]) + ", expected a number");
     }
-    out[i] = value[i].get<float>();
-    if (!std::isfinite(out[i])) {
+    if (!is_sane_number(value[i])) {
       return ctx.fail(where, std::string("field '") + field + "': element " + std::to_string(i) +
-                                 " is not finite");
+                                 " is out of range (" + value[i].dump() + ")");
     }
+    out[i] = float(value[i].get<double>());
   }
   return true;
 }
@@ -91,12 +117,12 @@ bool read_dof(const json& value, std::array<DofRange, 3>& out, const Context& ct
       return ctx.fail(where, "field 'dof." + key +
                                  "': expected [min, max] in degrees, got " + range.dump());
     }
-    const float lo = range[0].get<float>(), hi = range[1].get<float>();
-    if (!(lo <= hi) || lo < -180.0f || hi > 180.0f) {
+    const double lo = range[0].get<double>(), hi = range[1].get<double>();
+    if (!(lo <= hi) || lo < -180.0 || hi > 180.0) {
       return ctx.fail(where, "field 'dof." + key + "': expected -180 <= min <= max <= 180, got " +
                                  range.dump());
     }
-    out[axis] = {lo * kDegToRad, hi * kDegToRad};
+    out[axis] = {float(lo) * kDegToRad, float(hi) * kDegToRad};
   }
   return true;
 }
@@ -107,6 +133,10 @@ bool parse_joint(const json& j, std::size_t index, RigJoint& joint, const Contex
   if (!read_string(j, "name", joint.name, ctx, where, true)) return false;
   if (joint.name.empty()) return ctx.fail(where, "field 'name' is empty");
   where = "joint '" + joint.name + "': ";
+  if (!check_keys(j, {"name", "parent", "segment", "center", "frame", "dof", "comment"}, ctx,
+                  where)) {
+    return false;
+  }
   const auto parent = j.find("parent");
   if (parent == j.end()) {
     return ctx.fail(where, "missing field 'parent' (use null for the root)");
@@ -127,6 +157,7 @@ bool parse_joint(const json& j, std::size_t index, RigJoint& joint, const Contex
     if (!frame->is_object()) {
       return ctx.fail(where, "field 'frame': expected an object, got " + type_of(*frame));
     }
+    if (!check_keys(*frame, {"x_toward", "z_hint"}, ctx, where + "frame: ")) return false;
     if (!read_string(*frame, "x_toward", joint.x_toward, ctx, where + "frame: ", true)) {
       return false;
     }
@@ -141,7 +172,9 @@ bool parse_site(const json& s, std::size_t index, RigSite& site, const Context& 
   std::string where = "site #" + std::to_string(index) + ": ";
   if (!s.is_object()) return ctx.fail(where, "expected an object, got " + type_of(s));
   if (!read_string(s, "name", site.name, ctx, where, true)) return false;
+  if (site.name.empty()) return ctx.fail(where, "field 'name' is empty");
   where = "site '" + site.name + "': ";
+  if (!check_keys(s, {"name", "joint", "position", "comment"}, ctx, where)) return false;
   if (!read_string(s, "joint", site.joint, ctx, where, true)) return false;
   const auto position = s.find("position");
   if (position == s.end()) return ctx.fail(where, "missing field 'position'");
@@ -192,17 +225,22 @@ std::optional<RigDescription> parse_rig_json(std::string_view text, std::string_
                      (version == root.end() ? "nothing" : version->dump()));
     return std::nullopt;
   }
+  if (!check_keys(root, {"format", "version", "name", "comment", "height", "centre_of_gravity",
+                         "joints", "sites"},
+                  ctx, "")) {
+    return std::nullopt;
+  }
   if (!read_string(root, "name", rig.name, ctx, "", true)) return std::nullopt;
   if (!read_string(root, "centre_of_gravity", rig.centre_of_gravity, ctx, "", false)) {
     return std::nullopt;
   }
   const auto height = root.find("height");
-  if (height == root.end() || !height->is_number() || !(height->get<float>() > 0.0f)) {
+  if (height == root.end() || !is_sane_number(*height) || !(height->get<double>() > 0.0)) {
     ctx.fail("", "field 'height': expected the figure's standing height in metres (> 0), got " +
                      (height == root.end() ? "nothing" : height->dump()));
     return std::nullopt;
   }
-  rig.height = height->get<float>();
+  rig.height = float(height->get<double>());
   const auto joints = root.find("joints");
   if (joints == root.end() || !joints->is_array() || joints->empty()) {
     ctx.fail("", "field 'joints': expected a non-empty array of joints");

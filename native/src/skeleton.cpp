@@ -1,7 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "microcap/skeleton.h"
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numbers>
 #include <unordered_map>
 
@@ -139,11 +141,15 @@ std::optional<Skeleton> build_skeleton(const RigDescription& rig, const BuildOpt
   }
 
   // Offsets from the parent (root: its position), and site offsets from their joint.
-  const float scale = options.height > 0.0f ? options.height / rig.height : 1.0f;
+  if (!(rig.height > 0.0f) || !std::isfinite(rig.height)) {
+    return fail("the figure's height must be a positive number of metres, got " +
+                std::to_string(rig.height));
+  }
   if (!(options.height >= 0.0f) || !std::isfinite(options.height)) {
     return fail("subject height must be a positive number of metres, got " +
                 std::to_string(options.height));
   }
+  const float scale = options.height > 0.0f ? options.height / rig.height : 1.0f;
   std::vector<glm::vec3> offset(n);
   for (std::size_t i = 0; i < n; ++i) {
     const glm::vec3 parent_center =
@@ -179,6 +185,24 @@ std::optional<Skeleton> build_skeleton(const RigDescription& rig, const BuildOpt
     return "x_toward names no joint or site: '" + target + "'";
   };
 
+  // Lowest and highest point of the figure (joints and sites), for keeping its feet on the floor.
+  auto vertical_extent = [&] {
+    std::vector<float> y(n);
+    float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+    for (std::size_t j : order) {
+      y[j] = (parent_of[j] < 0 ? 0.0f : y[std::size_t(parent_of[j])]) + offset[j].y;
+      lo = std::min(lo, y[j]);
+      hi = std::max(hi, y[j]);
+    }
+    for (std::size_t s = 0; s < site_offset.size(); ++s) {
+      lo = std::min(lo, y[site_joint[s]] + site_offset[s].y);
+      hi = std::max(hi, y[site_joint[s]] + site_offset[s].y);
+    }
+    return std::make_pair(lo, hi);
+  };
+  const auto [low_before, high_before] = vertical_extent();
+  float height = rig.height * scale;
+
   for (const auto& [key, length] : options.segment_lengths) {
     std::size_t j = n;
     for (std::size_t i = 0; i < n && j == n; ++i) {
@@ -206,9 +230,17 @@ std::optional<Skeleton> build_skeleton(const RigDescription& rig, const BuildOpt
     }
   }
 
+  if (!options.segment_lengths.empty()) {
+    // Longer legs lift the figure: move the root so its lowest point stays where it stood, and
+    // let the standing height change by what the figure gained or lost.
+    const auto [low_after, high_after] = vertical_extent();
+    offset[std::size_t(root)].y += low_before - low_after;
+    height += (high_after - low_after) - (high_before - low_before);
+  }
+
   Skeleton sk;
   sk.name_ = rig.name;
-  sk.height_ = rig.height * scale;
+  sk.height_ = height;
   sk.names_.resize(n);
   sk.segments_.resize(n);
   sk.parents_.resize(n);

@@ -38,7 +38,7 @@ Skeleton paper_arm(float upper, float lower) {
                 {"wrist", "elbow", "hand", {upper + lower, 0, 0}, "", {0, 0, 1}, {}}};
   std::string error;
   auto sk = build_skeleton(rig, {}, &error);
-  EXPECT_TRUE(sk) << error;
+  if (!sk) throw std::runtime_error(error);
   return *sk;
 }
 
@@ -141,7 +141,7 @@ Skeleton tree_skeleton(std::size_t joints) {
   }
   std::string error;
   auto sk = build_skeleton(rig, {}, &error);
-  EXPECT_TRUE(sk) << error;
+  if (!sk) throw std::runtime_error(error);
   return *sk;
 }
 
@@ -218,14 +218,7 @@ TEST(ForwardKinematics, InverseRotationsCarryEverySegmentHome) {
     expect_near(home, sk.rest_offsets()[j], 1e-5f, sk.names()[j].c_str());
     // ...and the local rotation is recovered from the world ones.
     const Quat recovered = conjugate(p.rotations[parent]) * p.rotations[j];
-    EXPECT_NEAR(angle_between(recovered, local[j]), 0.0f, 1e-3f) << sk.names()[j];
-  }
-  // Feeding each joint the inverse of its rotation composed with itself is the rest pose.
-  std::vector<Quat> undone(local.size());
-  for (std::size_t j = 0; j < local.size(); ++j) undone[j] = conjugate(local[j]) * local[j];
-  const Pose rest = run_fk(sk, undone, Vec3(0));
-  for (std::size_t j = 0; j < sk.joint_count(); ++j) {
-    expect_near(rest.positions[j], sk.rest_positions()[j], 1e-5f, sk.names()[j].c_str());
+    EXPECT_NEAR(angle_between(recovered, local[j]), 0.0f, 1e-5f) << sk.names()[j];
   }
 }
 

@@ -99,9 +99,6 @@ TEST(Quat, AxisAngleRoundTrip) {
 }
 
 TEST(Quat, ClampsWPastOneAndDefinesTheAxisAtZeroAngle) {
-  EXPECT_EQ(rotation_angle_from_w(1.0000001f), 0.0f);
-  EXPECT_FLOAT_EQ(rotation_angle_from_w(-1.0000001f), float(2 * M_PI));
-  EXPECT_FALSE(std::isnan(rotation_angle_from_w(1.5f)));
   AxisAngle aa;
   ASSERT_EQ(to_axis_angle(Quat(1, 0, 0, 0), aa), QuatStatus::ok);
   EXPECT_EQ(aa.angle, 0.0f);
@@ -111,9 +108,12 @@ TEST(Quat, ClampsWPastOneAndDefinesTheAxisAtZeroAngle) {
   ASSERT_EQ(to_axis_angle(tiny, aa), QuatStatus::ok);
   EXPECT_NEAR(aa.angle, 1e-6f, 1e-12f);
   EXPECT_NEAR(aa.axis.y, 1.0f, 1e-6f);
-  // w a hair above 1 from rounding: still a rotation by 0, no NaN.
+  // w a hair past +-1 from rounding: a rotation by 0 (or 2 pi), no NaN.
   ASSERT_EQ(to_axis_angle(Quat(1.0000001f, 0, 0, 0), aa), QuatStatus::ok);
   EXPECT_EQ(aa.angle, 0.0f);
+  ASSERT_EQ(to_axis_angle(Quat(-1.0000001f, 1e-9f, 0, 0), aa), QuatStatus::ok);
+  EXPECT_NEAR(aa.angle, float(2 * M_PI), 1e-6f);
+  EXPECT_FALSE(std::isnan(aa.axis.x));
 }
 
 TEST(Quat, HamiltonProductOrder) {
@@ -197,6 +197,21 @@ TEST(Quat, HemisphereTrackerRemovesSignFlips) {
     EXPECT_NEAR(std::abs(glm::dot(fixed[n], stream[n])), 1.0f, 1e-6f) << "same rotation";
     if (n > 0) EXPECT_GT(glm::dot(fixed[n], fixed[n - 1]), 0.0f) << "sample " << n;
   }
+}
+
+TEST(Quat, ContinuityIsPerStream) {
+  // Two joints over three frames: joint 0 sweeps smoothly, joint 1 holds 180 degrees about X
+  // with its sign flipping. Each joint is compared with itself in the previous frame only.
+  const Quat a0 = from_axis_angle(Vec3(1, 0, 0), -0.3f), a1 = from_axis_angle(Vec3(1, 0, 0), 0.0f),
+             a2 = from_axis_angle(Vec3(1, 0, 0), 0.3f);
+  const Quat flip = from_axis_angle(Vec3(1, 0, 0), float(M_PI));
+  std::vector<Quat> frames = {a0, flip, a1, -flip, a2, flip};
+  make_continuous(frames, 2);
+  EXPECT_EQ(frames[0], a0);
+  EXPECT_EQ(frames[2], a1) << "joint 0 was continuous and must stay untouched";
+  EXPECT_EQ(frames[4], a2);
+  EXPECT_EQ(frames[3], flip) << "joint 1's flip is removed";
+  EXPECT_EQ(frames[5], flip);
 }
 
 TEST(Quat, RotationVectorRoundTrip) {

@@ -54,8 +54,8 @@ TEST(RigLoader, MissingFieldsNameTheJoint) {
   for (const char* field : {"center", "segment", "dof"}) {
     std::string elbow = kElbow;
     const std::string key = std::string("\"") + field + "\"";
-    // Rename the key so the field is missing.
-    elbow.replace(elbow.find(key), key.size(), "\"unused\"");
+    // Turn the field into a comment so it is missing.
+    elbow.replace(elbow.find(key), key.size(), "\"comment\"");
     const std::string e = build_error(arm_rig("[" + kShoulder + "," + elbow + "," + kWrist + "]"));
     EXPECT_NE(e.find("test.json: joint 'elbow': missing field '" + std::string(field) + "'"),
               std::string::npos)
@@ -82,6 +82,39 @@ TEST(RigLoader, BadValues) {
   elbow.replace(elbow.find("\"z\": [0, 150]"), 3, "\"w\"");
   e = build_error(arm_rig("[" + kShoulder + "," + elbow + "," + kWrist + "]"));
   EXPECT_NE(e.find("unknown axis 'w'"), std::string::npos) << e;
+}
+
+TEST(RigLoader, TyposAreErrorsNotSilentChanges) {
+  std::string elbow = kElbow;
+  elbow.replace(elbow.find("\"frame\""), 7, "\"frmae\"");
+  std::string e = build_error(arm_rig("[" + kShoulder + "," + elbow + "," + kWrist + "]"));
+  EXPECT_NE(e.find("joint 'elbow': unknown field 'frmae' (expected one of: name, parent, segment, "
+                   "center, frame, dof, comment)"),
+            std::string::npos) << e;
+  elbow = kElbow;
+  elbow.replace(elbow.find("\"z_hint\""), 8, "\"z_hnit\"");
+  e = build_error(arm_rig("[" + kShoulder + "," + elbow + "," + kWrist + "]"));
+  EXPECT_NE(e.find("joint 'elbow': frame: unknown field 'z_hnit'"), std::string::npos) << e;
+  e = build_error(R"({"format": "microcap-rig", "version": 1, "name": "x", "hieght": 1.7})");
+  EXPECT_NE(e.find("unknown field 'hieght'"), std::string::npos) << e;
+}
+
+TEST(RigLoader, NumbersOutOfRange) {
+  std::string elbow = kElbow;
+  elbow.replace(elbow.find("[0.3, 0, 0]"), 11, "[1e300, 0, 0]");
+  std::string e = build_error(arm_rig("[" + kShoulder + "," + elbow + "," + kWrist + "]"));
+  EXPECT_NE(e.find("joint 'elbow': field 'center': element 0 is out of range"), std::string::npos)
+      << e;
+  std::string rig = arm_rig("[" + kShoulder + "," + kElbow + "," + kWrist + "]");
+  rig.replace(rig.find("\"height\": 1.0"), 13, "\"height\": 1e300");
+  e = build_error(rig);
+  EXPECT_NE(e.find("field 'height': expected the figure's standing height"), std::string::npos) << e;
+  RigDescription bad;
+  bad.name = "made in code";
+  bad.height = 0.0f;
+  bad.joints = {{"a", "", "s", {0, 0, 0}, "", {0, 0, 1}, {}}};
+  EXPECT_FALSE(build_skeleton(bad, {}, &e));
+  EXPECT_NE(e.find("the figure's height must be a positive number of metres"), std::string::npos) << e;
 }
 
 TEST(RigLoader, DuplicateName) {

@@ -129,5 +129,23 @@ TEST(Skeleton, ScalesMeasuredSegments) {
   EXPECT_NEAR(glm::dot(dir(fitted), dir(base)), 1.0f, 1e-6f);
 }
 
+TEST(Skeleton, LongerLegsKeepTheFeetOnTheFloor) {
+  const Skeleton base = load_loa1();
+  BuildOptions options;
+  options.segment_lengths = {{"l_thigh", 0.50f}, {"r_thigh", 0.50f}};
+  const Skeleton fitted = load_loa1(options);
+  auto y = [](const Skeleton& sk, const char* site) {
+    return sk.site_positions()[std::size_t(sk.find_site(site))].y;
+  };
+  const float gained = 0.50f - glm::length(base.rest_positions()[std::size_t(base.find_joint("l_knee"))] -
+                                           base.rest_positions()[std::size_t(base.find_joint("l_hip"))]);
+  ASSERT_GT(gained, 0.05f);
+  EXPECT_NEAR(y(fitted, "l_forefoot_tip"), y(base, "l_forefoot_tip"), 1e-5f) << "lowest point stays";
+  // The thighs are nearly vertical, so the head rises by nearly the whole gain.
+  EXPECT_NEAR(y(fitted, "skull_vertex_tip") - y(base, "skull_vertex_tip"), gained, 0.01f);
+  EXPECT_NEAR(fitted.height() - base.height(),
+              y(fitted, "skull_vertex_tip") - y(base, "skull_vertex_tip"), 1e-5f);
+}
+
 }  // namespace
 }  // namespace microcap

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <random>
+#include <stdexcept>
 #include <string>
 
 #include "microcap/quat.h"
@@ -16,12 +17,13 @@ inline std::string source_path(const std::string& relative) {
   return std::string(MICROCAP_SOURCE_DIR) + "/" + relative;
 }
 
+// Throws on failure (gtest reports it as the test's failure) instead of using an empty optional.
 inline Skeleton load_loa1(const BuildOptions& options = {}) {
   std::string error;
   auto rig = load_rig_file(source_path("rigs/hanim/loa1.json"), &error);
-  EXPECT_TRUE(rig) << error;
+  if (!rig) throw std::runtime_error(error);
   auto sk = build_skeleton(*rig, options, &error);
-  EXPECT_TRUE(sk) << error;
+  if (!sk) throw std::runtime_error(error);
   return *sk;
 }
 

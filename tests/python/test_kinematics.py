@@ -74,6 +74,22 @@ def test_bad_quaternions_are_named_not_propagated(loa1):
         microcap.restrict_rotations(loa1, local)
 
 
+def test_non_finite_root_translations_are_refused(loa1):
+    t = np.zeros((3, 3), np.float32)
+    t[1, 2] = np.inf
+    with pytest.raises(ValueError, match=r"root_translations\[frame 1\] is not finite"):
+        microcap.forward_kinematics(loa1, identity(3, 17), t)
+
+
+def test_slightly_off_unit_quaternions_are_normalised(loa1):
+    local = random_pose(5, 17, seed=4)
+    _, exact = microcap.forward_kinematics(loa1, local)
+    _, scaled = microcap.forward_kinematics(loa1, local * np.float32(1.0005))
+    np.testing.assert_allclose(scaled, exact, atol=2e-6)
+    restricted, _ = microcap.restrict_rotations(loa1, local * np.float32(0.9995))
+    np.testing.assert_allclose(np.linalg.norm(restricted, axis=-1), 1, atol=1e-6)
+
+
 def test_gil_is_released_during_forward_kinematics(loa1):
     local = random_pose(1, 17).repeat(300_000, axis=0)
     started, ticks = threading.Event(), [0]

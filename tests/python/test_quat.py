@@ -72,3 +72,42 @@ def test_shapes_are_checked_with_expected_and_got():
         quat.multiply(random_unit(5), random_unit(4))
     with pytest.raises(ValueError, match="axis: expected a unit vector"):
         quat.swing_twist(random_unit(2), np.array([2, 0, 0], np.float32))
+
+
+def test_continuity_is_per_joint_over_time():
+    """(T, J, 4): axis 0 is time, each joint its own stream."""
+    t = np.linspace(-0.35, 0.35, 8, dtype=np.float32)
+    smooth = np.stack([np.sin(t / 2), 0 * t, 0 * t, np.cos(t / 2)], axis=-1)  # about X
+    flipping = np.repeat(np.array([[1, 0, 0, 0]], np.float32), 8, axis=0)   # 180 deg about X
+    flipping[1::2] *= -1
+    seq = np.stack([smooth, flipping], axis=1)
+    fixed = quat.make_continuous(seq)
+    np.testing.assert_array_equal(fixed[:, 0], smooth)   # already continuous: untouched
+    assert (np.sum(fixed[1:, 1] * fixed[:-1, 1], axis=-1) > 0).all()
+
+
+def test_non_finite_input_is_refused_by_name():
+    good = random_unit(3)
+    bad = good.copy()
+    bad[2, 1] = np.nan
+    for call in (lambda: quat.multiply(good, bad), lambda: quat.rotate(bad, np.zeros(3, np.float32)),
+                 lambda: quat.to_matrix(bad), lambda: quat.swing_twist(bad, np.float32([1, 0, 0])),
+                 lambda: quat.slerp(bad, good, 0.5), lambda: quat.make_continuous(bad)):
+        with pytest.raises(ValueError, match=r"\[2\] \(flat index over the leading axes\) is not finite"):
+            call()
+    with pytest.raises(ValueError, match="t: expected a finite number"):
+        quat.slerp(good, good, float("nan"))
+    with pytest.raises(ValueError, match="angle\\[0\\].*not finite"):
+        quat.from_axis_angle(np.float32([[1, 0, 0]]), np.float32([np.inf]))
+
+
+def test_one_angle_for_many_axes():
+    axes = np.eye(3, dtype=np.float32)
+    q = quat.from_axis_angle(axes, np.float32(np.pi / 2))
+    np.testing.assert_allclose(q[:, 3], np.cos(np.pi / 4), atol=1e-7)
+
+
+def test_misaligned_arrays_are_refused_not_read():
+    raw = np.zeros(4 * 4 * 3 + 1, np.uint8)[1:].view(np.float32).reshape(3, 4)
+    with pytest.raises(ValueError, match="not aligned to 4 bytes"):
+        quat.normalize(raw)

@@ -79,8 +79,9 @@ QuatStatus normalize(const glm::qua<T>& q, glm::qua<T>& out) {
 
 // Equations 15-18: theta = 2 arccos w, axis = (x, y, z) / sin(theta / 2), on the normalised
 // quaternion. Computed as theta = 2 atan2(|v|, w), which equals 2 arccos(clamp(w, -1, 1)) for a
-// unit quaternion but keeps full precision near theta = 0 and cannot produce NaN when rounding
-// pushes |w| past 1. When |v| is zero (theta = 0 or 2 pi) the axis is +X, so it is always defined.
+// unit quaternion: the clamp a |w| pushed past 1 by rounding needs is built in (atan2 cannot
+// return NaN), and precision stays full near theta = 0 where arccos loses it. When |v| is zero
+// (theta = 0 or 2 pi) the axis is +X, so it is always defined.
 template <typename T>
 QuatStatus to_axis_angle(const glm::qua<T>& q, AxisAngleT<T>& out) {
   glm::qua<T> n;
@@ -93,12 +94,8 @@ QuatStatus to_axis_angle(const glm::qua<T>& q, AxisAngleT<T>& out) {
   return QuatStatus::ok;
 }
 
-// The paper's literal equation 15 with the clamp it needs: arccos of a w that rounding moved past
-// +-1 is clamped instead of returning NaN. Expects a normalised quaternion.
-template <typename T>
-T rotation_angle_from_w(T w) {
-  return T(2) * std::acos(std::clamp(w, T(-1), T(1)));
-}
+// The functions below expect finite input (and unit quaternions where they rotate); they do not
+// check it. Data enters through normalize() or a boundary that checks (the Python bindings do).
 
 // Inverse of to_axis_angle; the axis need not be unit length (zero axis gives identity).
 template <typename T>
@@ -223,7 +220,8 @@ class HemisphereTracker {
   bool has_previous_ = false;
 };
 
-// The same over a whole sequence in place.
-void make_continuous(std::span<Quat> sequence);
+// The same over a sequence in place. `frames` holds `streams` quaternions per frame, frame-major
+// (e.g. frames x joints): each stream (each joint) is made continuous over the frames on its own.
+void make_continuous(std::span<Quat> frames, std::size_t streams = 1);
 
 }  // namespace microcap
