@@ -20,6 +20,8 @@ if(MICROCAP_PYTHON)
   pybind11_add_module(_core MODULE python/bindings.cpp)
   target_link_libraries(_core PRIVATE microcap_core)
   target_compile_options(_core PRIVATE -Wall -Wextra)
+  # pybind11 links with -flto; without a make jobserver GCC warns that it runs serially.
+  target_link_options(_core PRIVATE -flto=auto)
   set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${MICROCAP_PYTHON_DIR}/microcap)
   # The pure-Python part of the package and the rig files travel with the module.
   add_custom_command(TARGET _core POST_BUILD

@@ -34,9 +34,9 @@ run_suite "C++ tests, ASan + UBSan" "$results/cpp-sanitize.xml" env ASAN_OPTIONS
 sanitizer_runtimes="$(gcc -print-file-name=libasan.so) $(gcc -print-file-name=libubsan.so)"
 run_suite "Python tests, ASan + UBSan" "$results/python-sanitize.xml" env LD_PRELOAD="$sanitizer_runtimes" \
   ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-  PYTHONPATH="$root/build-sanitize/python" /usr/bin/python3 -m pytest -q -p no:cacheprovider \
+  PYTHONPATH="$root/build-sanitize/python" /usr/bin/python3 -m pytest -q -rs -p no:cacheprovider \
   tests/python --junitxml="$results/python-sanitize.xml"
-run_suite "Python tests" "$results/python.xml" env PYTHONPATH="$root/build/python" /usr/bin/python3 -m pytest -q \
+run_suite "Python tests" "$results/python.xml" env PYTHONPATH="$root/build/python" /usr/bin/python3 -m pytest -q -rs \
   -p no:cacheprovider tests/python --junitxml="$results/python.xml"
 run_suite "Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2) tests" "$results/blender.xml" \
   blender -b --factory-startup --python-exit-code 1 --python tests/blender/run_in_blender.py -- \

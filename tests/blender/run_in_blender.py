@@ -25,7 +25,7 @@ except ImportError as exc:
           f"install python3-pytest for Python {sys.version.split()[0]}")
     sys.exit(2)
 
-pytest_args = ["-q", "-p", "no:cacheprovider", *args.paths]
+pytest_args = ["-q", "-rs", "-p", "no:cacheprovider", *args.paths]
 if args.junitxml:
     pytest_args.append(f"--junitxml={args.junitxml}")
 code = int(pytest.main(pytest_args))

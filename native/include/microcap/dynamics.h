@@ -13,8 +13,9 @@
 namespace microcap {
 
 // The allowed part of `local` (a rotation relative to the parent, in the H-Anim-aligned rest
-// frame) for a joint with frame `joint_frame` and ranges `dof`. `removed_angle`, when given,
-// receives the angle (radians, [0, pi]) of the rotation that was taken away.
+// frame; unit and finite, as the Python bindings check) for a joint with frame `joint_frame` and
+// ranges `dof`. `removed_angle`, when given, receives the angle (radians, [0, pi]) of the
+// rotation that was taken away.
 Quat restrict_rotation(const Quat& local, const Quat& joint_frame, const JointDof& dof,
                        float* removed_angle = nullptr);
 
