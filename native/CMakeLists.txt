@@ -7,6 +7,8 @@ add_library(microcap_core STATIC
   src/kinematics.cpp
   src/kinematics_simd.cpp
   src/jacobian.cpp
+  src/sample.cpp
+  src/protocols/xbus.cpp
 )
 target_include_directories(microcap_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(microcap_core PUBLIC glm::glm PRIVATE nlohmann_json::nlohmann_json)

@@ -6,6 +6,7 @@ add_executable(microcap_tests
   dynamics_test.cpp
   kinematics_test.cpp
   jacobian_test.cpp
+  protocols/xbus_test.cpp
 )
 target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main)
 target_compile_definitions(microcap_tests PRIVATE
