@@ -9,6 +9,7 @@ add_library(microcap_core STATIC
   src/jacobian.cpp
   src/sample.cpp
   src/protocols/xbus.cpp
+  src/protocols/microcap_frame.cpp
 )
 target_include_directories(microcap_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(microcap_core PUBLIC glm::glm PRIVATE nlohmann_json::nlohmann_json)

@@ -7,6 +7,7 @@ add_executable(microcap_tests
   kinematics_test.cpp
   jacobian_test.cpp
   protocols/xbus_test.cpp
+  protocols/microcap_frame_test.cpp
 )
 target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main)
 target_compile_definitions(microcap_tests PRIVATE

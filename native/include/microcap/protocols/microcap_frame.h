@@ -1,0 +1,53 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The MicroCap frame protocol, for home-made sensor boards: docs/protocol.md is its specification.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <span>
+#include <vector>
+
+#include "microcap/sample.h"
+
+namespace microcap::mcframe {
+
+constexpr std::uint8_t kSync0 = 0x4D;  // 'M'
+constexpr std::uint8_t kSync1 = 0x43;  // 'C'
+constexpr std::uint8_t kVersion = 1;
+constexpr std::size_t kHeaderSize = 10;  // sync (2), version, length, counter (2), time (4)
+constexpr std::size_t kCrcSize = 2;
+constexpr std::size_t kMaxRecordBytes = 240;
+
+// Record flag bits.
+constexpr std::uint8_t kHasAcceleration = 0x01;
+constexpr std::uint8_t kHasAngularRate = 0x02;
+constexpr std::uint8_t kFloatQuaternion = 0x04;  // 4 x float32 instead of 4 x Q14
+constexpr std::uint8_t kReservedFlags = 0x08;    // must be 0 in version 1
+
+// CRC-16/CCITT-FALSE: polynomial 0x1021, initial value 0xFFFF, no reflection, no final XOR.
+std::uint16_t crc16(std::span<const std::uint8_t> bytes, std::uint16_t crc = 0xFFFF);
+
+struct Record {
+  std::uint8_t sensor_id = 0;
+  Quat orientation{1, 0, 0, 0};  // x, y, z, w
+  std::optional<Vec3> acceleration;  // m/s^2, resolution 0.01
+  std::optional<Vec3> angular_rate;  // rad/s, resolution 0.1 deg/s
+  std::uint8_t status = 0;           // 0..15
+  bool float_quaternion = false;     // send the orientation as float32 rather than Q14
+};
+
+// One frame; empty when the records do not fit (more than kMaxRecordBytes) or a value does not.
+std::vector<std::uint8_t> encode_frame(std::uint16_t counter, std::uint32_t time_us,
+                                       std::span<const Record> records);
+
+class FrameDecoder final : public Decoder {
+ public:
+  void feed(std::span<const std::uint8_t> bytes, SampleSink& sink) override;
+  const char* protocol() const override { return "microcap"; }
+
+ private:
+  void decode_records(std::span<const std::uint8_t> frame, SampleSink& sink);
+  std::vector<std::uint8_t> pending_;
+};
+
+}  // namespace microcap::mcframe
