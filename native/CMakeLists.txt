@@ -10,6 +10,7 @@ add_library(microcap_core STATIC
   src/sample.cpp
   src/protocols/xbus.cpp
   src/protocols/microcap_frame.cpp
+  src/protocols/registry.cpp
 )
 target_include_directories(microcap_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(microcap_core PUBLIC glm::glm PRIVATE nlohmann_json::nlohmann_json)
@@ -26,9 +27,15 @@ if(MICROCAP_PYTHON)
   # pybind11 links with -flto; without a make jobserver GCC warns that it runs serially.
   target_link_options(_core PRIVATE -flto=auto)
   set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${MICROCAP_PYTHON_DIR}/microcap)
-  # The pure-Python part of the package and the rig files travel with the module.
-  add_custom_command(TARGET _core POST_BUILD
+  # The pure-Python part of the package and the rig files travel with the module; copied on every
+  # build (it takes milliseconds), so an edit to a .py file never leaves a stale package behind.
+  add_custom_target(microcap_python_package ALL
     COMMAND ${CMAKE_COMMAND} -E copy_directory ${CMAKE_CURRENT_SOURCE_DIR}/python/microcap ${MICROCAP_PYTHON_DIR}/microcap
     COMMAND ${CMAKE_COMMAND} -E copy_directory ${PROJECT_SOURCE_DIR}/rigs ${MICROCAP_PYTHON_DIR}/microcap/rigs
+    DEPENDS _core
     COMMENT "Assembling the microcap Python package in ${MICROCAP_PYTHON_DIR}")
+  # The `microcap` command, runnable from the build tree.
+  configure_file(python/microcap.sh.in ${PROJECT_BINARY_DIR}/bin/microcap @ONLY
+                 FILE_PERMISSIONS OWNER_READ OWNER_WRITE OWNER_EXECUTE GROUP_READ GROUP_EXECUTE
+                 WORLD_READ WORLD_EXECUTE)
 endif()

@@ -16,6 +16,7 @@
 #include "microcap/fp_env.h"
 #include "microcap/jacobian.h"
 #include "microcap/kinematics.h"
+#include "microcap/protocols/registry.h"
 #include "microcap/quat.h"
 #include "microcap/skeleton.h"
 
@@ -662,6 +663,104 @@ void bind_jobs(py::module_& m) {
      "are rates about joint i's frame axes X, Y, Z.");
 }
 
+// Samples as a struct of numpy arrays, gathered while the decoder runs without the GIL.
+class SampleColumns final : public SampleSink {
+ public:
+  void on_sample(const SensorSample& s) override { samples_.push_back(s); }
+
+  py::dict take() {
+    const auto n = py::ssize_t(samples_.size());
+    py::array_t<std::uint32_t> sensor(n), fields(n), status(n);
+    py::array_t<std::uint64_t> counter(n);
+    py::array_t<double> time(n);
+    FloatArray orientation({n, py::ssize_t(4)}), acceleration({n, py::ssize_t(3)}),
+        rate({n, py::ssize_t(3)});
+    for (py::ssize_t i = 0; i < n; ++i) {
+      const SensorSample& s = samples_[std::size_t(i)];
+      sensor.mutable_at(i) = s.sensor_id;
+      fields.mutable_at(i) = s.fields;
+      status.mutable_at(i) = s.status;
+      counter.mutable_at(i) = s.counter;
+      time.mutable_at(i) = s.device_time_s;
+      quats(orientation)[i] = s.orientation;
+      vecs(acceleration)[i] = s.acceleration;
+      vecs(rate)[i] = s.angular_rate;
+    }
+    samples_.clear();
+    py::dict d;
+    d["sensor_id"] = sensor;
+    d["counter"] = counter;
+    d["device_time_s"] = time;
+    d["orientation"] = orientation;
+    d["acceleration"] = acceleration;
+    d["angular_rate"] = rate;
+    d["status"] = status;
+    d["fields"] = fields;
+    return d;
+  }
+
+ private:
+  std::vector<SensorSample> samples_;
+};
+
+py::dict stats_dict(const DecodeStats& st) {
+  py::dict d;
+  d["bytes"] = st.bytes;
+  d["frames"] = st.frames;
+  d["samples"] = st.samples;
+  d["other_messages"] = st.other_messages;
+  d["garbage_bytes"] = st.garbage_bytes;
+  py::dict dropped;
+  for (std::size_t r = 0; r < st.dropped.size(); ++r) {
+    static const char* names[] = {"garbage", "bad_checksum", "bad_length", "malformed",
+                                  "bad_orientation"};
+    dropped[names[r]] = st.dropped[r];
+  }
+  d["dropped"] = dropped;
+  return d;
+}
+
+struct PyDecoder {
+  std::unique_ptr<Decoder> decoder;
+  SampleColumns columns;
+};
+
+void bind_decoders(py::module_& m) {
+  m.def("protocols", [] {
+    py::dict d;
+    for (const ProtocolInfo& p : protocols()) d[p.name] = p.description;
+    return d;
+  }, "The protocols MicroCap decodes: {name: description}.");
+
+  py::class_<PyDecoder>(m, "Decoder",
+      "An incremental decoder: feed() bytes in any chunks, get the samples they complete.")
+      .def(py::init([](const std::string& protocol) {
+        std::string error;
+        auto d = make_decoder(protocol, &error);
+        if (!d) throw py::value_error(error);
+        return PyDecoder{std::move(d), {}};
+      }), py::arg("protocol"))
+      .def("feed", [](PyDecoder& self, const py::buffer& data) {
+        const py::buffer_info info = data.request();
+        if (info.ndim != 1 || info.itemsize != 1 || info.strides[0] != 1) {
+          throw py::value_error("data: expected contiguous bytes (bytes, bytearray, memoryview "
+                                "or a 1-D uint8 array)");
+        }
+        const std::span<const std::uint8_t> bytes(static_cast<const std::uint8_t*>(info.ptr),
+                                                  std::size_t(info.size));
+        {
+          py::gil_scoped_release release;
+          self.decoder->feed(bytes, self.columns);
+        }
+        return self.columns.take();
+      }, py::arg("data"),
+         "Decodes `data`; returns the completed samples as arrays: sensor_id, counter, "
+         "device_time_s, orientation (N, 4) x y z w, acceleration, angular_rate, status, fields.")
+      .def_property_readonly("protocol", [](const PyDecoder& self) { return self.decoder->protocol(); })
+      .def_property_readonly("stats", [](const PyDecoder& self) { return stats_dict(self.decoder->stats()); },
+                             "Bytes, frames, samples, other messages and drops by reason so far.");
+}
+
 }  // namespace
 
 PYBIND11_MODULE(_core, m) {
@@ -670,4 +769,5 @@ PYBIND11_MODULE(_core, m) {
   bind_quat(m);
   bind_skeleton(m);
   bind_jobs(m);
+  bind_decoders(m);
 }

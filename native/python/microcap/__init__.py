@@ -18,12 +18,15 @@ except ImportError as exc:  # say exactly why, not just "No module named"
         f"for this Python ({__import__('sys').version.split()[0]})."
     ) from exc
 
-from ._core import Skeleton, forward_kinematics, jacobian, restrict_rotations
+from ._core import Decoder, Skeleton, forward_kinematics, jacobian, protocols, restrict_rotations
 from ._core import quat
 
 __version__ = _core.__version__
 __all__ = [
+    "Decoder",
     "Skeleton",
+    "decode",
+    "protocols",
     "forward_kinematics",
     "jacobian",
     "load_skeleton",
@@ -57,3 +60,15 @@ def load_skeleton(name: str = DEFAULT_RIG, height: Optional[float] = None,
     """Loads and builds a skeleton, optionally fitted to a subject's height (metres) and
     measured segment lengths ({segment or joint name: metres})."""
     return Skeleton.load(rig_path(name), float(height or 0.0), dict(segment_lengths or {}))
+
+
+def decode(protocol: str, data) -> dict:
+    """Decodes a whole capture (bytes, or a path to a file) at once. Returns the sample arrays of
+    Decoder.feed, plus "stats"."""
+    if isinstance(data, (str, os.PathLike)):
+        with open(data, "rb") as f:
+            data = f.read()
+    decoder = Decoder(protocol)
+    samples = decoder.feed(data)
+    samples["stats"] = decoder.stats
+    return samples
