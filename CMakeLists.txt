@@ -14,6 +14,7 @@ option(MICROCAP_PYTHON "Build the microcap._core Python module" ON)
 option(MICROCAP_TESTS "Build the C++ tests" ON)
 option(MICROCAP_BENCH "Build the benchmarks" ON)
 option(MICROCAP_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(MICROCAP_FUZZ "Build the libFuzzer harnesses (clang only; scripts/fuzz.sh)" OFF)
 
 if(MICROCAP_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
@@ -24,7 +25,15 @@ endif()
 find_package(glm REQUIRED)
 find_package(nlohmann_json 3 REQUIRED)
 
+if(MICROCAP_FUZZ)
+  add_compile_options(-fsanitize=fuzzer-no-link)
+endif()
+
 add_subdirectory(native)
+
+if(MICROCAP_FUZZ)
+  add_subdirectory(tests/fuzz)
+endif()
 
 if(MICROCAP_TESTS)
   enable_testing()

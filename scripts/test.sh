@@ -42,6 +42,9 @@ run_suite "Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2) te
   blender -b --factory-startup --python-exit-code 1 --python tests/blender/run_in_blender.py -- \
   --build "$root/build/python" --junitxml "$results/blender.xml" tests/blender
 
+run_suite "Decoder fuzzing, 30 s (scripts/fuzz.sh)" "$results/fuzz.xml" \
+  scripts/fuzz.sh 30 --junitxml "$results/fuzz.xml"
+
 if [ "${MICROCAP_SKIP_BLENDER43:-}" = 1 ]; then
   echo
   echo "=== Blender 4.3 tests: SKIPPED because MICROCAP_SKIP_BLENDER43=1 (CI always runs them)"

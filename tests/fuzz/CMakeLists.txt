@@ -1,0 +1,5 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+# Built only by scripts/fuzz.sh, with clang (-DMICROCAP_FUZZ=ON).
+add_executable(decoder_fuzzer decoder_fuzzer.cpp)
+target_link_libraries(decoder_fuzzer PRIVATE microcap_core)
+target_link_options(decoder_fuzzer PRIVATE -fsanitize=fuzzer)

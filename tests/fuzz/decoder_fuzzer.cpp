@@ -1,0 +1,54 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// libFuzzer harness for every sensor decoder (scripts/fuzz.sh). The first byte picks the protocol
+// and how the rest is cut into chunks; besides crashes and sanitizer reports, it checks the
+// decoders' promise that any chunking gives the same samples.
+#include <cstdint>
+#include <cstdlib>
+#include <cstring>
+#include <memory>
+#include <span>
+#include <vector>
+
+#include "microcap/protocols/registry.h"
+
+namespace {
+
+struct Collector : microcap::SampleSink {
+  std::vector<microcap::SensorSample> samples;
+  void on_sample(const microcap::SensorSample& s) override {
+    if (!microcap::is_finite(s.orientation) ||
+        std::abs(microcap::norm(s.orientation) - 1.0f) > 1e-4f) {
+      std::abort();  // a decoder must never emit a bad orientation
+    }
+    samples.push_back(s);
+  }
+};
+
+Collector decode(std::string_view protocol, std::span<const std::uint8_t> data, std::size_t chunk) {
+  auto decoder = microcap::make_decoder(protocol, nullptr);
+  Collector c;
+  for (std::size_t pos = 0; pos < data.size(); pos += chunk) {
+    decoder->feed(data.subspan(pos, std::min(chunk, data.size() - pos)), c);
+  }
+  return c;
+}
+
+}  // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
+  if (size < 1) return 0;
+  const auto all = microcap::protocols();
+  const std::string_view protocol = all[data[0] % all.size()].name;
+  const std::size_t chunk = 1 + (data[0] >> 3);
+  const std::span<const std::uint8_t> bytes(data + 1, size - 1);
+  const Collector whole = decode(protocol, bytes, bytes.size() ? bytes.size() : 1);
+  const Collector pieces = decode(protocol, bytes, chunk);
+  if (whole.samples.size() != pieces.samples.size()) std::abort();
+  for (std::size_t i = 0; i < whole.samples.size(); ++i) {
+    if (!(whole.samples[i].orientation == pieces.samples[i].orientation) ||
+        whole.samples[i].counter != pieces.samples[i].counter) {
+      std::abort();
+    }
+  }
+  return 0;
+}
