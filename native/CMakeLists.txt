@@ -8,12 +8,17 @@ add_library(microcap_core STATIC
   src/kinematics_simd.cpp
   src/jacobian.cpp
   src/sample.cpp
+  src/source.cpp
+  src/transports.cpp
   src/protocols/xbus.cpp
   src/protocols/microcap_frame.cpp
   src/protocols/registry.cpp
+  src/protocols/bno08x_rvc.cpp
+  src/protocols/slimevr.cpp
 )
 target_include_directories(microcap_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(microcap_core PUBLIC glm::glm PRIVATE nlohmann_json::nlohmann_json)
+find_package(Threads REQUIRED)
+target_link_libraries(microcap_core PUBLIC glm::glm Threads::Threads PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(microcap_core PRIVATE -Wall -Wextra -Wpedantic)
 
 if(MICROCAP_PYTHON)

@@ -25,7 +25,8 @@ case "$out" in *"no work to do"*) ;; *) [ -z "$out" ] || echo "$out" ;; esac
 
 corpus=$dir/corpus
 mkdir -p "$corpus" "$dir/crashes"
-# The first input byte picks the protocol (index in microcap::protocols(): 0 microcap, 1 xbus).
+# The first input byte picks the protocol (index in microcap::protocols(): 0 microcap, 1 xbus,
+# 2 bno08x-rvc, 3 slimevr).
 shared=../shared/data/xsens_xbus
 for t in testdata1 testdata5; do
   [ -f "$shared/$t/output.bin" ] && { printf '\001'; cat "$shared/$t/output.bin"; } >"$corpus/xbus-$t"

@@ -7,6 +7,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <chrono>
 #include <cmath>
 #include <memory>
 #include <optional>
@@ -19,6 +20,7 @@
 #include "microcap/protocols/registry.h"
 #include "microcap/quat.h"
 #include "microcap/skeleton.h"
+#include "microcap/source.h"
 
 namespace py = pybind11;
 using namespace microcap;
@@ -673,6 +675,7 @@ class SampleColumns final : public SampleSink {
     py::array_t<std::uint32_t> sensor(n), fields(n), status(n);
     py::array_t<std::uint64_t> counter(n);
     py::array_t<double> time(n);
+    py::array_t<std::int64_t> arrival(n);
     FloatArray orientation({n, py::ssize_t(4)}), acceleration({n, py::ssize_t(3)}),
         rate({n, py::ssize_t(3)});
     for (py::ssize_t i = 0; i < n; ++i) {
@@ -682,6 +685,7 @@ class SampleColumns final : public SampleSink {
       status.mutable_at(i) = s.status;
       counter.mutable_at(i) = s.counter;
       time.mutable_at(i) = s.device_time_s;
+      arrival.mutable_at(i) = s.arrival_ns;
       quats(orientation)[i] = s.orientation;
       vecs(acceleration)[i] = s.acceleration;
       vecs(rate)[i] = s.angular_rate;
@@ -691,6 +695,7 @@ class SampleColumns final : public SampleSink {
     d["sensor_id"] = sensor;
     d["counter"] = counter;
     d["device_time_s"] = time;
+    d["arrival_ns"] = arrival;
     d["orientation"] = orientation;
     d["acceleration"] = acceleration;
     d["angular_rate"] = rate;
@@ -717,6 +722,31 @@ py::dict stats_dict(const DecodeStats& st) {
     dropped[names[r]] = st.dropped[r];
   }
   d["dropped"] = dropped;
+  return d;
+}
+
+py::dict status_dict(const SourceStatus& st) {
+  py::dict d;
+  d["state"] = to_string(st.state);
+  d["message"] = st.message;
+  d["decode"] = stats_dict(st.decode);
+  d["missed_by_consumer"] = st.missed_by_consumer;
+  const auto now = std::chrono::steady_clock::now().time_since_epoch();
+  const std::int64_t now_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(now).count();
+  py::list sensors;
+  for (const SensorStats& s : st.sensors) {
+    py::dict x;
+    x["sensor_id"] = s.sensor_id;
+    x["samples"] = s.samples;
+    x["missing"] = s.missing;
+    x["duplicates"] = s.duplicates;
+    x["late"] = s.late;
+    x["rate_hz"] = s.rate_hz;
+    x["jitter_ms"] = s.jitter_ms;
+    x["age_s"] = s.samples ? double(now_ns - s.last_arrival_ns) * 1e-9 : -1.0;
+    sensors.append(x);
+  }
+  d["sensors"] = sensors;
   return d;
 }
 
@@ -759,6 +789,52 @@ void bind_decoders(py::module_& m) {
       .def_property_readonly("protocol", [](const PyDecoder& self) { return self.decoder->protocol(); })
       .def_property_readonly("stats", [](const PyDecoder& self) { return stats_dict(self.decoder->stats()); },
                              "Bytes, frames, samples, other messages and drops by reason so far.");
+
+  py::class_<Source>(m, "Source",
+      "A sensor source named by a URL (udp://HOST:PORT, serial:///dev/tty..., file://PATH, with "
+      "?protocol=NAME&baud=N&buffer=N), read on its own thread.")
+      .def(py::init([](const std::string& url) {
+        std::string error;
+        std::unique_ptr<Source> source;
+        {
+          py::gil_scoped_release release;
+          source = Source::open(url, &error);
+        }
+        if (!source) throw py::value_error(error);
+        return source;
+      }), py::arg("url"))
+      .def("latest", [](const Source& self) {
+        std::vector<SensorSample> out(Source::kMaxSensors);
+        const std::size_t n = self.latest(out);
+        SampleColumns columns;
+        for (std::size_t i = 0; i < n; ++i) columns.on_sample(out[i]);
+        return columns.take();
+      }, "The latest sample of each sensor seen so far (never waits for the reader).")
+      .def("drain", [](Source& self, std::size_t max) {
+        std::vector<SensorSample> out(max);
+        std::size_t n;
+        {
+          py::gil_scoped_release release;
+          n = self.drain(out);
+        }
+        SampleColumns columns;
+        for (std::size_t i = 0; i < n; ++i) columns.on_sample(out[i]);
+        return columns.take();
+      }, py::arg("max") = std::size_t(1) << 16,
+         "Every sample since the previous call, oldest first (at most `max`).")
+      .def("status", [](const Source& self) { return status_dict(self.status()); },
+           "State, decoder statistics and per-sensor rate, missing, duplicates, late, jitter, age.")
+      .def_property_readonly("local_port", &Source::local_port)
+      .def_property_readonly("url", [](const Source& self) { return self.url().text; })
+      .def("close", [](Source& self) {
+        py::gil_scoped_release release;
+        self.close();
+      }, "Stops the reader thread. Also done when the object goes away.")
+      .def("__enter__", [](Source& self) -> Source& { return self; }, py::return_value_policy::reference)
+      .def("__exit__", [](Source& self, py::args) {
+        py::gil_scoped_release release;
+        self.close();
+      });
 }
 
 }  // namespace

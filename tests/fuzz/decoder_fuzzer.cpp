@@ -1,12 +1,15 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // libFuzzer harness for every sensor decoder (scripts/fuzz.sh). The first byte picks the protocol
 // and how the rest is cut into chunks; besides crashes and sanitizer reports, it checks the
-// decoders' promise that any chunking gives the same samples.
+// decoders' promise that any chunking gives the same samples. Datagram protocols (one packet per
+// feed(), e.g. slimevr) make no such promise: for them the chunks are datagrams, and the whole
+// input is also fed as one, with only crashes and bad orientations checked.
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
 #include <memory>
 #include <span>
+#include <string_view>
 #include <vector>
 
 #include "microcap/protocols/registry.h"
@@ -33,6 +36,9 @@ Collector decode(std::string_view protocol, std::span<const std::uint8_t> data, 
   return c;
 }
 
+// Protocols whose feed() takes exactly one datagram, so chunking changes what they decode.
+bool is_datagram_protocol(std::string_view protocol) { return protocol == "slimevr"; }
+
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
@@ -43,6 +49,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   const std::span<const std::uint8_t> bytes(data + 1, size - 1);
   const Collector whole = decode(protocol, bytes, bytes.size() ? bytes.size() : 1);
   const Collector pieces = decode(protocol, bytes, chunk);
+  if (is_datagram_protocol(protocol)) return 0;
   if (whole.samples.size() != pieces.samples.size()) std::abort();
   for (std::size_t i = 0; i < whole.samples.size(); ++i) {
     if (!(whole.samples[i].orientation == pieces.samples[i].orientation) ||

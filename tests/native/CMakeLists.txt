@@ -6,8 +6,11 @@ add_executable(microcap_tests
   dynamics_test.cpp
   kinematics_test.cpp
   jacobian_test.cpp
+  source_test.cpp
   protocols/xbus_test.cpp
   protocols/microcap_frame_test.cpp
+  protocols/bno08x_rvc_test.cpp
+  protocols/slimevr_test.cpp
 )
 target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main)
 target_compile_definitions(microcap_tests PRIVATE

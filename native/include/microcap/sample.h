@@ -66,6 +66,11 @@ class SampleSink {
   virtual void on_sample(const SensorSample& sample) = 0;
   // `bytes` is how many input bytes the drop cost (0 where it cost none, e.g. a bad value).
   virtual void on_drop(DropReason reason, std::size_t bytes) { (void)reason, (void)bytes; }
+  // A valid message that carries a sensor's counter but no sample (an Xsens message with only
+  // GNSS data, say), so that counting gaps does not mistake it for a lost sample.
+  virtual void on_counter_only(std::uint32_t sensor_id, std::uint64_t counter) {
+    (void)sensor_id, (void)counter;
+  }
 };
 
 // An incremental decoder: the same bytes cut into any chunks give the same samples. Never throws;
@@ -75,6 +80,9 @@ class Decoder {
   virtual ~Decoder() = default;
   virtual void feed(std::span<const std::uint8_t> bytes, SampleSink& sink) = 0;
   virtual const char* protocol() const = 0;
+  // The counter's period (65536 for a u16 frame counter), so a source can count the samples
+  // missing between two counters of one sensor; 0 where counters are not per sensor.
+  virtual std::uint64_t counter_modulus() const { return 0; }
   const DecodeStats& stats() const { return stats_; }
 
  protected:

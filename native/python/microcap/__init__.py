@@ -18,13 +18,14 @@ except ImportError as exc:  # say exactly why, not just "No module named"
         f"for this Python ({__import__('sys').version.split()[0]})."
     ) from exc
 
-from ._core import Decoder, Skeleton, forward_kinematics, jacobian, protocols, restrict_rotations
+from ._core import Decoder, Skeleton, Source, forward_kinematics, jacobian, protocols, restrict_rotations
 from ._core import quat
 
 __version__ = _core.__version__
 __all__ = [
     "Decoder",
     "Skeleton",
+    "Source",
     "decode",
     "protocols",
     "forward_kinematics",

@@ -44,7 +44,14 @@ def describe_stats(path: str, stats: dict) -> str:
             f"({stats['bytes']} bytes); dropped: {dropped}")
 
 
+DATAGRAM_PROTOCOLS = {"slimevr"}  # a file of them has lost the datagram boundaries they need
+
+
 def cmd_decode(args) -> int:
+    if args.protocol in DATAGRAM_PROTOCOLS:
+        print(f"microcap decode: {args.protocol} is a UDP datagram protocol; a raw file keeps no "
+              f"datagram boundaries (record it into a take instead)", file=sys.stderr)
+        return 1
     if not os.path.isfile(args.file):
         print(f"microcap decode: {args.file}: no such file", file=sys.stderr)
         return 1

@@ -219,6 +219,7 @@ void XbusDecoder::decode_frame(std::uint8_t mid, std::span<const std::uint8_t> d
       drop(sink, DropReason::bad_orientation, 0);
     } else {
       ++stats_.other_messages;  // e.g. a GNSS-only message
+      if (m.packet_counter) sink.on_counter_only(0, *m.packet_counter);
     }
     return;
   }

@@ -44,6 +44,7 @@ class FrameDecoder final : public Decoder {
  public:
   void feed(std::span<const std::uint8_t> bytes, SampleSink& sink) override;
   const char* protocol() const override { return "microcap"; }
+  std::uint64_t counter_modulus() const override { return 65536; }
 
  private:
   void decode_records(std::span<const std::uint8_t> frame, SampleSink& sink);

@@ -51,6 +51,7 @@ class XbusDecoder final : public Decoder {
  public:
   void feed(std::span<const std::uint8_t> bytes, SampleSink& sink) override;
   const char* protocol() const override { return "xbus"; }
+  std::uint64_t counter_modulus() const override { return 65536; }
 
   // Called with (MID, DATA) of every frame whose checksum holds, before it is decoded.
   void set_frame_observer(void (*observer)(void* user, std::uint8_t mid,

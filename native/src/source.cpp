@@ -1,0 +1,336 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// The reader thread and the lock-free hand-over to consumers. The reader never waits for a
+// consumer: "latest per sensor" is a seqlock per sensor, "drain" a single-producer single-consumer
+// ring that counts what it cannot hold instead of blocking.
+#include "microcap/source.h"
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <mutex>
+#include <type_traits>
+#include <unordered_map>
+
+#include "microcap/protocols/registry.h"
+#include "microcap/protocols/slimevr.h"
+
+namespace microcap {
+namespace {
+
+std::int64_t steady_ns() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+struct SlotData {
+  SensorSample sample;
+  SensorStats stats;
+};
+static_assert(std::is_trivially_copyable_v<SlotData>);
+constexpr std::size_t kSlotWords = (sizeof(SlotData) + 7) / 8;
+
+std::string default_protocol(const SourceUrl& url) {
+  if (url.scheme == "udp" && url.port == 6969) return "slimevr";
+  return "microcap";
+}
+
+}  // namespace
+
+const char* to_string(SourceState state) {
+  switch (state) {
+    case SourceState::streaming: return "streaming";
+    case SourceState::reconnecting: return "reconnecting";
+    case SourceState::finished: return "finished";
+    case SourceState::failed: return "failed";
+    case SourceState::closed: return "closed";
+  }
+  return "unknown";
+}
+
+// One sensor's latest sample and statistics. Written by the reader thread only; read by anyone.
+// The words are atomics so that a reader racing the writer reads a torn copy (and retries),
+// never undefined behaviour.
+struct Source::Slot {
+  std::atomic<std::uint32_t> sequence{0};  // odd while being written
+  std::array<std::atomic<std::uint64_t>, kSlotWords> words{};
+
+  void write(const SlotData& data) {
+    std::uint64_t raw[kSlotWords] = {};
+    std::memcpy(raw, &data, sizeof data);
+    const std::uint32_t s = sequence.load(std::memory_order_relaxed);
+    sequence.store(s + 1, std::memory_order_relaxed);
+    std::atomic_thread_fence(std::memory_order_release);
+    for (std::size_t i = 0; i < kSlotWords; ++i) words[i].store(raw[i], std::memory_order_relaxed);
+    sequence.store(s + 2, std::memory_order_release);
+  }
+  SlotData read() const {
+    std::uint64_t raw[kSlotWords];
+    for (;;) {
+      const std::uint32_t before = sequence.load(std::memory_order_acquire);
+      for (std::size_t i = 0; i < kSlotWords; ++i) raw[i] = words[i].load(std::memory_order_relaxed);
+      std::atomic_thread_fence(std::memory_order_acquire);
+      if ((before & 1) == 0 && sequence.load(std::memory_order_relaxed) == before) break;
+    }
+    SlotData data;
+    std::memcpy(&data, raw, sizeof data);
+    return data;
+  }
+};
+
+struct Source::Shared {
+  explicit Shared(std::size_t capacity) : ring(capacity), mask(capacity - 1) {}
+  std::atomic<bool> running{true};
+  std::vector<SensorSample> ring;
+  std::size_t mask;
+  std::atomic<std::uint64_t> head{0};  // next write, reader thread
+  std::atomic<std::uint64_t> tail{0};  // next read, the draining consumer
+  std::atomic<std::uint64_t> missed{0};
+  std::array<Slot, kMaxSensors> slots;
+  std::atomic<std::uint32_t> slot_count{0};
+  // State and decoder statistics change rarely; the reader only ever try_locks, so a consumer
+  // holding the lock delays a status update, never a sample.
+  mutable std::mutex status_mutex;
+  SourceState state = SourceState::streaming;
+  std::string message;
+  DecodeStats decode;
+};
+
+// Runs on the reader thread: orders each sensor's samples by counter, keeps the statistics, and
+// publishes to the slots and the ring.
+class Source::Sink final : public SampleSink {
+ public:
+  Sink(Shared& shared, std::uint64_t counter_modulus)
+      : shared_(shared), modulus_(counter_modulus) {}
+  std::int64_t arrival_ns = 0;
+
+  void on_sample(const SensorSample& in) override {
+    const int slot = slot_of(in.sensor_id);
+    if (slot < 0) return;  // more sensors than kMaxSensors: ignored
+    Track& t = tracks_[std::size_t(slot)];
+    SensorSample s = in;
+    s.arrival_ns = arrival_ns;
+    if (s.has(SensorSample::kCounter) && !accept_counter(t, s.counter)) {
+      publish(slot, t);
+      return;
+    }
+    SensorStats& st = t.data.stats;
+    if (st.samples > 0) {
+      const double interval = double(arrival_ns - st.last_arrival_ns) * 1e-9;
+      if (t.mean_interval <= 0.0) {
+        t.mean_interval = interval;
+      } else {
+        constexpr double kAlpha = 1.0 / 32.0;  // about the last 32 intervals
+        t.jitter = (1 - kAlpha) * t.jitter + kAlpha * std::abs(interval - t.mean_interval);
+        t.mean_interval = (1 - kAlpha) * t.mean_interval + kAlpha * interval;
+      }
+      st.rate_hz = t.mean_interval > 0.0 ? 1.0 / t.mean_interval : 0.0;
+      st.jitter_ms = t.jitter * 1e3;
+    }
+    ++st.samples;
+    st.last_arrival_ns = arrival_ns;
+    t.data.sample = s;
+    publish(slot, t);
+    push(s);
+  }
+
+ void on_counter_only(std::uint32_t sensor_id, std::uint64_t counter) override {
+    const int slot = slot_of(sensor_id);
+    if (slot < 0 || tracks_[std::size_t(slot)].data.stats.samples == 0) return;
+    if (accept_counter(tracks_[std::size_t(slot)], counter)) publish(slot, tracks_[std::size_t(slot)]);
+  }
+
+ private:
+  struct Track {
+    SlotData data;
+    bool has_counter = false;
+    std::uint64_t last_counter = 0;
+    double mean_interval = 0.0, jitter = 0.0;
+  };
+
+  // Orders one sensor's samples by counter: true to deliver (counting the gap before it), false
+  // for a duplicate or a sample older than one already delivered.
+  bool accept_counter(Track& t, std::uint64_t counter) {
+    if (t.has_counter) {
+      // Distance from the last counter, in the counter's own period where it has one.
+      const std::uint64_t d = modulus_ ? (counter - t.last_counter) % modulus_ : counter - t.last_counter;
+      const std::uint64_t half = modulus_ ? modulus_ / 2 : (std::uint64_t(1) << 63);
+      if (d == 0) {
+        ++t.data.stats.duplicates;
+        return false;
+      }
+      if (d >= half) {
+        ++t.data.stats.late;
+        return false;
+      }
+      if (modulus_) t.data.stats.missing += d - 1;
+    }
+    t.has_counter = true;
+    t.last_counter = counter;
+    return true;
+  }
+
+  int slot_of(std::uint32_t sensor_id) {
+    if (const auto it = index_.find(sensor_id); it != index_.end()) return it->second;
+    const std::uint32_t n = shared_.slot_count.load(std::memory_order_relaxed);
+    if (n >= kMaxSensors) return -1;
+    index_.emplace(sensor_id, int(n));
+    tracks_.emplace_back();
+    tracks_.back().data.stats.sensor_id = sensor_id;
+    return int(n);
+  }
+  void publish(int slot, const Track& t) {
+    shared_.slots[std::size_t(slot)].write(t.data);
+    if (std::uint32_t(slot) + 1 > shared_.slot_count.load(std::memory_order_relaxed)) {
+      shared_.slot_count.store(std::uint32_t(slot) + 1, std::memory_order_release);
+    }
+  }
+  void push(const SensorSample& s) {
+    const std::uint64_t head = shared_.head.load(std::memory_order_relaxed);
+    if (head - shared_.tail.load(std::memory_order_acquire) > shared_.mask) {
+      shared_.missed.fetch_add(1, std::memory_order_relaxed);  // the consumer is behind
+      return;
+    }
+    shared_.ring[head & shared_.mask] = s;
+    shared_.head.store(head + 1, std::memory_order_release);
+  }
+
+  Shared& shared_;
+  std::uint64_t modulus_;
+  std::unordered_map<std::uint32_t, int> index_;
+  std::vector<Track> tracks_;
+};
+
+std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) {
+  std::optional<SourceUrl> url = parse_source_url(text, error);
+  if (!url) return nullptr;
+  const auto option = [&](const char* key, std::string fallback) {
+    const auto it = url->options.find(key);
+    return it == url->options.end() ? fallback : it->second;
+  };
+  std::string why;
+  std::unique_ptr<Decoder> decoder = make_decoder(option("protocol", default_protocol(*url)), &why);
+  if (!decoder) {
+    if (error) *error = url->text + ": " + why;
+    return nullptr;
+  }
+  std::size_t buffer = 1 << 16;
+  if (const auto it = url->options.find("buffer"); it != url->options.end()) {
+    char* end = nullptr;
+    const unsigned long n = std::strtoul(it->second.c_str(), &end, 10);
+    if (*end != '\0' || n < 2 || n > (1ul << 24)) {
+      if (error) *error = url->text + ": buffer must be a number of samples, 2 to 16777216";
+      return nullptr;
+    }
+    buffer = 2;
+    while (buffer < n) buffer *= 2;
+  }
+  std::unique_ptr<Transport> transport = open_transport(*url, &why);
+  if (!transport) {
+    if (error) *error = why;
+    return nullptr;
+  }
+  std::unique_ptr<Source> source(
+      new Source(std::move(*url), std::move(transport), std::move(decoder), buffer));
+  source->thread_ = std::thread([s = source.get()] { s->run(); });
+  return source;
+}
+
+Source::Source(SourceUrl url, std::unique_ptr<Transport> transport,
+               std::unique_ptr<Decoder> decoder, std::size_t buffer)
+    : url_(std::move(url)),
+      transport_(std::move(transport)),
+      decoder_(std::move(decoder)),
+      shared_(std::make_unique<Shared>(buffer)) {}
+
+Source::~Source() { close(); }
+
+void Source::close() {
+  shared_->running.store(false);
+  if (thread_.joinable()) thread_.join();
+  std::lock_guard lock(shared_->status_mutex);
+  if (shared_->state == SourceState::streaming || shared_->state == SourceState::reconnecting) {
+    shared_->state = SourceState::closed;
+    shared_->message = "closed";
+  }
+}
+
+void Source::run() {
+  Sink sink(*shared_, decoder_->counter_modulus());
+  std::vector<std::uint8_t> buffer(1 << 16);
+  auto set_state = [&](SourceState state, std::string message) {
+    std::lock_guard lock(shared_->status_mutex);
+    shared_->state = state;
+    shared_->message = std::move(message);
+    shared_->decode = decoder_->stats();
+  };
+  const bool answer_handshakes =
+      transport_->datagrams() && std::string_view(decoder_->protocol()) == "slimevr";
+  const std::vector<std::uint8_t> handshake = slimevr::handshake_reply();
+  std::string why;
+  while (shared_->running.load(std::memory_order_relaxed)) {
+    const Transport::Read r = transport_->read(buffer, 100, &why);
+    if (r.status == Transport::Status::timeout) continue;
+    if (r.status == Transport::Status::end) {
+      set_state(SourceState::finished, "end of " + url_.path);
+      return;
+    }
+    if (r.status == Transport::Status::error) {
+      if (!transport_->can_reopen()) {
+        set_state(SourceState::failed, why);
+        return;
+      }
+      set_state(SourceState::reconnecting, "device gone (" + why + "); waiting for it to return");
+      while (shared_->running.load(std::memory_order_relaxed)) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(250));
+        if (transport_->reopen(&why)) {
+          set_state(SourceState::streaming, "device back");
+          break;
+        }
+      }
+      continue;
+    }
+    sink.arrival_ns = steady_ns();
+    const std::span<const std::uint8_t> bytes = std::span(buffer).first(r.bytes);
+    // A SlimeVR tracker keeps saying hello until a server answers; then it streams to us.
+    if (answer_handshakes && slimevr::is_handshake(bytes)) transport_->reply(handshake);
+    decoder_->feed(bytes, sink);
+    if (std::unique_lock lock(shared_->status_mutex, std::try_to_lock); lock) {
+      shared_->decode = decoder_->stats();
+    }
+  }
+}
+
+std::size_t Source::latest(std::span<SensorSample> out) const {
+  const std::size_t n =
+      std::min<std::size_t>(shared_->slot_count.load(std::memory_order_acquire), out.size());
+  for (std::size_t i = 0; i < n; ++i) out[i] = shared_->slots[i].read().sample;
+  return n;
+}
+
+std::size_t Source::drain(std::span<SensorSample> out) {
+  const std::uint64_t tail = shared_->tail.load(std::memory_order_relaxed);
+  const std::uint64_t head = shared_->head.load(std::memory_order_acquire);
+  const std::size_t n = std::min<std::size_t>(std::size_t(head - tail), out.size());
+  for (std::size_t i = 0; i < n; ++i) out[i] = shared_->ring[(tail + i) & shared_->mask];
+  shared_->tail.store(tail + n, std::memory_order_release);
+  return n;
+}
+
+SourceStatus Source::status() const {
+  SourceStatus s;
+  {
+    std::lock_guard lock(shared_->status_mutex);
+    s.state = shared_->state;
+    s.message = shared_->message;
+    s.decode = shared_->decode;
+  }
+  s.missed_by_consumer = shared_->missed.load(std::memory_order_relaxed);
+  const std::uint32_t n = shared_->slot_count.load(std::memory_order_acquire);
+  for (std::uint32_t i = 0; i < n; ++i) s.sensors.push_back(shared_->slots[i].read().stats);
+  return s;
+}
+
+int Source::local_port() const { return transport_->local_port(); }
+
+}  // namespace microcap

@@ -1,0 +1,269 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+// Sources over real transports: UDP on 127.0.0.1, a serial line on a pseudo-terminal, a file.
+#include "microcap/source.h"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <gtest/gtest.h>
+
+#include <bit>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
+#include "microcap/protocols/microcap_frame.h"
+#include "test_support.h"
+
+namespace microcap {
+namespace {
+
+using namespace std::chrono_literals;
+
+// Drains until `count` samples arrived or 5 s passed.
+std::vector<SensorSample> drain_until(Source& source, std::size_t count) {
+  std::vector<SensorSample> all, chunk(1024);
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  while (all.size() < count && std::chrono::steady_clock::now() < deadline) {
+    const std::size_t n = source.drain(chunk);
+    all.insert(all.end(), chunk.begin(), chunk.begin() + std::ptrdiff_t(n));
+    if (n == 0) std::this_thread::sleep_for(1ms);
+  }
+  return all;
+}
+
+std::vector<std::uint8_t> frame(std::uint16_t counter, std::uint8_t sensors) {
+  std::vector<mcframe::Record> records(sensors);
+  for (std::uint8_t i = 0; i < sensors; ++i) {
+    records[i].sensor_id = i;
+    records[i].orientation = from_axis_angle(Vec3(0, 0, 1), 0.001f * counter + 0.1f * i);
+  }
+  return mcframe::encode_frame(counter, counter * 1000u, records);
+}
+
+class UdpSender {
+ public:
+  explicit UdpSender(int port) : fd_(::socket(AF_INET, SOCK_DGRAM, 0)) {
+    to_.sin_family = AF_INET;
+    to_.sin_port = htons(std::uint16_t(port));
+    ::inet_pton(AF_INET, "127.0.0.1", &to_.sin_addr);
+  }
+  ~UdpSender() { ::close(fd_); }
+  void send(const std::vector<std::uint8_t>& bytes) {
+    ASSERT_EQ(::sendto(fd_, bytes.data(), bytes.size(), 0, reinterpret_cast<sockaddr*>(&to_),
+                       sizeof to_),
+              ssize_t(bytes.size()));
+  }
+
+ private:
+  int fd_;
+  sockaddr_in to_{};
+};
+
+TEST(SourceUrl, ParsesAndExplains) {
+  std::string error;
+  auto url = parse_source_url("udp://127.0.0.1:6969?protocol=slimevr&buffer=64", &error);
+  ASSERT_TRUE(url) << error;
+  EXPECT_EQ(url->host, "127.0.0.1");
+  EXPECT_EQ(url->port, 6969);
+  EXPECT_EQ(url->options.at("protocol"), "slimevr");
+  url = parse_source_url("udp://:7000", &error);
+  ASSERT_TRUE(url);
+  EXPECT_EQ(url->host, "127.0.0.1") << "listeners bind loopback unless told otherwise";
+  url = parse_source_url("serial:///dev/ttyUSB0?baud=921600", &error);
+  ASSERT_TRUE(url);
+  EXPECT_EQ(url->path, "/dev/ttyUSB0");
+  EXPECT_FALSE(parse_source_url("udp://127.0.0.1:99999", &error));
+  EXPECT_NE(error.find("port '99999' is not a number 0..65535"), std::string::npos) << error;
+  EXPECT_FALSE(parse_source_url("/dev/ttyUSB0", &error));
+  EXPECT_NE(error.find("expected SCHEME://"), std::string::npos);
+  EXPECT_FALSE(parse_source_url("ftp://x", &error));
+  EXPECT_NE(error.find("unsupported scheme 'ftp'"), std::string::npos);
+  EXPECT_FALSE(parse_source_url("udp://127.0.0.1:1?protocol", &error));
+  EXPECT_NE(error.find("option 'protocol' is not KEY=VALUE"), std::string::npos);
+}
+
+TEST(Source, OpenErrorsNameTheProblem) {
+  std::string error;
+  EXPECT_FALSE(Source::open("file:///nonexistent/capture.bin?protocol=xbus", &error));
+  EXPECT_NE(error.find("/nonexistent/capture.bin: No such file or directory"), std::string::npos)
+      << error;
+  EXPECT_FALSE(Source::open("udp://127.0.0.1:0?protocol=nope", &error));
+  EXPECT_NE(error.find("unknown protocol 'nope'"), std::string::npos) << error;
+  EXPECT_FALSE(Source::open("serial:///dev/ttyUSB0?baud=12345", &error));
+  EXPECT_NE(error.find("unsupported baud rate '12345'"), std::string::npos) << error;
+  EXPECT_FALSE(Source::open("udp://10.1.2.3:0", &error)) << "not an address of this machine";
+}
+
+TEST(Source, UdpStreamsInOrderAndCountsGaps) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);
+  ASSERT_TRUE(source) << error;
+  ASSERT_GT(source->local_port(), 0);
+  UdpSender sender(source->local_port());
+  // 200 frames of 3 sensors; frames 50..54 are "lost", 60 is sent twice, 70 arrives after 71.
+  for (std::uint16_t c = 0; c < 200; ++c) {
+    if (c >= 50 && c < 55) continue;
+    if (c == 70) continue;
+    sender.send(frame(c, 3));
+    if (c == 60) sender.send(frame(c, 3));
+    if (c == 71) sender.send(frame(70, 3));
+    if (c % 20 == 0) std::this_thread::sleep_for(1ms);  // stay within the socket's buffer
+  }
+  const auto samples = drain_until(*source, (200 - 6) * 3);
+  ASSERT_EQ(samples.size(), std::size_t(200 - 6) * 3);
+  std::map<std::uint32_t, std::uint64_t> last;
+  for (const SensorSample& s : samples) {
+    if (last.count(s.sensor_id)) EXPECT_GT(s.counter, last[s.sensor_id]) << "in order per sensor";
+    last[s.sensor_id] = s.counter;
+    EXPECT_GT(s.arrival_ns, 0);
+  }
+  const SourceStatus st = source->status();
+  EXPECT_EQ(st.state, SourceState::streaming);
+  ASSERT_EQ(st.sensors.size(), 3u);
+  for (const SensorStats& s : st.sensors) {
+    EXPECT_EQ(s.samples, 194u);
+    EXPECT_EQ(s.missing, 6u) << "50..54 and 70 (which came too late to deliver)";
+    EXPECT_EQ(s.duplicates, 1u);
+    EXPECT_EQ(s.late, 1u);
+  }
+  std::vector<SensorSample> latest(8);
+  ASSERT_EQ(source->latest(latest), 3u);
+  EXPECT_EQ(latest[0].counter, 199u);
+  EXPECT_EQ(latest[2].sensor_id, 2u);
+  source->close();
+  EXPECT_EQ(source->status().state, SourceState::closed);
+}
+
+TEST(Source, AnswersASlimeVrTrackersHandshakeThenStreams) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=slimevr", &error);
+  ASSERT_TRUE(source) << error;
+  const int fd = ::socket(AF_INET, SOCK_DGRAM, 0);
+  sockaddr_in to{};
+  to.sin_family = AF_INET;
+  to.sin_port = htons(std::uint16_t(source->local_port()));
+  ::inet_pton(AF_INET, "127.0.0.1", &to.sin_addr);
+  auto be = [](std::vector<std::uint8_t>& out, std::uint64_t v, int bytes) {
+    for (int i = bytes - 1; i >= 0; --i) out.push_back(std::uint8_t(v >> (8 * i)));
+  };
+  // Handshake: type 3, packet number, board, imu, mcu, 3 reserved, protocol version, firmware, MAC.
+  std::vector<std::uint8_t> hello;
+  be(hello, 3, 4);
+  be(hello, 1, 8);
+  for (int i = 0; i < 7; ++i) be(hello, 0, 4);
+  hello.push_back(4);
+  for (char c : std::string("test")) hello.push_back(std::uint8_t(c));
+  for (int i = 0; i < 6; ++i) hello.push_back(std::uint8_t(0x10 + i));
+  ASSERT_EQ(::sendto(fd, hello.data(), hello.size(), 0, reinterpret_cast<sockaddr*>(&to), sizeof to),
+            ssize_t(hello.size()));
+  timeval wait{2, 0};
+  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &wait, sizeof wait);
+  std::uint8_t reply[64];
+  const ssize_t n = ::recv(fd, reply, sizeof reply, 0);
+  ASSERT_GT(n, 1) << "the source must answer the handshake";
+  EXPECT_EQ(reply[0], 3);
+  EXPECT_EQ(std::string(reinterpret_cast<char*>(reply + 1), std::size_t(n - 1)), "Hey OVR =D 5");
+  // Rotation data from sensor 1: type 17, number, sensor id, data type, x y z w floats, accuracy.
+  std::vector<std::uint8_t> rotation;
+  be(rotation, 17, 4);
+  be(rotation, 2, 8);
+  rotation.push_back(1);
+  rotation.push_back(1);
+  for (float c : {0.0f, 0.0f, 0.0f, 1.0f}) be(rotation, std::bit_cast<std::uint32_t>(c), 4);
+  rotation.push_back(3);
+  ::sendto(fd, rotation.data(), rotation.size(), 0, reinterpret_cast<sockaddr*>(&to), sizeof to);
+  const auto samples = drain_until(*source, 1);
+  ASSERT_EQ(samples.size(), 1u);
+  EXPECT_EQ(samples[0].sensor_id, 1u);
+  EXPECT_EQ(samples[0].orientation, Quat(1, 0, 0, 0));
+  ::close(fd);
+}
+
+TEST(Source, ASlowConsumerNeverStallsTheReader) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap&buffer=64", &error);
+  ASSERT_TRUE(source) << error;
+  UdpSender sender(source->local_port());
+  for (std::uint16_t c = 0; c < 500; ++c) {
+    sender.send(frame(c, 1));
+    if (c % 50 == 0) std::this_thread::sleep_for(1ms);
+  }
+  // Nobody drains; the reader keeps going and the live snapshot keeps up.
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  std::vector<SensorSample> latest(1);
+  while (std::chrono::steady_clock::now() < deadline &&
+         !(source->latest(latest) == 1 && latest[0].counter == 499)) {
+    std::this_thread::sleep_for(1ms);
+  }
+  EXPECT_EQ(latest[0].counter, 499u);
+  const SourceStatus st = source->status();
+  EXPECT_EQ(st.sensors.at(0).samples, 500u);
+  EXPECT_EQ(st.missed_by_consumer, 500u - 64u) << "what the ring could not hold is counted";
+  EXPECT_EQ(drain_until(*source, 64).size(), 64u);
+}
+
+TEST(Source, SerialOverAPseudoTerminal) {
+  const int master = ::posix_openpt(O_RDWR | O_NOCTTY);
+  ASSERT_GE(master, 0);
+  ASSERT_EQ(::grantpt(master), 0);
+  ASSERT_EQ(::unlockpt(master), 0);
+  const std::string slave = ::ptsname(master);
+  std::string error;
+  auto source = Source::open("serial://" + slave + "?protocol=microcap&baud=921600", &error);
+  ASSERT_TRUE(source) << error;
+  std::vector<std::uint8_t> stream;
+  for (std::uint16_t c = 0; c < 100; ++c) {
+    const auto f = frame(c, 2);
+    stream.insert(stream.end(), f.begin(), f.end());
+  }
+  // Written in odd-sized pieces, as a UART delivers them.
+  for (std::size_t pos = 0; pos < stream.size(); pos += 37) {
+    const std::size_t n = std::min<std::size_t>(37, stream.size() - pos);
+    ASSERT_EQ(::write(master, stream.data() + pos, n), ssize_t(n));
+  }
+  EXPECT_EQ(drain_until(*source, 200).size(), 200u);
+  const SourceStatus st = source->status();
+  EXPECT_EQ(st.decode.frames, 100u);
+  EXPECT_EQ(st.sensors.at(0).missing, 0u);
+  // The device goes away: the source says so and waits for it.
+  ::close(master);
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  while (source->status().state != SourceState::reconnecting &&
+         std::chrono::steady_clock::now() < deadline) {
+    std::this_thread::sleep_for(5ms);
+  }
+  EXPECT_EQ(source->status().state, SourceState::reconnecting);
+  EXPECT_NE(source->status().message.find("device gone"), std::string::npos)
+      << source->status().message;
+}
+
+TEST(Source, FileReplayOfARealCapture) {
+  const std::string capture =
+      std::string(MICROCAP_SOURCE_DIR) + "/../shared/data/xsens_xbus/testdata5/output.bin";
+  if (!std::filesystem::exists(capture)) {
+    GTEST_SKIP() << "real Xsens capture not present: " << capture;
+  }
+  std::string error;
+  auto source = Source::open("file://" + capture + "?protocol=xbus", &error);
+  ASSERT_TRUE(source) << error;
+  EXPECT_EQ(drain_until(*source, 92).size(), 92u);
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  while (source->status().state == SourceState::streaming &&
+         std::chrono::steady_clock::now() < deadline) {
+    std::this_thread::sleep_for(1ms);
+  }
+  const SourceStatus st = source->status();
+  EXPECT_EQ(st.state, SourceState::finished);
+  EXPECT_EQ(st.decode.frames, 100u);
+  ASSERT_EQ(st.sensors.size(), 1u);
+  EXPECT_EQ(st.sensors[0].missing, 0u)
+      << "the 8 messages without an orientation carry counters too: they are not gaps";
+}
+
+}  // namespace
+}  // namespace microcap
