@@ -10,6 +10,7 @@ add_library(microcap_core STATIC
   src/sample.cpp
   src/source.cpp
   src/transports.cpp
+  src/usb_hid.cpp
   src/protocols/xbus.cpp
   src/protocols/microcap_frame.cpp
   src/protocols/registry.cpp
@@ -18,7 +19,11 @@ add_library(microcap_core STATIC
 )
 target_include_directories(microcap_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 find_package(Threads REQUIRED)
-target_link_libraries(microcap_core PUBLIC glm::glm Threads::Threads PRIVATE nlohmann_json::nlohmann_json)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
+pkg_check_modules(HIDAPI REQUIRED IMPORTED_TARGET hidapi-hidraw)
+target_link_libraries(microcap_core PUBLIC glm::glm Threads::Threads
+                      PRIVATE nlohmann_json::nlohmann_json PkgConfig::LIBUSB PkgConfig::HIDAPI)
 target_compile_options(microcap_core PRIVATE -Wall -Wextra -Wpedantic)
 
 if(MICROCAP_PYTHON)
@@ -26,7 +31,7 @@ if(MICROCAP_PYTHON)
   find_package(Python 3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
   find_package(pybind11 CONFIG REQUIRED)
   set(MICROCAP_PYTHON_DIR ${PROJECT_BINARY_DIR}/python CACHE PATH "Where the importable microcap package is assembled")
-  pybind11_add_module(_core MODULE python/bindings.cpp)
+  pybind11_add_module(_core MODULE python/bindings.cpp python/bind_devices.cpp)
   target_link_libraries(_core PRIVATE microcap_core)
   target_compile_options(_core PRIVATE -Wall -Wextra)
   # pybind11 links with -flto; without a make jobserver GCC warns that it runs serially.

@@ -12,7 +12,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 project=$(pwd)
 root=${MICROCAP_TRIXIE_ROOT:-/var/cache/microcap/trixie}
-packages=blender,python3-numpy,python3-pytest,g++,cmake,ninja-build,pybind11-dev,python3-dev,libglm-dev,nlohmann-json3-dev
+packages=blender,python3-numpy,python3-pytest,g++,cmake,ninja-build,pkg-config,pybind11-dev,python3-dev,libglm-dev,nlohmann-json3-dev,libusb-1.0-0-dev,libhidapi-dev
 
 die() { echo "blender43.sh: $*" >&2; exit 1; }
 if [ "$(id -u)" -ne 0 ]; then
@@ -39,6 +39,13 @@ in_root() {  # command... : run inside the root with the project bind-mounted at
     mkdir -p "$root/src"
     mount --bind "$project" "$root/src"
     mount -t proc proc "$root/proc"
+    if [ -f /etc/resolv.conf ]; then  # name lookups for apt inside, through the host's resolver
+      if [ -L "$root/etc/resolv.conf" ] || [ ! -f "$root/etc/resolv.conf" ]; then
+        rm -f "$root/etc/resolv.conf"
+        : >"$root/etc/resolv.conf"
+      fi
+      mount --bind /etc/resolv.conf "$root/etc/resolv.conf"
+    fi
     mount --rbind /dev "$root/dev"
     exec chroot "$root" /usr/bin/env -i HOME=/root PATH=/usr/sbin:/usr/bin:/sbin:/bin LANG=C.UTF-8 "$@"
   ' in_root "$root" "$project" "$@"
@@ -61,6 +68,17 @@ setup() {
       die "debootstrap failed; see $(dirname "$root")/debootstrap.log"
     ln -sf /proc/mounts "$root.partial/etc/mtab"  # Blender lists mounted drives from it
     mv "$root.partial" "$root"
+  fi
+  # A root made before the project needed more packages gets them here (same list as above).
+  local missing
+  missing=$(in_root dpkg-query -W -f='${Package} ${Status}\n' ${packages//,/ } 2>/dev/null |
+            grep -v "install ok installed" | cut -d' ' -f1 || true)
+  missing="$missing $(for p in ${packages//,/ }; do in_root dpkg-query -W "$p" >/dev/null 2>&1 || echo "$p"; done)"
+  if [ -n "${missing// /}" ]; then
+    echo "blender43.sh: installing into the Debian 13 root:" $missing
+    in_root apt-get update -qq >/dev/null
+    in_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $missing >/dev/null ||
+      die "installing $missing into $root failed"
   fi
   # Configure once; the build directory is the project's, ignored by git.
   if [ ! -f build-blender43/build.ninja ]; then

@@ -839,6 +839,8 @@ void bind_decoders(py::module_& m) {
 
 }  // namespace
 
+void bind_devices(py::module_& m);  // bind_devices.cpp
+
 PYBIND11_MODULE(_core, m) {
   m.doc() = "MicroCap native core: quaternions, H-Anim skeleton, dynamics model, kinematics.";
   m.attr("__version__") = "0.1.0";
@@ -846,4 +848,5 @@ PYBIND11_MODULE(_core, m) {
   bind_skeleton(m);
   bind_jobs(m);
   bind_decoders(m);
+  bind_devices(m);
 }

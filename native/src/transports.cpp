@@ -13,6 +13,7 @@
 #include <cstring>
 
 #include "microcap/source.h"
+#include "usb_hid.h"
 
 namespace microcap {
 namespace {
@@ -232,8 +233,11 @@ std::optional<SourceUrl> parse_source_url(std::string_view text, std::string* er
   } else if (url.scheme == "serial" || url.scheme == "file") {
     url.path = rest;
     if (url.path.empty()) return fail("no path");
+  } else if (url.scheme == "usb" || url.scheme == "hid") {
+    url.path = rest;  // VID:PID, hexadecimal, optionally /SERIAL (usb_hid.cpp reads it)
+    if (url.path.empty()) return fail("expected " + url.scheme + "://VID:PID, e.g. usb://2639:0300");
   } else {
-    return fail("unsupported scheme '" + url.scheme + "' (supported: udp, serial, file)");
+    return fail("unsupported scheme '" + url.scheme + "' (supported: udp, serial, file, usb, hid)");
   }
   return url;
 }
@@ -244,6 +248,8 @@ std::unique_ptr<Transport> open_transport(const SourceUrl& url, std::string* err
     if (!t->open(url, error)) return nullptr;
     return t;
   }
+  if (url.scheme == "usb") return open_usb_transport(url, error);
+  if (url.scheme == "hid") return open_hid_transport(url, error);
   if (url.scheme == "serial") {
     int baud = 115200;
     if (const auto it = url.options.find("baud"); it != url.options.end()) {
