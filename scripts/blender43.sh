@@ -39,7 +39,7 @@ in_root() {  # command... : run inside the root with the project bind-mounted at
     mkdir -p "$root/src"
     mount --bind "$project" "$root/src"
     mount -t proc proc "$root/proc"
-    if [ -f /etc/resolv.conf ]; then  # name lookups for apt inside, through the host's resolver
+    if [ -f /etc/resolv.conf ]; then  # name lookups for apt inside, through the host resolver
       if [ -L "$root/etc/resolv.conf" ] || [ ! -f "$root/etc/resolv.conf" ]; then
         rm -f "$root/etc/resolv.conf"
         : >"$root/etc/resolv.conf"
