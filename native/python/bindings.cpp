@@ -826,6 +826,7 @@ void bind_decoders(py::module_& m) {
            "State, decoder statistics and per-sensor rate, missing, duplicates, late, jitter, age.")
       .def_property_readonly("local_port", &Source::local_port)
       .def_property_readonly("url", [](const Source& self) { return self.url().text; })
+      .def_property_readonly("protocol", &Source::protocol)
       .def("close", [](Source& self) {
         py::gil_scoped_release release;
         self.close();

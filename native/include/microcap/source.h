@@ -97,6 +97,7 @@ class Source {
   SourceStatus status() const;
   int local_port() const;
   const SourceUrl& url() const { return url_; }
+  const char* protocol() const { return decoder_->protocol(); }
 
  private:
   Source(SourceUrl url, std::unique_ptr<Transport> transport, std::unique_ptr<Decoder> decoder,

@@ -26,7 +26,10 @@ __all__ = [
     "Decoder",
     "Skeleton",
     "Source",
+    "TakeError",
+    "TakeWriter",
     "decode",
+    "read_take",
     "protocols",
     "forward_kinematics",
     "jacobian",
@@ -61,6 +64,9 @@ def load_skeleton(name: str = DEFAULT_RIG, height: Optional[float] = None,
     """Loads and builds a skeleton, optionally fitted to a subject's height (metres) and
     measured segment lengths ({segment or joint name: metres})."""
     return Skeleton.load(rig_path(name), float(height or 0.0), dict(segment_lengths or {}))
+
+
+from .take import TakeError, TakeWriter, read_take  # noqa: E402  (needs _core first)
 
 
 def decode(protocol: str, data) -> dict:

@@ -64,6 +64,45 @@ def cmd_decode(args) -> int:
     return 0
 
 
+def cmd_record(args) -> int:
+    import time
+
+    from . import Source
+    from .take import TakeWriter
+
+    source = Source(args.source)
+    interactive = sys.stderr.isatty()
+    started = time.monotonic()
+    last_line = 0.0
+    with TakeWriter(args.out, {"source": args.source}) as take:
+        source_id = take.add_source(args.source, source.protocol)
+        try:
+            while args.duration is None or time.monotonic() - started < args.duration:
+                take.append(source_id, source.drain())
+                status = source.status()
+                if status["state"] in ("finished", "failed"):
+                    break
+                if interactive and time.monotonic() - last_line > 0.5:
+                    last_line = time.monotonic()
+                    rate = sum(s["rate_hz"] for s in status["sensors"])
+                    missing = sum(s["missing"] for s in status["sensors"])
+                    errors = sum(n for k, n in status["decode"]["dropped"].items() if k != "garbage")
+                    print(f"\r{take.samples_written} samples, {len(status['sensors'])} sensors, "
+                          f"{rate:.0f} samples/s, {missing} missing, {errors} errors   ",
+                          end="", file=sys.stderr, flush=True)
+                time.sleep(0.01)
+        except KeyboardInterrupt:
+            pass
+        source.close()
+        take.append(source_id, source.drain())
+        status = source.status()
+    if interactive:
+        print(file=sys.stderr)
+    print(f"{args.out}: {take.samples_written} samples from {len(status['sensors'])} sensors "
+          f"({status['state']}: {status['message'] or 'stopped'})", file=sys.stderr)
+    return 1 if status["state"] == "failed" else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import protocols
 
@@ -78,6 +117,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("file", help="the raw capture")
     d.add_argument("--csv", metavar="OUT", help="write here instead of standard output")
     d.set_defaults(run=cmd_decode)
+    r = verbs.add_parser("record", help="record a take from a sensor source",
+                         description="Records every sample of SOURCE (udp://HOST:PORT, "
+                                     "serial:///dev/ttyUSB0?baud=N, file://PATH, each with "
+                                     "?protocol=NAME) into a take file, committed every 100 ms.")
+    r.add_argument("source")
+    r.add_argument("--out", required=True, metavar="TAKE", help="the take file to create")
+    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    r.set_defaults(run=cmd_record)
     return parser
 
 
