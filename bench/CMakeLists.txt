@@ -2,3 +2,9 @@
 add_executable(bench_fk bench_fk.cpp)
 target_link_libraries(bench_fk PRIVATE microcap_core benchmark::benchmark)
 target_compile_definitions(bench_fk PRIVATE MICROCAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+add_executable(bench_decode bench_decode.cpp)
+target_link_libraries(bench_decode PRIVATE microcap_core benchmark::benchmark)
+
+add_executable(bench_udp bench_udp.cpp)
+target_link_libraries(bench_udp PRIVATE microcap_core)

@@ -11,6 +11,8 @@ add_library(microcap_core STATIC
   src/source.cpp
   src/transports.cpp
   src/usb_hid.cpp
+  src/devices.cpp
+  src/hid_descriptor.cpp
   src/protocols/xbus.cpp
   src/protocols/microcap_frame.cpp
   src/protocols/registry.cpp

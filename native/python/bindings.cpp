@@ -17,6 +17,7 @@
 #include "microcap/fp_env.h"
 #include "microcap/jacobian.h"
 #include "microcap/kinematics.h"
+#include "microcap/protocols/microcap_frame.h"
 #include "microcap/protocols/registry.h"
 #include "microcap/quat.h"
 #include "microcap/skeleton.h"
@@ -761,6 +762,28 @@ void bind_decoders(py::module_& m) {
     for (const ProtocolInfo& p : protocols()) d[p.name] = p.description;
     return d;
   }, "The protocols MicroCap decodes: {name: description}.");
+
+  m.def("encode_microcap_frame", [](std::uint32_t counter, std::uint64_t time_us,
+                                    const py::array_t<std::uint32_t, py::array::c_style | py::array::forcecast>& ids,
+                                    const FloatArray& orientations) {
+    const auto n = ids.size();
+    check_shape(orientations, "orientations", {n, 4});
+    require_finite(orientations, "orientations", 4);
+    std::vector<mcframe::Record> records(static_cast<std::size_t>(n));
+    for (py::ssize_t i = 0; i < n; ++i) {
+      if (ids.at(i) > 255) throw py::value_error("sensor ids must be 0..255, got " + std::to_string(ids.at(i)));
+      records[std::size_t(i)].sensor_id = std::uint8_t(ids.at(i));
+      records[std::size_t(i)].orientation = quats(orientations, "orientations")[i];
+    }
+    const auto frame = mcframe::encode_frame(std::uint16_t(counter), std::uint32_t(time_us), records);
+    if (frame.empty()) {
+      throw py::value_error("the records do not fit one frame (at most 24 Q14 sensors), got " +
+                            std::to_string(n));
+    }
+    return py::bytes(reinterpret_cast<const char*>(frame.data()), frame.size());
+  }, py::arg("counter"), py::arg("time_us"), py::arg("sensor_ids"), py::arg("orientations"),
+     "One MicroCap frame (docs/protocol.md): counter and time wrap as the protocol says; "
+     "orientations (N, 4) x y z w in Q14.");
 
   py::class_<PyDecoder>(m, "Decoder",
       "An incremental decoder: feed() bytes in any chunks, get the samples they complete.")

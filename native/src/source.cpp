@@ -13,6 +13,7 @@
 
 #include "microcap/protocols/registry.h"
 #include "microcap/protocols/slimevr.h"
+#include "usb_hid.h"
 
 namespace microcap {
 namespace {
@@ -32,8 +33,11 @@ constexpr std::size_t kSlotWords = (sizeof(SlotData) + 7) / 8;
 
 std::string default_protocol(const SourceUrl& url) {
   if (url.scheme == "udp" && url.port == 6969) return "slimevr";
+  if (url.scheme == "hid") return "hid-orientation";
   return "microcap";
 }
+
+constexpr std::string_view kHidOrientation = "hid-orientation";
 
 }  // namespace
 
@@ -209,10 +213,14 @@ std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) 
     return it == url->options.end() ? fallback : it->second;
   };
   std::string why;
-  std::unique_ptr<Decoder> decoder = make_decoder(option("protocol", default_protocol(*url)), &why);
-  if (!decoder) {
-    if (error) *error = url->text + ": " + why;
-    return nullptr;
+  const std::string protocol = option("protocol", default_protocol(*url));
+  std::unique_ptr<Decoder> decoder;
+  if (protocol != kHidOrientation) {  // that one needs the device's report descriptor first
+    decoder = make_decoder(protocol, &why);
+    if (!decoder) {
+      if (error) *error = url->text + ": " + why;
+      return nullptr;
+    }
   }
   std::size_t buffer = 1 << 16;
   if (const auto it = url->options.find("buffer"); it != url->options.end()) {
@@ -229,6 +237,19 @@ std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) 
   if (!transport) {
     if (error) *error = why;
     return nullptr;
+  }
+  if (!decoder) {
+    // HID sensors describe where their quaternion sits in the report descriptor.
+    const auto* hid = dynamic_cast<const HidTransport*>(transport.get());
+    if (!hid) {
+      if (error) *error = url->text + ": protocol hid-orientation needs a hid:// source";
+      return nullptr;
+    }
+    if (!hid->orientation_layout()) {
+      if (error) *error = url->text + ": the device reports no orientation quaternion (" + hid->layout_why() + ")";
+      return nullptr;
+    }
+    decoder = std::make_unique<hid::OrientationDecoder>(*hid->orientation_layout());
   }
   std::unique_ptr<Source> source(
       new Source(std::move(*url), std::move(transport), std::move(decoder), buffer));

@@ -11,6 +11,7 @@ add_executable(microcap_tests
   protocols/microcap_frame_test.cpp
   protocols/bno08x_rvc_test.cpp
   protocols/slimevr_test.cpp
+  usb_hid_test.cpp
 )
 target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main)
 target_compile_definitions(microcap_tests PRIVATE

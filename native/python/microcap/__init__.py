@@ -19,7 +19,7 @@ except ImportError as exc:  # say exactly why, not just "No module named"
     ) from exc
 
 from ._core import Decoder, Skeleton, Source, forward_kinematics, jacobian, protocols, restrict_rotations
-from ._core import quat
+from ._core import list_devices, quat, scan_devices
 
 __version__ = _core.__version__
 __all__ = [
@@ -29,6 +29,9 @@ __all__ = [
     "TakeError",
     "TakeWriter",
     "decode",
+    "importers",
+    "list_devices",
+    "scan_devices",
     "read_take",
     "protocols",
     "forward_kinematics",
@@ -67,6 +70,7 @@ def load_skeleton(name: str = DEFAULT_RIG, height: Optional[float] = None,
 
 
 from .take import TakeError, TakeWriter, read_take  # noqa: E402  (needs _core first)
+from . import importers  # noqa: E402
 
 
 def decode(protocol: str, data) -> dict:

@@ -103,6 +103,136 @@ def cmd_record(args) -> int:
     return 1 if status["state"] == "failed" else 0
 
 
+def cmd_simulate(args) -> int:
+    from .simulate import BvhError, SimulationOptions, run
+
+    options = SimulationOptions(rate_hz=args.rate, mount_deg=args.mount, noise_deg=args.noise,
+                                drift_deg_per_min=args.drift, heading_deg=args.heading,
+                                loss=args.loss, reorder=args.reorder, duplicate=args.duplicate,
+                                prelude=args.prelude, seed=args.seed)
+    if not args.motion:
+        print("microcap simulate: --motion FILE.bvh is needed (a built-in performance comes "
+              "with a later release)", file=sys.stderr)
+        return 2
+    try:
+        summary = run(args.motion, args.to, options, realtime=not args.fast,
+                      progress=lambda m: print(m, file=sys.stderr, flush=True))
+    except BvhError as exc:
+        print(f"microcap simulate: {exc}", file=sys.stderr)
+        return 1
+    print(f"sent {summary['frames_sent']} frames of {summary['sensors']} sensors to {args.to} "
+          f"({summary['frames_lost']} lost on purpose); ground truth in {summary['truth']}",
+          file=sys.stderr)
+    return 0
+
+
+def describe_device(d: dict) -> str:
+    """One line per device: kind, VID:PID, its own name, where it is, and a URL to try."""
+    ident = f"{d['vid']:04x}:{d['pid']:04x}" if d["vid"] or d["pid"] else "-"
+    name = " ".join(p for p in (d["manufacturer"], d["product"]) if p) or d["description"]
+    serial = f" serial {d['serial']}" if d["serial"] else ""
+    line = f"{d['kind']:<6} {ident:<9} {name}{serial} ({d['path']})"
+    if name != d["description"]:
+        line += f"\n       {d['description']}"
+    if d["url"]:
+        line += f"\n       source: {d['url']}"
+    return line
+
+
+def cmd_devices(args) -> int:
+    from . import _core
+
+    scan = _core.scan_devices()
+    for warning in scan["warnings"]:
+        print(f"microcap devices: warning: {warning}", file=sys.stderr)
+    if args.json:
+        import json
+        print(json.dumps(scan, indent=2))
+        return 0
+    if not scan["devices"]:
+        print(f"No supported sensor devices found ({scan['usb_devices_seen']} USB devices seen).")
+        return 0
+    for d in scan["devices"]:
+        print(describe_device(d))
+    return 0
+
+
+def cmd_import(args) -> int:
+    from .importers import import_file
+    from .take import TakeError
+
+    from .importers import import_xsens_dot_csv
+
+    try:
+        entries = os.listdir(args.input) if os.path.isdir(args.input) else []
+        csvs = sorted(os.path.join(args.input, e) for e in entries if e.lower().endswith(".csv"))
+        if csvs and not any(e.lower().endswith(".xml") for e in entries):
+            summary = import_xsens_dot_csv(csvs, args.out)  # a folder of DOT exports: one sensor each
+        else:
+            summary = import_file(args.input, args.out)
+    except TakeError as exc:
+        print(f"microcap import: {exc}", file=sys.stderr)
+        return 1
+    skipped = summary.get("skipped") or []
+    print(f"{args.out}: imported {args.input}"
+          + (f"; skipped {len(skipped)} unusable rows (first: {skipped[0]})" if skipped else ""),
+          file=sys.stderr)
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .importers import export_csv
+    from .take import TakeError
+
+    try:
+        export_csv(args.take, args.csv)
+    except TakeError as exc:
+        print(f"microcap export: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_info(args) -> int:
+    """What a take or a raw capture holds."""
+    from .take import TakeError, read_take
+
+    try:
+        take = read_take(args.file)
+    except TakeError as exc:
+        if "not a readable take" not in str(exc) and "not a MicroCap take" not in str(exc):
+            print(f"microcap info: {exc}", file=sys.stderr)
+            return 1
+        take = None
+    if take is not None:
+        meta = take["meta"]
+        print(f"{args.file}: MicroCap take, version {meta.get('version')}, created {meta.get('created_utc')}")
+        for key, value in sorted(meta.items()):
+            if key not in ("format", "version", "created_utc"):
+                print(f"  {key}: {value}")
+        for s in take["sensors"].values():
+            n = len(s["arrival_ns"])
+            span = (s["arrival_ns"][-1] - s["arrival_ns"][0]) * 1e-9 if n > 1 else 0.0
+            rate = (n - 1) / span if span > 0 else 0.0
+            print(f"  sensor {s['name']!r} ({s['segment'] or 'no segment'}): {n} samples, "
+                  f"{span:.2f} s, {rate:.1f} Hz, from {s['source_url']}")
+        return 0
+    # A raw capture: try each byte-stream protocol and report the one that decodes.
+    from . import decode
+    best = None
+    for protocol in ("xbus", "microcap", "bno08x-rvc"):
+        s = decode(protocol, args.file)
+        if best is None or s["stats"]["samples"] > best[1]["stats"]["samples"]:
+            best = (protocol, s)
+    protocol, s = best
+    if not s["stats"]["samples"]:
+        print(f"{args.file}: neither a take nor a capture of a known protocol", file=sys.stderr)
+        return 1
+    sensors = sorted(set(s["sensor_id"].tolist()))
+    print(describe_stats(args.file, s["stats"]).replace(": ", f": {protocol} capture, ", 1)
+          + f"; sensors {sensors}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import protocols
 
@@ -117,6 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("file", help="the raw capture")
     d.add_argument("--csv", metavar="OUT", help="write here instead of standard output")
     d.set_defaults(run=cmd_decode)
+    v = verbs.add_parser("devices", help="list attached sensors and a source URL for each",
+                         description="Lists USB devices of supported vendors, HID sensors (usage "
+                                     "page 0x20) and serial ports, with a source URL to try.")
+    v.add_argument("--json", action="store_true", help="print the whole scan as JSON")
+    v.set_defaults(run=cmd_devices)
     r = verbs.add_parser("record", help="record a take from a sensor source",
                          description="Records every sample of SOURCE (udp://HOST:PORT, "
                                      "serial:///dev/ttyUSB0?baud=N, file://PATH, each with "
@@ -125,6 +260,40 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, metavar="TAKE", help="the take file to create")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     r.set_defaults(run=cmd_record)
+    i = verbs.add_parser("import", help="turn a recording of another program into a take",
+                         description="Imports Xsens DOT CSV, OpenSense/Xsens MTw text (a folder "
+                                     "or its mapping .xml) or MVNX into a take.")
+    i.add_argument("input")
+    i.add_argument("--out", required=True, metavar="TAKE")
+    i.set_defaults(run=cmd_import)
+    e = verbs.add_parser("export", help="write a take's samples as CSV",
+                         description="One row per sample: frame,time_s,sensor,qw,qx,qy,qz.")
+    e.add_argument("take")
+    e.add_argument("--csv", required=True, metavar="OUT")
+    e.set_defaults(run=cmd_export)
+    n = verbs.add_parser("info", help="what a take or a raw capture holds")
+    n.add_argument("file")
+    n.set_defaults(run=cmd_info)
+    s = verbs.add_parser("simulate", help="turn a recorded motion into the streams of a sensor suit",
+                         description="Straps virtual IMUs on a BVH motion's segments and sends "
+                                     "what they would, as MicroCap frames, with mounting offsets, "
+                                     "noise, drift, heading and network faults as asked. The "
+                                     "ground truth is written beside the output (.truth.npz).")
+    s.add_argument("--motion", metavar="FILE.bvh", help="the motion (e.g. a CMU capture)")
+    s.add_argument("--protocol", default="microcap", choices=["microcap"])
+    s.add_argument("--to", required=True, metavar="SINK", help="udp://HOST:PORT, file://PATH or serial")
+    s.add_argument("--rate", type=float, default=100.0, help="samples per second (default 100)")
+    s.add_argument("--mount", type=float, default=20.0, help="mounting offset size, degrees (default 20)")
+    s.add_argument("--noise", type=float, default=0.0, help="orientation noise, degrees RMS")
+    s.add_argument("--drift", type=float, default=0.0, help="heading drift, degrees per minute")
+    s.add_argument("--heading", type=float, default=0.0, help="the sensor world's heading, degrees")
+    s.add_argument("--loss", type=float, default=0.0, help="fraction of frames lost")
+    s.add_argument("--reorder", type=float, default=0.0, help="fraction of frames swapped with the next")
+    s.add_argument("--duplicate", type=float, default=0.0, help="fraction of frames sent twice")
+    s.add_argument("--prelude", metavar="tpose:S", help="hold a T-pose for S seconds first")
+    s.add_argument("--fast", action="store_true", help="as fast as possible instead of real time")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(run=cmd_simulate)
     return parser
 
 

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 #include "microcap/protocols/microcap_frame.h"
 
+#include <array>
 #include <bit>
 #include <cmath>
 
@@ -40,13 +41,21 @@ std::size_t record_size(std::uint8_t flags) {
 
 }  // namespace
 
-std::uint16_t crc16(std::span<const std::uint8_t> bytes, std::uint16_t crc) {
-  for (std::uint8_t b : bytes) {
-    crc = std::uint16_t(crc ^ (std::uint16_t(b) << 8));
+// The bitwise CRC of docs/protocol.md, one table entry per byte value, built at compile time.
+constexpr std::array<std::uint16_t, 256> kCrcTable = [] {
+  std::array<std::uint16_t, 256> table{};
+  for (unsigned b = 0; b < 256; ++b) {
+    std::uint16_t crc = std::uint16_t(b << 8);
     for (int i = 0; i < 8; ++i) {
       crc = (crc & 0x8000) ? std::uint16_t((crc << 1) ^ 0x1021) : std::uint16_t(crc << 1);
     }
+    table[b] = crc;
   }
+  return table;
+}();
+
+std::uint16_t crc16(std::span<const std::uint8_t> bytes, std::uint16_t crc) {
+  for (std::uint8_t b : bytes) crc = std::uint16_t((crc << 8) ^ kCrcTable[(crc >> 8) ^ b]);
   return crc;
 }
 

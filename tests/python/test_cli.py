@@ -1,0 +1,46 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The import, export, info and devices verbs of `microcap`, called as the terminal calls them."""
+import csv
+import os
+
+from microcap import cli
+
+
+def test_import_a_folder_of_dot_files_export_and_info(shared_data, tmp_path, capsys):
+    take = str(tmp_path / "dot.mctake")
+    assert cli.main(["import", os.path.join(shared_data, "xsens_dot_csv"), "--out", take]) == 0
+    assert cli.main(["info", take]) == 0
+    out = capsys.readouterr().out
+    assert out.count("sensor '") == 5 and "'LFemur' (l_thigh)" in out and "60.0 Hz" in out
+    rows = list(csv.reader(open(_export(take, tmp_path))))
+    assert rows[0] == ["frame", "time_s", "sensor", "qw", "qx", "qy", "qz"]
+    assert len(rows) - 1 == 195 + 381 + 382 + 381 + 382
+
+
+def _export(take, tmp_path):
+    out = str(tmp_path / "out.csv")
+    assert cli.main(["export", take, "--csv", out]) == 0
+    return out
+
+
+def test_info_on_a_raw_capture_and_on_nonsense(shared_data, tmp_path, capsys):
+    assert cli.main(["info", os.path.join(shared_data, "xsens_xbus", "testdata5", "output.bin")]) == 0
+    assert "xbus capture, 92 samples from 100 frames" in capsys.readouterr().out
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(bytes(range(256)) * 10)
+    assert cli.main(["info", str(junk)]) == 1
+    assert "neither a take nor a capture" in capsys.readouterr().err
+    assert cli.main(["info", str(tmp_path / "missing")]) == 1
+
+
+def test_import_errors_name_the_input(tmp_path, capsys):
+    bad = tmp_path / "bad.mvnx"
+    bad.write_text("<mvnx><broken")
+    assert cli.main(["import", str(bad), "--out", str(tmp_path / "t.mctake")]) == 1
+    assert "bad.mvnx" in capsys.readouterr().err
+
+
+def test_devices_without_any_attached(capsys):
+    assert cli.main(["devices"]) == 0
+    out = capsys.readouterr().out
+    assert "No supported sensor devices found" in out or "://" in out  # or a real device with its URL
