@@ -5,6 +5,7 @@
 #include <array>
 #include <cstdint>
 #include <span>
+#include <vector>
 
 #include "microcap/quat.h"
 
@@ -103,6 +104,15 @@ class Decoder {
     ++stats_.frames;
     in_garbage_ = false;
   }
+  // Byte-stream decoders keep the part of a frame a chunk left unfinished: append() the new
+  // bytes and scan the whole view it returns, then consume() the bytes that were used.
+  std::span<const std::uint8_t> append(std::span<const std::uint8_t> bytes) {
+    stats_.bytes += bytes.size();
+    if (pending_.capacity() == 0) pending_.reserve(8192);
+    pending_.insert(pending_.end(), bytes.begin(), bytes.end());
+    return pending_;
+  }
+  void consume(std::size_t n) { pending_.erase(pending_.begin(), pending_.begin() + std::ptrdiff_t(n)); }
   void emit(SampleSink& sink, const SensorSample& sample) {
     ++stats_.samples;
     sink.on_sample(sample);
@@ -111,6 +121,7 @@ class Decoder {
 
  private:
   bool in_garbage_ = false;
+  std::vector<std::uint8_t> pending_;
 };
 
 }  // namespace microcap

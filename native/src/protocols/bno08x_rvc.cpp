@@ -19,11 +19,9 @@ DQuat from_euler_zyx_deg(double roll, double pitch, double yaw) {
 }  // namespace
 
 void RvcDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
-  stats_.bytes += bytes.size();
-  if (pending_.capacity() == 0) pending_.reserve(4096);
-  pending_.insert(pending_.end(), bytes.begin(), bytes.end());
-  const std::uint8_t* b = pending_.data();
-  const std::size_t n = pending_.size();
+  const std::span<const std::uint8_t> view = append(bytes);
+  const std::uint8_t* b = view.data();
+  const std::size_t n = view.size();
   std::size_t pos = 0;
   while (pos < n) {
     const std::size_t start = pos;
@@ -51,7 +49,7 @@ void RvcDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
     decode_frame(b + pos, sink);
     pos += kFrameSize;
   }
-  pending_.erase(pending_.begin(), pending_.begin() + std::ptrdiff_t(pos));
+  consume(pos);
 }
 
 void RvcDecoder::decode_frame(const std::uint8_t* frame, SampleSink& sink) {

@@ -5,6 +5,8 @@
 #include <bit>
 #include <cmath>
 
+#include "bytes.h"
+
 namespace microcap::mcframe {
 namespace {
 
@@ -12,11 +14,8 @@ constexpr double kQ14 = 16384.0;
 constexpr double kAccelUnit = 0.01;                // m/s^2
 constexpr double kRateUnit = 0.1 * M_PI / 180.0;  // rad/s
 
-std::uint16_t le16(const std::uint8_t* p) { return std::uint16_t(p[0] | (p[1] << 8)); }
-std::uint32_t le32(const std::uint8_t* p) {
-  return std::uint32_t(p[0]) | (std::uint32_t(p[1]) << 8) | (std::uint32_t(p[2]) << 16) |
-         (std::uint32_t(p[3]) << 24);
-}
+using wire::le16;
+using wire::le32;
 void put16(std::vector<std::uint8_t>& out, std::uint16_t v) {
   out.push_back(std::uint8_t(v));
   out.push_back(std::uint8_t(v >> 8));
@@ -99,11 +98,9 @@ std::vector<std::uint8_t> encode_frame(std::uint16_t counter, std::uint32_t time
 }
 
 void FrameDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
-  stats_.bytes += bytes.size();
-  if (pending_.capacity() == 0) pending_.reserve(4096);
-  pending_.insert(pending_.end(), bytes.begin(), bytes.end());
-  const std::uint8_t* b = pending_.data();
-  const std::size_t n = pending_.size();
+  const std::span<const std::uint8_t> view = append(bytes);
+  const std::uint8_t* b = view.data();
+  const std::size_t n = view.size();
   std::size_t pos = 0;
   while (pos < n) {
     // Zero bytes between frames are padding (a HID report is longer than its frame), not garbage.
@@ -135,7 +132,7 @@ void FrameDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
     decode_records(frame, sink);
     pos += total;
   }
-  pending_.erase(pending_.begin(), pending_.begin() + std::ptrdiff_t(pos));
+  consume(pos);
 }
 
 void FrameDecoder::decode_records(std::span<const std::uint8_t> frame, SampleSink& sink) {

@@ -4,19 +4,16 @@
 #include <algorithm>
 #include <bit>
 
+#include "bytes.h"
+
 namespace microcap::slimevr {
 namespace {
 
 constexpr char kReplyText[] = "Hey OVR =D 5";
 
-std::uint16_t be16(const std::uint8_t* p) { return std::uint16_t((p[0] << 8) | p[1]); }
-std::uint32_t be32(const std::uint8_t* p) {
-  return (std::uint32_t(p[0]) << 24) | (std::uint32_t(p[1]) << 16) | (std::uint32_t(p[2]) << 8) |
-         std::uint32_t(p[3]);
-}
-std::uint64_t be64(const std::uint8_t* p) {
-  return (std::uint64_t(be32(p)) << 32) | std::uint64_t(be32(p + 4));
-}
+using wire::be16;
+using wire::be32;
+using wire::be64;
 float bef32(const std::uint8_t* p) { return std::bit_cast<float>(be32(p)); }
 
 // Whether a packet of this type has a body this decoder can read (the ones it reads have a

@@ -5,17 +5,14 @@
 #include <cmath>
 #include <cstring>
 
+#include "bytes.h"
+
 namespace microcap::xbus {
 namespace {
 
-std::uint16_t be16(const std::uint8_t* p) { return std::uint16_t((p[0] << 8) | p[1]); }
-std::uint32_t be32(const std::uint8_t* p) {
-  return (std::uint32_t(p[0]) << 24) | (std::uint32_t(p[1]) << 16) | (std::uint32_t(p[2]) << 8) |
-         std::uint32_t(p[3]);
-}
-std::uint64_t be64(const std::uint8_t* p) {
-  return (std::uint64_t(be32(p)) << 32) | std::uint64_t(be32(p + 4));
-}
+using wire::be16;
+using wire::be32;
+using wire::be64;
 
 // Bytes per value for the precision in an item ID's low two bits.
 constexpr std::size_t kPrecisionBytes[4] = {4, 4, 6, 8};  // float32, FP12.20, FP16.32, float64
@@ -155,11 +152,9 @@ std::vector<std::uint8_t> make_frame(std::uint8_t mid, std::span<const std::uint
 }
 
 void XbusDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
-  stats_.bytes += bytes.size();
-  if (pending_.capacity() == 0) pending_.reserve(4 * (kMaxPayload + 8));
-  pending_.insert(pending_.end(), bytes.begin(), bytes.end());
-  const std::uint8_t* b = pending_.data();
-  const std::size_t n = pending_.size();
+  const std::span<const std::uint8_t> view = append(bytes);
+  const std::uint8_t* b = view.data();
+  const std::size_t n = view.size();
   std::size_t pos = 0;
   while (pos < n) {
     const std::size_t start = pos;
@@ -199,7 +194,7 @@ void XbusDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
     decode_frame(b[pos + 2], data, sink);
     pos += total;
   }
-  pending_.erase(pending_.begin(), pending_.begin() + std::ptrdiff_t(pos));
+  consume(pos);
 }
 
 void XbusDecoder::decode_frame(std::uint8_t mid, std::span<const std::uint8_t> data,

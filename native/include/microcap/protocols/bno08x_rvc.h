@@ -40,8 +40,6 @@ class RvcDecoder final : public Decoder {
 
  private:
   void decode_frame(const std::uint8_t* frame, SampleSink& sink);
-  // Bytes not yet consumed: at most one frame's worth plus one chunk before it is compacted.
-  std::vector<std::uint8_t> pending_;
 };
 
 }  // namespace microcap::bno08x_rvc

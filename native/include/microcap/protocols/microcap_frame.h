@@ -48,7 +48,6 @@ class FrameDecoder final : public Decoder {
 
  private:
   void decode_records(std::span<const std::uint8_t> frame, SampleSink& sink);
-  std::vector<std::uint8_t> pending_;
 };
 
 }  // namespace microcap::mcframe

@@ -63,10 +63,6 @@ class XbusDecoder final : public Decoder {
 
  private:
   void decode_frame(std::uint8_t mid, std::span<const std::uint8_t> data, SampleSink& sink);
-
-  // Bytes not yet consumed. A frame is at most 7 + kMaxPayload bytes, so the buffer never holds
-  // more than that plus one chunk's worth before it is compacted.
-  std::vector<std::uint8_t> pending_;
   void (*observer_)(void*, std::uint8_t, std::span<const std::uint8_t>) = nullptr;
   void* observer_user_ = nullptr;
 };
