@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cmath>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <sstream>
 
@@ -742,6 +743,7 @@ py::dict status_dict(const SourceStatus& st) {
     x["missing"] = s.missing;
     x["duplicates"] = s.duplicates;
     x["late"] = s.late;
+    x["restarts"] = s.restarts;
     x["rate_hz"] = s.rate_hz;
     x["jitter_ms"] = s.jitter_ms;
     x["age_s"] = s.samples ? double(now_ns - s.last_arrival_ns) * 1e-9 : -1.0;
@@ -754,6 +756,8 @@ py::dict status_dict(const SourceStatus& st) {
 struct PyDecoder {
   std::unique_ptr<Decoder> decoder;
   SampleColumns columns;
+  // feed() runs without the GIL; a decoder is not for two threads at once, so they take turns.
+  std::unique_ptr<std::mutex> busy = std::make_unique<std::mutex>();
 };
 
 void bind_decoders(py::module_& m) {
@@ -803,6 +807,7 @@ void bind_decoders(py::module_& m) {
                                                   std::size_t(info.size));
         {
           py::gil_scoped_release release;
+          const std::lock_guard lock(*self.busy);
           self.decoder->feed(bytes, self.columns);
         }
         return self.columns.take();

@@ -4,6 +4,7 @@
 // ring that counts what it cannot hold instead of blocking.
 #include "microcap/source.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -108,11 +109,15 @@ class Source::Sink final : public SampleSink {
       : shared_(shared), modulus_(counter_modulus) {}
   std::int64_t arrival_ns = 0;
 
+  std::uint32_t origin = 0;  // the sender of the bytes being decoded (see Transport::origin)
+  bool wait_for_consumer = false;
+
   void on_sample(const SensorSample& in) override {
-    const int slot = slot_of(in.sensor_id);
+    const int slot = slot_of(sensor_key(in.sensor_id));
     if (slot < 0) return;  // more sensors than kMaxSensors: ignored
     Track& t = tracks_[std::size_t(slot)];
     SensorSample s = in;
+    s.sensor_id = sensor_key(in.sensor_id);
     s.arrival_ns = arrival_ns;
     if (s.has(SensorSample::kCounter) && !accept_counter(t, s.counter)) {
       publish(slot, t);
@@ -139,44 +144,67 @@ class Source::Sink final : public SampleSink {
   }
 
  void on_counter_only(std::uint32_t sensor_id, std::uint64_t counter) override {
-    const int slot = slot_of(sensor_id);
+    const int slot = slot_of(sensor_key(sensor_id));
     if (slot < 0 || tracks_[std::size_t(slot)].data.stats.samples == 0) return;
     if (accept_counter(tracks_[std::size_t(slot)], counter)) publish(slot, tracks_[std::size_t(slot)]);
+  }
+
+  // After the transport reopened: every sensor's counter starts afresh.
+  void forget_counters() {
+    for (Track& t : tracks_) t.has_counter = false;
   }
 
  private:
   struct Track {
     SlotData data;
     bool has_counter = false;
+    bool counter_is_stuck = false;
+    int late_run = 0, duplicate_run = 0;
     std::uint64_t last_counter = 0;
     double mean_interval = 0.0, jitter = 0.0;
   };
 
   // Orders one sensor's samples by counter: true to deliver (counting the gap before it), false
-  // for a duplicate or a sample older than one already delivered.
+  // for a duplicate or a sample older than one already delivered. A counter that keeps reading
+  // as "late", or goes backwards after a silence of a second, has started again (the device
+  // reset or reconnected): it is followed from there, and the restart counted. A counter that
+  // never moves is not a counter: that sensor's samples are delivered as they come.
   bool accept_counter(Track& t, std::uint64_t counter) {
+    constexpr int kRunMeansRestart = 8;
+    constexpr std::int64_t kSilenceMeansRestartNs = 1'000'000'000;
+    if (t.counter_is_stuck) return true;  // a board that sends one constant counter: no ordering
     if (t.has_counter) {
       // Distance from the last counter, in the counter's own period where it has one.
       const std::uint64_t d = modulus_ ? (counter - t.last_counter) % modulus_ : counter - t.last_counter;
       const std::uint64_t half = modulus_ ? modulus_ / 2 : (std::uint64_t(1) << 63);
-      if (d == 0) {
+      const bool silent = arrival_ns - t.data.stats.last_arrival_ns > kSilenceMeansRestartNs;
+      if (d != 0 && d < half) {
+        if (modulus_) t.data.stats.missing += d - 1;  // forward: what lies between was lost
+      } else if (d == 0 && !silent) {
         ++t.data.stats.duplicates;
+        if (++t.duplicate_run >= kRunMeansRestart) t.counter_is_stuck = true;
         return false;
-      }
-      if (d >= half) {
+      } else if (!silent && ++t.late_run < kRunMeansRestart) {
         ++t.data.stats.late;
         return false;
+      } else {
+        ++t.data.stats.restarts;  // backwards for good: not a gap, nothing between was lost
       }
-      if (modulus_) t.data.stats.missing += d - 1;
     }
+    t.late_run = 0;
+    t.duplicate_run = 0;
     t.has_counter = true;
     t.last_counter = counter;
     return true;
   }
 
+  // A second board or tracker sending to the same UDP port numbers its sensors from 0 too: its
+  // sensors become 256 + id, the next one's 512 + id, and so on.
+  std::uint32_t sensor_key(std::uint32_t sensor_id) const { return (origin << 8) | sensor_id; }
+
   int slot_of(std::uint32_t sensor_id) {
     if (const auto it = index_.find(sensor_id); it != index_.end()) return it->second;
-    const std::uint32_t n = shared_.slot_count.load(std::memory_order_relaxed);
+    const std::size_t n = tracks_.size();
     if (n >= kMaxSensors) return -1;
     index_.emplace(sensor_id, int(n));
     tracks_.emplace_back();
@@ -191,6 +219,10 @@ class Source::Sink final : public SampleSink {
   }
   void push(const SensorSample& s) {
     const std::uint64_t head = shared_.head.load(std::memory_order_relaxed);
+    while (wait_for_consumer && shared_.running.load(std::memory_order_relaxed) &&
+           head - shared_.tail.load(std::memory_order_acquire) > shared_.mask) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));  // a file can wait for its reader
+    }
     if (head - shared_.tail.load(std::memory_order_acquire) > shared_.mask) {
       shared_.missed.fetch_add(1, std::memory_order_relaxed);  // the consumer is behind
       return;
@@ -208,6 +240,20 @@ class Source::Sink final : public SampleSink {
 std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) {
   std::optional<SourceUrl> url = parse_source_url(text, error);
   if (!url) return nullptr;
+  // A misspelt option ("protocl=xbus") would otherwise be ignored without a word.
+  std::vector<std::string> known = {"protocol", "buffer"};
+  if (url->scheme == "serial") known.push_back("baud");
+  if (url->scheme == "usb") known.insert(known.end(), {"interface", "measure"});
+  for (const auto& [key, value] : url->options) {
+    if (std::find(known.begin(), known.end(), key) == known.end()) {
+      if (error) {
+        *error = url->text + ": unknown option '" + key + "' (" + url->scheme + " sources take:";
+        for (const std::string& k : known) *error += " " + k;
+        *error += ")";
+      }
+      return nullptr;
+    }
+  }
   const auto option = [&](const char* key, std::string fallback) {
     const auto it = url->options.find(key);
     return it == url->options.end() ? fallback : it->second;
@@ -267,6 +313,7 @@ Source::Source(SourceUrl url, std::unique_ptr<Transport> transport,
 Source::~Source() { close(); }
 
 void Source::close() {
+  const std::lock_guard closing(close_mutex_);
   shared_->running.store(false);
   if (thread_.joinable()) thread_.join();
   std::lock_guard lock(shared_->status_mutex);
@@ -278,6 +325,7 @@ void Source::close() {
 
 void Source::run() {
   Sink sink(*shared_, decoder_->counter_modulus());
+  sink.wait_for_consumer = transport_->paced_by_consumer();
   std::vector<std::uint8_t> buffer(1 << 16);
   auto set_state = [&](SourceState state, std::string message) {
     std::lock_guard lock(shared_->status_mutex);
@@ -305,6 +353,7 @@ void Source::run() {
       while (shared_->running.load(std::memory_order_relaxed)) {
         std::this_thread::sleep_for(std::chrono::milliseconds(250));
         if (transport_->reopen(&why)) {
+          sink.forget_counters();
           set_state(SourceState::streaming, "device back");
           break;
         }
@@ -312,6 +361,7 @@ void Source::run() {
       continue;
     }
     sink.arrival_ns = steady_ns();
+    sink.origin = transport_->origin();
     const std::span<const std::uint8_t> bytes = std::span(buffer).first(r.bytes);
     // A SlimeVR tracker keeps saying hello until a server answers; then it streams to us.
     if (answer_handshakes && slimevr::is_handshake(bytes)) transport_->reply(handshake);
@@ -330,6 +380,7 @@ std::size_t Source::latest(std::span<SensorSample> out) const {
 }
 
 std::size_t Source::drain(std::span<SensorSample> out) {
+  const std::lock_guard consumer(consumer_mutex_);  // the ring has one consumer at a time
   const std::uint64_t tail = shared_->tail.load(std::memory_order_relaxed);
   const std::uint64_t head = shared_->head.load(std::memory_order_acquire);
   const std::size_t n = std::min<std::size_t>(std::size_t(head - tail), out.size());

@@ -5,12 +5,14 @@
 #include <netinet/in.h>
 #include <poll.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <termios.h>
 #include <unistd.h>
 
 #include <cerrno>
 #include <charconv>
 #include <cstring>
+#include <map>
 
 #include "microcap/source.h"
 #include "usb_hid.h"
@@ -74,6 +76,9 @@ class UdpTransport final : public Transport {
     const ssize_t n = ::recvfrom(fd_, buffer.data(), buffer.size(), 0,
                                  reinterpret_cast<sockaddr*>(&peer_), &peer_len_);
     if (n < 0) return errno == EAGAIN || errno == EINTR ? Read{Status::timeout} : error(why);
+    const std::uint64_t peer = (std::uint64_t(peer_.sin_addr.s_addr) << 16) | peer_.sin_port;
+    const auto [it, added] = origins_.emplace(peer, std::uint32_t(origins_.size()));
+    origin_ = it->second;
     return {Status::data, std::size_t(n)};
   }
   bool datagrams() const override { return true; }
@@ -83,6 +88,7 @@ class UdpTransport final : public Transport {
                     peer_len_) == ssize_t(bytes.size());
   }
   int local_port() const override { return port_; }
+  std::uint32_t origin() const override { return origin_; }
 
  private:
   static bool fail(std::string* why, std::string message) {
@@ -97,6 +103,8 @@ class UdpTransport final : public Transport {
   int port_ = 0;
   sockaddr_in peer_{};
   socklen_t peer_len_ = 0;
+  std::map<std::uint64_t, std::uint32_t> origins_;  // sender address and port -> origin
+  std::uint32_t origin_ = 0;
 };
 
 speed_t baud_constant(int baud) {
@@ -177,10 +185,20 @@ class FileTransport final : public Transport {
     if (fd_ >= 0) ::close(fd_);
   }
   bool open(const std::string& path, std::string* why) {
-    fd_ = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-    if (fd_ < 0 && why) *why = path + ": " + errno_text();
-    return fd_ >= 0;
+    fd_ = ::open(path.c_str(), O_RDONLY | O_CLOEXEC | O_NONBLOCK);
+    if (fd_ < 0) {
+      if (why) *why = path + ": " + errno_text();
+      return false;
+    }
+    struct stat st {};
+    if (::fstat(fd_, &st) != 0 || !S_ISREG(st.st_mode)) {
+      // A read on a FIFO or a device would block past close(); those are serial:// sources.
+      if (why) *why = path + ": not a regular file (for a FIFO or a device use serial://" + path + ")";
+      return false;
+    }
+    return true;
   }
+  bool paced_by_consumer() const override { return true; }
   Read read(std::span<std::uint8_t> buffer, int, std::string* why) override {
     const ssize_t n = ::read(fd_, buffer.data(), buffer.size());
     if (n > 0) return {Status::data, std::size_t(n)};

@@ -6,6 +6,7 @@
 #include <fcntl.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include <gtest/gtest.h>
@@ -182,6 +183,95 @@ TEST(Source, AnswersASlimeVrTrackersHandshakeThenStreams) {
   EXPECT_EQ(samples[0].sensor_id, 1u);
   EXPECT_EQ(samples[0].orientation, Quat(1, 0, 0, 0));
   ::close(fd);
+}
+
+TEST(Source, FollowsACounterThatStartsAgain) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);
+  ASSERT_TRUE(source) << error;
+  UdpSender sender(source->local_port());
+  auto burst = [&](std::uint16_t first, int n) {
+    for (int k = 0; k < n; ++k) {
+      sender.send(frame(std::uint16_t(first + k), 1));
+      if (k % 20 == 0) std::this_thread::sleep_for(1ms);
+    }
+  };
+  // The board reboots after a pause: the first sample after it is followed at once.
+  burst(1000, 100);
+  std::this_thread::sleep_for(1100ms);
+  burst(0, 100);
+  EXPECT_EQ(drain_until(*source, 200).size(), 200u);
+  SensorStats st = source->status().sensors.at(0);
+  EXPECT_EQ(st.restarts, 1u);
+  EXPECT_EQ(st.late, 0u);
+  EXPECT_EQ(st.missing, 0u) << "a restart is not a gap";
+  // It reboots at once: a run of "late" samples means a restart; that run is lost, no more.
+  burst(5000, 50);
+  burst(10, 100);
+  EXPECT_EQ(drain_until(*source, 50 + 93).size(), 50u + 93u);
+  st = source->status().sensors.at(0);
+  EXPECT_EQ(st.restarts, 2u);
+  EXPECT_EQ(st.late, 7u);
+}
+
+TEST(Source, ACounterThatNeverMovesIsNotACounter) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);
+  ASSERT_TRUE(source) << error;
+  UdpSender sender(source->local_port());
+  for (int k = 0; k < 100; ++k) sender.send(frame(0, 1));  // firmware that leaves it at 0
+  EXPECT_EQ(drain_until(*source, 92).size(), 92u) << "all but the first 8, which looked doubled";
+  EXPECT_EQ(source->status().sensors.at(0).duplicates, 8u);
+}
+
+TEST(Source, SendersToOnePortAreToldApart) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);
+  ASSERT_TRUE(source) << error;
+  UdpSender a(source->local_port()), b(source->local_port());
+  for (std::uint16_t c = 0; c < 50; ++c) {
+    a.send(frame(c, 2));
+    b.send(frame(std::uint16_t(c + 300), 2));
+  }
+  EXPECT_EQ(drain_until(*source, 200).size(), 200u);
+  const SourceStatus st = source->status();
+  ASSERT_EQ(st.sensors.size(), 4u);
+  EXPECT_EQ(st.sensors[0].sensor_id, 0u);
+  EXPECT_EQ(st.sensors[2].sensor_id, 256u) << "the second sender's sensor 0";
+  for (const SensorStats& s : st.sensors) {
+    EXPECT_EQ(s.samples, 50u);
+    EXPECT_EQ(s.late, 0u);
+  }
+}
+
+TEST(Source, MisspeltOptionsAndFifosAreRefused) {
+  std::string error;
+  EXPECT_FALSE(Source::open("udp://127.0.0.1:0?protocl=xbus", &error));
+  EXPECT_NE(error.find("unknown option 'protocl' (udp sources take: protocol buffer)"),
+            std::string::npos) << error;
+  const std::string fifo = ::testing::TempDir() + "/microcap-fifo";
+  ::unlink(fifo.c_str());
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0);
+  EXPECT_FALSE(Source::open("file://" + fifo + "?protocol=xbus", &error));
+  EXPECT_NE(error.find("not a regular file (for a FIFO or a device use serial://"),
+            std::string::npos) << error;
+  ::unlink(fifo.c_str());
+}
+
+TEST(Source, AFileWaitsForItsConsumer) {
+  const std::string path = ::testing::TempDir() + "/microcap-capture.bin";
+  {
+    std::ofstream out(path, std::ios::binary);
+    for (std::uint16_t c = 0; c < 2000; ++c) {
+      const auto f = frame(c, 4);
+      out.write(reinterpret_cast<const char*>(f.data()), std::streamsize(f.size()));
+    }
+  }
+  std::string error;
+  auto source = Source::open("file://" + path + "?protocol=microcap&buffer=64", &error);
+  ASSERT_TRUE(source) << error;
+  EXPECT_EQ(drain_until(*source, 8000).size(), 8000u) << "nothing dropped for a slow reader";
+  EXPECT_EQ(source->status().missed_by_consumer, 0u);
 }
 
 TEST(Source, ASlowConsumerNeverStallsTheReader) {

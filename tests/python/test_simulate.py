@@ -106,3 +106,14 @@ def test_bad_motion_files(tmp_path, cmu_motion):
         read_bvh(str(tmp_path / "x.bvh"))
     with pytest.raises(BvhError, match="no joint Tail"):
         simulate(cmu_motion, SimulationOptions(sensors={"Tail": "tail"}))
+
+
+def test_motion_header_checks(tmp_path, cmu_motion):
+    text = open(cmu_motion).read()
+    zero = tmp_path / "zero.bvh"
+    zero.write_text(text.replace("Frame Time: .0083333", "Frame Time: 0"))
+    with pytest.raises(BvhError, match="positive frame time"):
+        read_bvh(str(zero))
+    tight = tmp_path / "tight.bvh"
+    tight.write_text(text.replace("Frames: 994", "Frames:994"))
+    assert read_bvh(str(tight)).motion.shape == (994, 96)

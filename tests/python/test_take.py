@@ -100,3 +100,25 @@ def test_sigkill_mid_take_loses_at_most_the_last_100_ms(tmp_path):
     # Every sample sent more than 300 ms before the kill (100 ms commits plus scheduling slack).
     must_have = sum(1 for s in sent_at if s < killed_at - 0.3)
     assert len(counters) >= must_have, (len(counters), must_have)
+
+
+def test_names_with_uri_characters(tmp_path):
+    for name in ("take#1.mctake", "take?x.mctake", "50%25.mctake"):
+        path = str(tmp_path / name)
+        with microcap.TakeWriter(path) as take:
+            take.append(take.add_source("file://x", "xbus"), synthetic(3))
+        assert len(next(iter(microcap.read_take(path)["sensors"].values()))["counter"]) == 3
+    assert sorted(os.listdir(tmp_path)) == sorted(["take#1.mctake", "take?x.mctake", "50%25.mctake"])
+
+
+def test_record_refuses_a_bad_out_without_a_traceback(tmp_path, capsys):
+    from microcap import cli
+
+    existing = tmp_path / "exists.mctake"
+    existing.write_bytes(b"")
+    assert cli.main(["record", "udp://127.0.0.1:0?protocol=microcap", "--out", str(existing)]) == 1
+    assert "already exists" in capsys.readouterr().err
+    assert cli.main(["record", "udp://127.0.0.1:0", "--out", "/nonexistent/dir/x.mctake"]) == 1
+    assert "cannot create the take" in capsys.readouterr().err
+    assert cli.main(["record", "udp://127.0.0.1:0?protocl=xbus", "--out", str(tmp_path / "y")]) == 1
+    assert "unknown option 'protocl'" in capsys.readouterr().err

@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <span>
 #include <string>
@@ -50,6 +51,12 @@ class Transport {
   // Sends to the peer the last read came from (UDP replies, e.g. a handshake); false if none.
   virtual bool reply(std::span<const std::uint8_t> bytes) { (void)bytes; return false; }
   virtual int local_port() const { return 0; }
+  // Which sender the last read came from: 0 for the first, 1 for the next new one... (UDP, where
+  // several boards or trackers may send to one port with the same sensor ids); 0 elsewhere.
+  virtual std::uint32_t origin() const { return 0; }
+  // True when the source should wait for its consumer rather than drop (a file, which has no
+  // real-time constraint); false for live devices, whose reader must never stall.
+  virtual bool paced_by_consumer() const { return false; }
 };
 
 std::unique_ptr<Transport> open_transport(const SourceUrl& url, std::string* error);
@@ -60,9 +67,10 @@ const char* to_string(SourceState state);
 struct SensorStats {
   std::uint32_t sensor_id = 0;
   std::uint64_t samples = 0;      // delivered
-  std::uint64_t missing = 0;      // counter gaps: samples the device sent that never arrived
+  std::uint64_t missing = 0;      // counter gaps: samples never delivered (lost, or came too late)
   std::uint64_t duplicates = 0;   // same counter again: dropped
   std::uint64_t late = 0;         // older than one already delivered (reordered): dropped
+  std::uint64_t restarts = 0;     // the counter started again (device reset, reconnect, long pause)
   double rate_hz = 0.0;           // from the mean arrival interval
   double jitter_ms = 0.0;         // mean deviation of arrival intervals from their mean
   std::int64_t last_arrival_ns = 0;
@@ -92,7 +100,7 @@ class Source {
   // The latest sample of each sensor seen so far (at most out.size()); never blocks the reader.
   std::size_t latest(std::span<SensorSample> out) const;
   // Samples since the previous call, oldest first, at most out.size() (the rest wait for the
-  // next call). One consumer only.
+  // next call). Callers are serialised, so concurrent calls split the samples between them.
   std::size_t drain(std::span<SensorSample> out);
   SourceStatus status() const;
   int local_port() const;
@@ -112,6 +120,7 @@ class Source {
   std::unique_ptr<Decoder> decoder_;
   std::unique_ptr<Shared> shared_;
   std::thread thread_;
+  std::mutex consumer_mutex_, close_mutex_;
 };
 
 }  // namespace microcap

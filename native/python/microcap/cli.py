@@ -98,9 +98,12 @@ def cmd_record(args) -> int:
         status = source.status()
     if interactive:
         print(file=sys.stderr)
+    missed = status["missed_by_consumer"]
     print(f"{args.out}: {take.samples_written} samples from {len(status['sensors'])} sensors "
-          f"({status['state']}: {status['message'] or 'stopped'})", file=sys.stderr)
-    return 1 if status["state"] == "failed" else 0
+          f"({status['state']}: {status['message'] or 'stopped'})"
+          + (f"; {missed} samples LOST because recording fell behind" if missed else ""),
+          file=sys.stderr)
+    return 1 if status["state"] == "failed" or missed else 0
 
 
 def cmd_simulate(args) -> int:
@@ -298,9 +301,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    import sqlite3
+
+    from .take import TakeError
+
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, TakeError, sqlite3.Error) as exc:
         print(f"microcap {args.verb}: {exc}", file=sys.stderr)
         return 1

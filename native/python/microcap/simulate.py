@@ -12,6 +12,7 @@ orientations at each sample, offsets, what was lost) is written beside the outpu
 from __future__ import annotations
 
 import math
+import re
 import os
 import socket
 import time
@@ -111,9 +112,17 @@ def read_bvh(path: str) -> Bvh:
                 i += 2 + n
             else:
                 raise BvhError(f"{path}: unexpected '{t}' in the hierarchy")
-        frames = int(tokens[i + 2])
-        frame_time = float(tokens[i + 5])
-        values = np.array(tokens[i + 6:], dtype=np.float64)
+        # "Frames: N" and "Frame Time: T", however they are spaced.
+        header = re.match(r"\s*MOTION\s+Frames:\s*(\S+)\s+Frame\s+Time:\s*(\S+)",
+                          text[text.index("MOTION"):])
+        if not header:
+            raise BvhError(f"{path}: expected 'Frames: N' and 'Frame Time: T' after MOTION")
+        frames = int(header.group(1))
+        frame_time = float(header.group(2))
+        values = np.array(text[text.index("MOTION") + header.end():].split(), dtype=np.float64)
+        if frames < 1 or not frame_time > 0:
+            raise BvhError(f"{path}: needs at least one frame and a positive frame time, got "
+                           f"{frames} frames of {frame_time} s")
     except (IndexError, ValueError) as exc:
         if isinstance(exc, BvhError):
             raise

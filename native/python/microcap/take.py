@@ -8,6 +8,7 @@ import json
 import os
 import sqlite3
 import time
+import urllib.request
 from typing import Mapping, Optional
 
 import numpy as np
@@ -54,7 +55,10 @@ class TakeWriter:
         if os.path.exists(path):
             raise TakeError(f"{path}: already exists; a take is never overwritten")
         self.path = path
-        self._db = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+        try:
+            self._db = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+        except sqlite3.Error as exc:
+            raise TakeError(f"{path}: cannot create the take ({exc})") from exc
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable to the last commit
         self._db.executescript(SCHEMA)
@@ -113,8 +117,11 @@ class TakeWriter:
         self._opened = time.monotonic()
 
     def close(self) -> None:
+        """Commits and turns the finished take into one self-contained file (no -wal beside it),
+        so it can be copied and read anywhere."""
         if self._db is not None:
             self._db.execute("COMMIT")
+            self._db.execute("PRAGMA journal_mode=DELETE")
             self._db.close()
             self._db = None
 
@@ -133,7 +140,9 @@ def read_take(path: str) -> dict:
     if not os.path.isfile(path):
         raise TakeError(f"{path}: no such take file")
     try:
-        db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        # A URI, so the file opens read-only; quoted, so '#', '?' or '%' in a name stay the name.
+        db = sqlite3.connect("file:" + urllib.request.pathname2url(os.path.abspath(path)) + "?mode=ro",
+                             uri=True)
         meta = dict(db.execute("SELECT key, value FROM meta"))
     except sqlite3.DatabaseError as exc:
         raise TakeError(f"{path}: not a readable take ({exc})") from exc
