@@ -111,11 +111,35 @@ class Source::Sink final : public SampleSink {
 
   std::uint32_t origin = 0;  // the sender of the bytes being decoded (see Transport::origin)
   bool wait_for_consumer = false;
+  bool paced = false;  // replay at the pace the device's clock recorded
+
+  // Holds a replayed sample back until its device time, measured from the first one, has come.
+  void wait_for_device_time(const SensorSample& s) {
+    if (!paced || !s.has(SensorSample::kDeviceTime)) return;
+    const std::int64_t now = steady_ns();
+    if (!pace_started_) {
+      pace_started_ = true;
+      pace_origin_ns_ = now;
+      pace_origin_s_ = s.device_time_s;
+    }
+    const double ahead = s.device_time_s - pace_origin_s_;
+    if (ahead < 0 || ahead > 3600) {  // the device clock wrapped or jumped: start over from here
+      pace_origin_ns_ = now;
+      pace_origin_s_ = s.device_time_s;
+      return;
+    }
+    const std::int64_t due = pace_origin_ns_ + std::int64_t(ahead * 1e9);
+    while (shared_.running.load(std::memory_order_relaxed) && steady_ns() < due) {
+      std::this_thread::sleep_for(std::chrono::nanoseconds(std::min<std::int64_t>(due - steady_ns(), 50'000'000)));
+    }
+    arrival_ns = std::max(arrival_ns, steady_ns());
+  }
 
   void on_sample(const SensorSample& in) override {
     const int slot = slot_of(sensor_key(in.sensor_id));
     if (slot < 0) return;  // more sensors than kMaxSensors: ignored
     Track& t = tracks_[std::size_t(slot)];
+    wait_for_device_time(in);
     SensorSample s = in;
     s.sensor_id = sensor_key(in.sensor_id);
     s.arrival_ns = arrival_ns;
@@ -235,6 +259,9 @@ class Source::Sink final : public SampleSink {
   std::uint64_t modulus_;
   std::unordered_map<std::uint32_t, int> index_;
   std::vector<Track> tracks_;
+  bool pace_started_ = false;
+  std::int64_t pace_origin_ns_ = 0;
+  double pace_origin_s_ = 0.0;
 };
 
 std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) {
@@ -243,6 +270,14 @@ std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) 
   // A misspelt option ("protocl=xbus") would otherwise be ignored without a word.
   std::vector<std::string> known = {"protocol", "buffer"};
   if (url->scheme == "serial") known.push_back("baud");
+  if (url->scheme == "file") {
+    known.push_back("pace");
+    if (const auto it = url->options.find("pace");
+        it != url->options.end() && it->second != "recorded" && it->second != "fast") {
+      if (error) *error = url->text + ": pace must be 'recorded' or 'fast', got '" + it->second + "'";
+      return nullptr;
+    }
+  }
   if (url->scheme == "usb") known.insert(known.end(), {"interface", "measure"});
   for (const auto& [key, value] : url->options) {
     if (std::find(known.begin(), known.end(), key) == known.end()) {
@@ -326,6 +361,7 @@ void Source::close() {
 void Source::run() {
   Sink sink(*shared_, decoder_->counter_modulus());
   sink.wait_for_consumer = transport_->paced_by_consumer();
+  if (const auto it = url_.options.find("pace"); it != url_.options.end()) sink.paced = it->second == "recorded";
   std::vector<std::uint8_t> buffer(1 << 16);
   auto set_state = [&](SourceState state, std::string message) {
     std::lock_guard lock(shared_->status_mutex);

@@ -274,6 +274,29 @@ TEST(Source, AFileWaitsForItsConsumer) {
   EXPECT_EQ(source->status().missed_by_consumer, 0u);
 }
 
+TEST(Source, ReplayAtTheRecordedPace) {
+  // 101 frames 10 ms apart by the device's clock: at least one second to replay.
+  const std::string path = ::testing::TempDir() + "/microcap-paced.bin";
+  {
+    std::ofstream out(path, std::ios::binary);
+    for (std::uint16_t c = 0; c <= 100; ++c) {
+      std::vector<mcframe::Record> r(1);
+      const auto f = mcframe::encode_frame(c, 10000u * c, r);
+      out.write(reinterpret_cast<const char*>(f.data()), std::streamsize(f.size()));
+    }
+  }
+  std::string error;
+  EXPECT_FALSE(Source::open("file://" + path + "?pace=slow", &error));
+  EXPECT_NE(error.find("pace must be 'recorded' or 'fast'"), std::string::npos) << error;
+  const auto start = std::chrono::steady_clock::now();
+  auto source = Source::open("file://" + path + "?protocol=microcap&pace=recorded", &error);
+  ASSERT_TRUE(source) << error;
+  const auto samples = drain_until(*source, 101);
+  ASSERT_EQ(samples.size(), 101u);
+  EXPECT_GE(std::chrono::steady_clock::now() - start, 950ms) << "not faster than recorded";
+  EXPECT_GE(samples.back().arrival_ns - samples.front().arrival_ns, 950'000'000);
+}
+
 TEST(Source, ASlowConsumerNeverStallsTheReader) {
   std::string error;
   auto source = Source::open("udp://127.0.0.1:0?protocol=microcap&buffer=64", &error);

@@ -20,8 +20,10 @@
 
 namespace microcap {
 
-// udp://HOST:PORT, serial:///dev/ttyUSB0, file://PATH (or file:///abs/path), each with
-// ?key=value&... options: protocol=NAME, baud=N (serial), buffer=N (samples kept for drain()).
+// udp://HOST:PORT, serial:///dev/ttyUSB0, file://PATH (or file:///abs/path), usb://VID:PID,
+// hid://VID:PID, each with ?key=value&... options: protocol=NAME, buffer=N (samples kept for
+// drain()), baud=N (serial), pace=fast|recorded (file: as fast as the consumer takes it, the
+// default, or at the pace of the device's own clock), interface=N and measure=0|1 (usb).
 struct SourceUrl {
   std::string text;    // as given
   std::string scheme;  // udp, serial, file
