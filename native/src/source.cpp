@@ -269,7 +269,7 @@ std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) 
   if (!url) return nullptr;
   // A misspelt option ("protocl=xbus") would otherwise be ignored without a word.
   std::vector<std::string> known = {"protocol", "buffer"};
-  if (url->scheme == "serial") known.push_back("baud");
+  if (url->scheme == "serial") known.insert(known.end(), {"baud", "measure"});
   if (url->scheme == "file") {
     known.push_back("pace");
     if (const auto it = url->options.find("pace");

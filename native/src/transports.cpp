@@ -14,6 +14,7 @@
 #include <cstring>
 #include <map>
 
+#include "microcap/protocols/xbus.h"
 #include "microcap/source.h"
 #include "usb_hid.h"
 
@@ -129,7 +130,9 @@ speed_t baud_constant(int baud) {
 // reopen() tries the same path again.
 class SerialTransport final : public Transport {
  public:
-  SerialTransport(std::string path, speed_t speed) : path_(std::move(path)), speed_(speed) {}
+  // `wake` is written after every open: an Xsens device goes into measurement mode on it.
+  SerialTransport(std::string path, speed_t speed, std::vector<std::uint8_t> wake)
+      : path_(std::move(path)), speed_(speed), wake_(std::move(wake)) {}
   ~SerialTransport() override { close_fd(); }
   bool open(std::string* why) {
     close_fd();
@@ -148,6 +151,11 @@ class SerialTransport final : public Transport {
       t.c_cc[VTIME] = 0;
       ::tcsetattr(fd_, TCSANOW, &t);
     }  // not a tty (a FIFO, say): read it as it is
+    if (!wake_.empty() && ::write(fd_, wake_.data(), wake_.size()) != ssize_t(wake_.size())) {
+      if (why) *why = path_ + ": cannot send the measurement command: " + errno_text();
+      close_fd();
+      return false;
+    }
     return true;
   }
   Read read(std::span<std::uint8_t> buffer, int timeout_ms, std::string* why) override {
@@ -175,6 +183,7 @@ class SerialTransport final : public Transport {
   }
   std::string path_;
   speed_t speed_;
+  std::vector<std::uint8_t> wake_;
   int fd_ = -1;
 };
 
@@ -276,7 +285,16 @@ std::unique_ptr<Transport> open_transport(const SourceUrl& url, std::string* err
         return nullptr;
       }
     }
-    auto t = std::make_unique<SerialTransport>(url.path, baud_constant(baud));
+    // Xsens devices stream only in measurement mode: ask for it (GoToMeasurement) unless
+    // ?measure=0.
+    std::vector<std::uint8_t> wake;
+    const auto protocol = url.options.find("protocol");
+    const auto measure = url.options.find("measure");
+    if (protocol != url.options.end() && protocol->second == "xbus" &&
+        (measure == url.options.end() || measure->second != "0")) {
+      wake = xbus::make_frame(xbus::kMidGoToMeasurement);
+    }
+    auto t = std::make_unique<SerialTransport>(url.path, baud_constant(baud), std::move(wake));
     if (!t->open(error)) return nullptr;
     return t;
   }

@@ -355,6 +355,31 @@ TEST(Source, SerialOverAPseudoTerminal) {
       << source->status().message;
 }
 
+TEST(Source, PutsAnXsensOnASerialLineIntoMeasurementMode) {
+  const int master = ::posix_openpt(O_RDWR | O_NOCTTY);
+  ASSERT_GE(master, 0);
+  ASSERT_EQ(::grantpt(master), 0);
+  ASSERT_EQ(::unlockpt(master), 0);
+  const std::string slave = ::ptsname(master);
+  std::string error;
+  auto source = Source::open("serial://" + slave + "?protocol=xbus&baud=115200", &error);
+  ASSERT_TRUE(source) << error;
+  std::uint8_t sent[16] = {};
+  ssize_t n = 0;
+  for (int tries = 0; tries < 100 && n < 5; ++tries) {
+    const ssize_t r = ::read(master, sent + n, sizeof sent - std::size_t(n));
+    if (r > 0) n += r;
+    else std::this_thread::sleep_for(10ms);
+  }
+  ASSERT_EQ(n, 5);
+  EXPECT_EQ(std::vector<std::uint8_t>(sent, sent + 5),
+            (std::vector<std::uint8_t>{0xFA, 0xFF, 0x10, 0x00, 0xF1})) << "GoToMeasurement";
+  source.reset();
+  auto quiet = Source::open("serial://" + slave + "?protocol=xbus&measure=0", &error);
+  ASSERT_TRUE(quiet) << error;
+  ::close(master);
+}
+
 TEST(Source, FileReplayOfARealCapture) {
   const std::string capture =
       std::string(MICROCAP_SOURCE_DIR) + "/../shared/data/xsens_xbus/testdata5/output.bin";
