@@ -46,6 +46,13 @@ std::vector<std::uint8_t> frame(std::uint16_t counter, std::uint8_t sensors) {
   return mcframe::encode_frame(counter, counter * 1000u, records);
 }
 
+// The master side of a new pseudo-terminal (-1 on failure); ptsname() names the serial side.
+int open_pseudo_terminal() {
+  const int master = ::posix_openpt(O_RDWR | O_NOCTTY);
+  if (master < 0 || ::grantpt(master) != 0 || ::unlockpt(master) != 0) return -1;
+  return master;
+}
+
 class UdpSender {
  public:
   explicit UdpSender(int port) : fd_(::socket(AF_INET, SOCK_DGRAM, 0)) {
@@ -321,10 +328,8 @@ TEST(Source, ASlowConsumerNeverStallsTheReader) {
 }
 
 TEST(Source, SerialOverAPseudoTerminal) {
-  const int master = ::posix_openpt(O_RDWR | O_NOCTTY);
+  const int master = open_pseudo_terminal();
   ASSERT_GE(master, 0);
-  ASSERT_EQ(::grantpt(master), 0);
-  ASSERT_EQ(::unlockpt(master), 0);
   const std::string slave = ::ptsname(master);
   std::string error;
   auto source = Source::open("serial://" + slave + "?protocol=microcap&baud=921600", &error);
@@ -356,10 +361,8 @@ TEST(Source, SerialOverAPseudoTerminal) {
 }
 
 TEST(Source, PutsAnXsensOnASerialLineIntoMeasurementMode) {
-  const int master = ::posix_openpt(O_RDWR | O_NOCTTY);
+  const int master = open_pseudo_terminal();
   ASSERT_GE(master, 0);
-  ASSERT_EQ(::grantpt(master), 0);
-  ASSERT_EQ(::unlockpt(master), 0);
   const std::string slave = ::ptsname(master);
   std::string error;
   auto source = Source::open("serial://" + slave + "?protocol=xbus&baud=115200", &error);

@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 
+#include "decoder_support.h"
+
 #include <random>
 
 #include "microcap/protocols/registry.h"
@@ -12,12 +14,7 @@
 namespace microcap::bno08x_rvc {
 namespace {
 
-struct Collector : SampleSink {
-  std::vector<SensorSample> samples;
-  std::vector<std::pair<DropReason, std::size_t>> drops;
-  void on_sample(const SensorSample& s) override { samples.push_back(s); }
-  void on_drop(DropReason r, std::size_t bytes) override { drops.emplace_back(r, bytes); }
-};
+using testing::Collector;
 
 // A frame built here from the layout, not by the decoder's code: angles in 0.01 degree,
 // acceleration in mg, little-endian, checksum = sum of bytes 2..17.
@@ -38,18 +35,7 @@ std::vector<std::uint8_t> rvc_frame(std::uint8_t index, std::int16_t yaw, std::i
 
 Collector decode_all(const std::vector<std::uint8_t>& bytes, std::size_t chunk = 0,
                      unsigned seed = 0, DecodeStats* stats = nullptr) {
-  RvcDecoder decoder;
-  Collector c;
-  std::mt19937 rng(seed);
-  std::size_t pos = 0;
-  while (pos < bytes.size()) {
-    std::size_t n = chunk ? chunk : 1 + rng() % 40;
-    n = std::min(n, bytes.size() - pos);
-    decoder.feed(std::span(bytes).subspan(pos, n), c);
-    pos += n;
-  }
-  if (stats) *stats = decoder.stats();
-  return c;
+  return testing::decode_in_chunks<RvcDecoder>(bytes, chunk, seed, stats, 40);
 }
 
 Quat about(const Vec3& axis, double degrees) {

@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 
+#include "decoder_support.h"
+
 #include <fstream>
 #include <random>
 #include <sstream>
@@ -13,10 +15,7 @@
 namespace microcap::mcframe {
 namespace {
 
-struct Collector : SampleSink {
-  std::vector<SensorSample> samples;
-  void on_sample(const SensorSample& s) override { samples.push_back(s); }
-};
+using testing::Collector;
 
 // The example frame as docs/protocol.md prints it, so the document cannot go stale.
 std::vector<std::uint8_t> documented_example() {

@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 
+#include "decoder_support.h"
+
 #include <bit>
 #include <cmath>
 #include <limits>
@@ -15,12 +17,7 @@
 namespace microcap::slimevr {
 namespace {
 
-struct Collector : SampleSink {
-  std::vector<SensorSample> samples;
-  std::vector<std::pair<DropReason, std::size_t>> drops;
-  void on_sample(const SensorSample& s) override { samples.push_back(s); }
-  void on_drop(DropReason r, std::size_t bytes) override { drops.emplace_back(r, bytes); }
-};
+using testing::Collector;
 
 using Bytes = std::vector<std::uint8_t>;
 

@@ -5,6 +5,8 @@
 
 #include <gtest/gtest.h>
 
+#include "decoder_support.h"
+
 #include <bit>
 #include <filesystem>
 #include <fstream>
@@ -70,27 +72,11 @@ std::vector<double> numbers(const GoldenMessage& m, const std::string& prefix) {
   return {};
 }
 
-struct Collector : SampleSink {
-  std::vector<SensorSample> samples;
-  std::vector<std::pair<DropReason, std::size_t>> drops;
-  void on_sample(const SensorSample& s) override { samples.push_back(s); }
-  void on_drop(DropReason r, std::size_t bytes) override { drops.emplace_back(r, bytes); }
-};
+using testing::Collector;
 
 Collector decode_all(const std::vector<std::uint8_t>& bytes, std::size_t chunk = 0,
                      unsigned seed = 0, DecodeStats* stats = nullptr) {
-  XbusDecoder decoder;
-  Collector c;
-  std::mt19937 rng(seed);
-  std::size_t pos = 0;
-  while (pos < bytes.size()) {
-    std::size_t n = chunk ? chunk : 1 + rng() % 64;
-    n = std::min(n, bytes.size() - pos);
-    decoder.feed(std::span(bytes).subspan(pos, n), c);
-    pos += n;
-  }
-  if (stats) *stats = decoder.stats();
-  return c;
+  return testing::decode_in_chunks<XbusDecoder>(bytes, chunk, seed, stats, 64);
 }
 
 double quat_mismatch(const Quat& ours, const std::vector<double>& wxyz) {
