@@ -36,8 +36,6 @@ if(MICROCAP_PYTHON)
   pybind11_add_module(_core MODULE python/bindings.cpp python/bind_devices.cpp)
   target_link_libraries(_core PRIVATE microcap_core)
   target_compile_options(_core PRIVATE -Wall -Wextra)
-  # pybind11 links with -flto; without a make jobserver GCC warns that it runs serially.
-  target_link_options(_core PRIVATE -flto=auto)
   set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${MICROCAP_PYTHON_DIR}/microcap)
   # The pure-Python part of the package and the rig files travel with the module; copied on every
   # build (it takes milliseconds), so an edit to a .py file never leaves a stale package behind.
