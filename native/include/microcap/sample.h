@@ -100,6 +100,15 @@ class Decoder {
     in_garbage_ = true;
     sink.on_drop(DropReason::garbage, bytes);
   }
+  // The position of the next `sync` byte at or after `pos` (view.size() if none), counting the
+  // bytes passed over as garbage.
+  std::size_t skip_to(std::span<const std::uint8_t> view, std::size_t pos, std::uint8_t sync,
+                      SampleSink& sink) {
+    const std::size_t start = pos;
+    while (pos < view.size() && view[pos] != sync) ++pos;
+    skip_garbage(sink, pos - start);
+    return pos;
+  }
   void frame_found() {
     ++stats_.frames;
     in_garbage_ = false;

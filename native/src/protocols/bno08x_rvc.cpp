@@ -24,9 +24,7 @@ void RvcDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
   const std::size_t n = view.size();
   std::size_t pos = 0;
   while (pos < n) {
-    const std::size_t start = pos;
-    while (pos < n && b[pos] != kSync) ++pos;
-    skip_garbage(sink, pos - start);
+    pos = skip_to(view, pos, kSync, sink);
     if (n - pos < 2) break;  // wait for the second sync byte
     if (b[pos + 1] != kSync) {  // a lone 0xAA
       skip_garbage(sink, 1);

@@ -105,9 +105,7 @@ void FrameDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
   while (pos < n) {
     // Zero bytes between frames are padding (a HID report is longer than its frame), not garbage.
     while (pos < n && b[pos] == 0) ++pos;
-    const std::size_t start = pos;
-    while (pos < n && b[pos] != kSync0) ++pos;
-    skip_garbage(sink, pos - start);
+    pos = skip_to(view, pos, kSync0, sink);
     if (n - pos < kHeaderSize) break;
     if (b[pos + 1] != kSync1) {
       skip_garbage(sink, 1);

@@ -157,9 +157,7 @@ void XbusDecoder::feed(std::span<const std::uint8_t> bytes, SampleSink& sink) {
   const std::size_t n = view.size();
   std::size_t pos = 0;
   while (pos < n) {
-    const std::size_t start = pos;
-    while (pos < n && b[pos] != kPreamble) ++pos;
-    skip_garbage(sink, pos - start);
+    pos = skip_to(view, pos, kPreamble, sink);
     if (n - pos < 4) break;  // wait for the header
     if (b[pos + 1] != kBusId) {  // a stray 0xFA: devices always send bus id 0xFF
       skip_garbage(sink, 1);
