@@ -1,13 +1,24 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Decode throughput of each protocol in MB/s, beside a memcpy of the same bytes in the same run.
+// SlimeVR, a datagram protocol, is fed one datagram per call as the UDP source does, beside a
+// memcpy and a bare recv() of the same datagrams.
+#include <arpa/inet.h>
 #include <benchmark/benchmark.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
 
 #include <bit>
+#include <chrono>
+#include <cmath>
 #include <cstring>
 #include <random>
+#include <span>
+#include <vector>
 
 #include "microcap/protocols/microcap_frame.h"
 #include "microcap/protocols/registry.h"
+#include "microcap/protocols/slimevr.h"
 #include "microcap/protocols/xbus.h"
 
 namespace {
@@ -86,6 +97,147 @@ std::vector<std::uint8_t> bno_stream() {
   return out;
 }
 
+// SlimeVR datagrams as trackers send them (../shared/reference/protocols.md, slimevr.h): big-endian
+// u32 type | u64 packet number | body, one packet per datagram. `offsets` has each datagram's
+// start, and bytes.size() at the end.
+struct Datagrams {
+  std::vector<std::uint8_t> bytes;
+  std::vector<std::size_t> offsets;
+  std::size_t count() const { return offsets.size() - 1; }
+  std::span<const std::uint8_t> operator[](std::size_t i) const {
+    return std::span(bytes).subspan(offsets[i], offsets[i + 1] - offsets[i]);
+  }
+};
+
+// The mix, sensor ids 0..3: each round one rotation-data datagram (31 bytes) for each of sensors
+// 0..3, as a tracker without bundles sends them, then one bundle of rotation data for sensors
+// 0..1, 0..2 or 0..3 (a tracker with several IMUs), and every 64 rounds a heartbeat (no body).
+Datagrams slimevr_datagrams() {
+  auto be = [](std::vector<std::uint8_t>& v, std::uint64_t x, int bytes) {
+    for (int i = bytes - 1; i >= 0; --i) v.push_back(std::uint8_t(x >> (8 * i)));
+  };
+  // Rotation data body: u8 sensor id, u8 data type, f32 x y z w, u8 accuracy.
+  auto rotation_body = [&](std::vector<std::uint8_t>& v, std::uint8_t sensor, std::uint64_t n) {
+    const float a = 0.0005f * float(n) + 0.3f * sensor;
+    const float x = 0.1f * std::sin(a), y = 0.2f * std::cos(a), z = 0.05f * sensor;
+    const float w = std::sqrt(1.0f - x * x - y * y - z * z);
+    v.push_back(sensor);
+    v.push_back(1);  // data type (not interpreted by the decoder)
+    for (float c : {x, y, z, w}) be(v, std::bit_cast<std::uint32_t>(c), 4);
+    v.push_back(3);  // accuracy
+  };
+  Datagrams d;
+  std::uint64_t number = 1;
+  auto begin = [&](std::uint32_t type) {
+    d.offsets.push_back(d.bytes.size());
+    be(d.bytes, type, 4);
+    be(d.bytes, number++, 8);
+  };
+  for (std::uint64_t round = 0; d.bytes.size() < kTargetBytes; ++round) {
+    for (std::uint8_t sensor = 0; sensor < 4; ++sensor) {
+      begin(slimevr::kRotationData);
+      rotation_body(d.bytes, sensor, round);
+    }
+    begin(slimevr::kBundle);
+    const std::uint8_t in_bundle = std::uint8_t(2 + round % 3);
+    for (std::uint8_t sensor = 0; sensor < in_bundle; ++sensor) {
+      be(d.bytes, slimevr::kInnerHeaderSize + slimevr::kRotationBodySize, 2);  // u16 length
+      be(d.bytes, slimevr::kRotationData, 4);  // inner packet: type, no packet number
+      rotation_body(d.bytes, sensor, round);
+    }
+    if (round % 64 == 0) begin(slimevr::kHeartbeat);
+  }
+  d.offsets.push_back(d.bytes.size());
+  return d;
+}
+
+// One feed() per datagram, as the UDP source calls it after each recv.
+void BM_DecodeDatagrams(benchmark::State& state) {
+  const Datagrams d = slimevr_datagrams();
+  std::size_t samples = 0;
+  DecodeStats stats;
+  for (auto _ : state) {
+    auto decoder = make_decoder("slimevr", nullptr);
+    CountingSink sink;
+    for (std::size_t i = 0; i < d.count(); ++i) decoder->feed(d[i], sink);
+    samples = sink.samples;
+    stats = decoder->stats();
+    benchmark::DoNotOptimize(sink.samples);
+  }
+  std::uint64_t dropped = 0;
+  for (std::uint64_t n : stats.dropped) dropped += n;
+  if (samples == 0 || dropped != 0 || stats.frames != d.count()) {
+    state.SkipWithError("the benchmark datagrams do not all decode");
+  }
+  state.SetBytesProcessed(std::int64_t(state.iterations() * d.bytes.size()));
+  state.counters["samples/s"] =
+      benchmark::Counter(double(state.iterations()) * double(samples), benchmark::Counter::kIsRate);
+  state.counters["datagrams/s"] = benchmark::Counter(double(state.iterations()) * double(d.count()),
+                                                     benchmark::Counter::kIsRate);
+}
+
+// The least a recv does per datagram: copy it into the reader's buffer.
+void BM_MemcpyDatagrams(benchmark::State& state) {
+  const Datagrams d = slimevr_datagrams();
+  std::vector<std::uint8_t> buffer(1 << 16);  // the source's read buffer
+  for (auto _ : state) {
+    for (std::size_t i = 0; i < d.count(); ++i) {
+      const auto g = d[i];
+      std::memcpy(buffer.data(), g.data(), g.size());
+      benchmark::DoNotOptimize(buffer.data());
+      benchmark::ClobberMemory();
+    }
+  }
+  state.SetBytesProcessed(std::int64_t(state.iterations() * d.bytes.size()));
+  state.counters["datagrams/s"] = benchmark::Counter(double(state.iterations()) * double(d.count()),
+                                                     benchmark::Counter::kIsRate);
+}
+
+// A bare recvfrom() of the same datagrams from a loopback UDP socket, as UdpTransport reads them
+// (without its poll()). Each iteration queues a batch untimed, then times receiving it.
+void BM_RecvDatagrams(benchmark::State& state) {
+  const Datagrams d = slimevr_datagrams();
+  const int rx = ::socket(AF_INET, SOCK_DGRAM, 0), tx = ::socket(AF_INET, SOCK_DGRAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_port = 0;
+  ::inet_pton(AF_INET, "127.0.0.1", &addr.sin_addr);
+  socklen_t len = sizeof addr;
+  const int size = 4 << 20;
+  ::setsockopt(rx, SOL_SOCKET, SO_RCVBUF, &size, sizeof size);
+  if (rx < 0 || tx < 0 || ::bind(rx, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0 ||
+      ::getsockname(rx, reinterpret_cast<sockaddr*>(&addr), &len) != 0 ||
+      ::connect(tx, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
+    state.SkipWithError("no loopback UDP socket");
+    return;
+  }
+  constexpr std::size_t kBatch = 256;
+  std::vector<std::uint8_t> buffer(1 << 16);
+  std::size_t next = 0, received = 0, bytes = 0;
+  for (auto _ : state) {
+    for (std::size_t k = 0; k < kBatch; ++k, next = (next + 1) % d.count()) {
+      const auto g = d[next];
+      ::send(tx, g.data(), g.size(), 0);
+    }
+    const auto start = std::chrono::steady_clock::now();
+    for (std::size_t k = 0; k < kBatch; ++k) {
+      sockaddr_in peer{};
+      socklen_t peer_len = sizeof peer;
+      const ssize_t n = ::recvfrom(rx, buffer.data(), buffer.size(), MSG_DONTWAIT,
+                                   reinterpret_cast<sockaddr*>(&peer), &peer_len);
+      if (n < 0) break;  // the kernel dropped some: counted by what arrived
+      ++received;
+      bytes += std::size_t(n);
+    }
+    state.SetIterationTime(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count());
+  }
+  ::close(rx);
+  ::close(tx);
+  if (received < state.iterations() * kBatch) state.SkipWithError("loopback dropped datagrams");
+  state.SetBytesProcessed(std::int64_t(bytes));
+  state.counters["datagrams/s"] = benchmark::Counter(double(received), benchmark::Counter::kIsRate);
+}
+
 void BM_Decode(benchmark::State& state, const char* protocol, std::vector<std::uint8_t> (*make)()) {
   const std::vector<std::uint8_t> bytes = make();
   std::size_t samples = 0;
@@ -117,6 +269,9 @@ BENCHMARK_CAPTURE(BM_Decode, microcap, "microcap", microcap_stream);
 BENCHMARK_CAPTURE(BM_Decode, xbus, "xbus", xbus_stream);
 BENCHMARK_CAPTURE(BM_Decode, bno08x_rvc, "bno08x-rvc", bno_stream);
 BENCHMARK(BM_Memcpy);
+BENCHMARK(BM_DecodeDatagrams)->Name("BM_Decode/slimevr_datagrams");
+BENCHMARK(BM_MemcpyDatagrams)->Name("BM_Memcpy/slimevr_datagrams");
+BENCHMARK(BM_RecvDatagrams)->Name("BM_Recv/slimevr_datagrams")->UseManualTime();
 
 }  // namespace
 
