@@ -9,6 +9,7 @@ add_library(microcap_core STATIC
   src/jacobian.cpp
   src/sample.cpp
   src/source.cpp
+  src/take.cpp
   src/transports.cpp
   src/usb_hid.cpp
   src/devices.cpp
@@ -24,8 +25,10 @@ find_package(Threads REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LIBUSB REQUIRED IMPORTED_TARGET libusb-1.0)
 pkg_check_modules(HIDAPI REQUIRED IMPORTED_TARGET hidapi-hidraw)
+pkg_check_modules(SQLITE3 REQUIRED IMPORTED_TARGET GLOBAL sqlite3)  # GLOBAL: the tests make takes too
 target_link_libraries(microcap_core PUBLIC glm::glm Threads::Threads
-                      PRIVATE nlohmann_json::nlohmann_json PkgConfig::LIBUSB PkgConfig::HIDAPI)
+                      PRIVATE nlohmann_json::nlohmann_json PkgConfig::LIBUSB PkgConfig::HIDAPI
+                              PkgConfig::SQLITE3)
 target_compile_options(microcap_core PRIVATE -Wall -Wextra -Wpedantic)
 
 if(MICROCAP_PYTHON)
@@ -33,7 +36,7 @@ if(MICROCAP_PYTHON)
   find_package(Python 3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
   find_package(pybind11 CONFIG REQUIRED)
   set(MICROCAP_PYTHON_DIR ${PROJECT_BINARY_DIR}/python CACHE PATH "Where the importable microcap package is assembled")
-  pybind11_add_module(_core MODULE python/bindings.cpp python/bind_devices.cpp)
+  pybind11_add_module(_core MODULE python/bindings.cpp python/bind_devices.cpp python/bind_take.cpp)
   target_link_libraries(_core PRIVATE microcap_core)
   target_compile_options(_core PRIVATE -Wall -Wextra)
   set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${MICROCAP_PYTHON_DIR}/microcap)

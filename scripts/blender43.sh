@@ -12,7 +12,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 project=$(pwd)
 root=${MICROCAP_TRIXIE_ROOT:-/var/cache/microcap/trixie}
-packages=blender,python3-numpy,python3-pytest,g++,cmake,ninja-build,pkg-config,pybind11-dev,python3-dev,libglm-dev,nlohmann-json3-dev,libusb-1.0-0-dev,libhidapi-dev
+packages=blender,python3-numpy,python3-pytest,g++,cmake,ninja-build,pkg-config,pybind11-dev,python3-dev,libglm-dev,nlohmann-json3-dev,libusb-1.0-0-dev,libhidapi-dev,libsqlite3-dev
 
 die() { echo "blender43.sh: $*" >&2; exit 1; }
 if [ "$(id -u)" -ne 0 ]; then

@@ -42,7 +42,7 @@ run_suite "Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2) te
   blender -b --factory-startup --python-exit-code 1 --python tests/blender/run_in_blender.py -- \
   --build "$root/build/python" --junitxml "$results/blender.xml" tests/blender
 
-run_suite "Decoder fuzzing, 30 s (scripts/fuzz.sh)" "$results/fuzz.xml" \
+run_suite "Fuzzing the decoders and the take reader, 30 s each (scripts/fuzz.sh)" "$results/fuzz.xml" \
   scripts/fuzz.sh 30 --junitxml "$results/fuzz.xml"
 
 if [ "${MICROCAP_SKIP_BLENDER43:-}" = 1 ]; then

@@ -718,11 +718,7 @@ py::dict stats_dict(const DecodeStats& st) {
   d["other_messages"] = st.other_messages;
   d["garbage_bytes"] = st.garbage_bytes;
   py::dict dropped;
-  for (std::size_t r = 0; r < st.dropped.size(); ++r) {
-    static const char* names[] = {"garbage", "bad_checksum", "bad_length", "malformed",
-                                  "bad_orientation"};
-    dropped[names[r]] = st.dropped[r];
-  }
+  for (std::size_t r = 0; r < st.dropped.size(); ++r) dropped[to_string(DropReason(r))] = st.dropped[r];
   d["dropped"] = dropped;
   return d;
 }
@@ -733,6 +729,8 @@ py::dict status_dict(const SourceStatus& st) {
   d["message"] = st.message;
   d["decode"] = stats_dict(st.decode);
   d["missed_by_consumer"] = st.missed_by_consumer;
+  d["packets_missed_by_consumer"] = st.packets_missed_by_consumer;
+  d["packet_bytes_missed_by_consumer"] = st.packet_bytes_missed_by_consumer;
   const auto now = std::chrono::steady_clock::now().time_since_epoch();
   const std::int64_t now_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(now).count();
   py::list sensors;
@@ -750,6 +748,24 @@ py::dict status_dict(const SourceStatus& st) {
     sensors.append(x);
   }
   d["sensors"] = sensors;
+  return d;
+}
+
+// The arrays share the drained vectors' memory (one owner keeps them alive), so draining costs no
+// copy beyond the one out of the ring.
+template <typename T>
+py::array_t<T> owned_column(std::vector<T>& column, const py::capsule& owner) {
+  return py::array_t<T>({py::ssize_t(column.size())}, column.data(), owner);
+}
+
+py::dict packets_dict(std::unique_ptr<RawPackets> packets) {
+  RawPackets* p = packets.release();
+  const py::capsule owner(p, [](void* q) { delete static_cast<RawPackets*>(q); });
+  py::dict d;
+  d["bytes"] = owned_column(p->bytes, owner);
+  d["offsets"] = owned_column(p->offsets, owner);
+  d["arrival_ns"] = owned_column(p->arrival_ns, owner);
+  d["origin"] = owned_column(p->origin, owner);
   return d;
 }
 
@@ -820,17 +836,20 @@ void bind_decoders(py::module_& m) {
 
   py::class_<Source>(m, "Source",
       "A sensor source named by a URL (udp://HOST:PORT, serial:///dev/tty..., file://PATH, with "
-      "?protocol=NAME&baud=N&buffer=N), read on its own thread.")
-      .def(py::init([](const std::string& url) {
+      "?protocol=NAME&baud=N&buffer=N&packets=1), read on its own thread. packets=True (or "
+      "?packets=1) also keeps every raw transport read for drain_packets().")
+      .def(py::init([](const std::string& url, bool packets) {
         std::string error;
         std::unique_ptr<Source> source;
         {
           py::gil_scoped_release release;
-          source = Source::open(url, &error);
+          SourceOptions options;
+          options.keep_packets = packets;
+          source = Source::open(url, options, &error);
         }
         if (!source) throw py::value_error(error);
         return source;
-      }), py::arg("url"))
+      }), py::arg("url"), py::kw_only(), py::arg("packets") = false)
       .def("latest", [](const Source& self) {
         std::vector<SensorSample> out(Source::kMaxSensors);
         const std::size_t n = self.latest(out);
@@ -850,6 +869,19 @@ void bind_decoders(py::module_& m) {
         return columns.take();
       }, py::arg("max") = std::size_t(1) << 16,
          "Every sample since the previous call, oldest first (at most `max`).")
+      .def("drain_packets", [](Source& self, std::size_t max) {
+        auto packets = std::make_unique<RawPackets>();
+        {
+          py::gil_scoped_release release;
+          self.drain_packets(*packets, max);
+        }
+        return packets_dict(std::move(packets));
+      }, py::arg("max") = std::size_t(1) << 16,
+         "The raw transport reads since the previous call, oldest first (at most `max`): "
+         "{'bytes': uint8 array of the payloads back to back, 'offsets': uint64 (N + 1,) (packet "
+         "i is bytes[offsets[i]:offsets[i + 1]]), 'arrival_ns': int64 (N,), 'origin': uint32 "
+         "(N,) the UDP sender}. Empty unless the source keeps packets.")
+      .def_property_readonly("keeps_packets", &Source::keeps_packets)
       .def("status", [](const Source& self) { return status_dict(self.status()); },
            "State, decoder statistics and per-sensor rate, missing, duplicates, late, jitter, age.")
       .def_property_readonly("local_port", &Source::local_port)
@@ -869,6 +901,7 @@ void bind_decoders(py::module_& m) {
 }  // namespace
 
 void bind_devices(py::module_& m);  // bind_devices.cpp
+void bind_take(py::module_& m);     // bind_take.cpp
 
 PYBIND11_MODULE(_core, m) {
   m.doc() = "MicroCap native core: quaternions, H-Anim skeleton, dynamics model, kinematics.";
@@ -878,4 +911,5 @@ PYBIND11_MODULE(_core, m) {
   bind_jobs(m);
   bind_decoders(m);
   bind_devices(m);
+  bind_take(m);
 }

@@ -5,14 +5,14 @@ namespace microcap {
 
 const char* to_string(DropReason reason) {
   switch (reason) {
-    case DropReason::garbage: return "bytes outside any frame";
-    case DropReason::bad_checksum: return "frame with a wrong checksum";
-    case DropReason::bad_length: return "impossible length field";
-    case DropReason::malformed: return "frame whose payload does not parse";
-    case DropReason::bad_orientation: return "orientation that is NaN, infinite or zero";
+    case DropReason::garbage: return "garbage";
+    case DropReason::bad_checksum: return "bad_checksum";
+    case DropReason::bad_length: return "bad_length";
+    case DropReason::malformed: return "malformed";
+    case DropReason::bad_orientation: return "bad_orientation";
     case DropReason::count_: break;
   }
-  return "unknown drop reason";
+  return "unknown";
 }
 
 }  // namespace microcap

@@ -83,14 +83,30 @@ struct Source::Slot {
   }
 };
 
+// The raw tap's record header; the payload follows it in the byte ring.
+struct PacketHeader {
+  std::uint32_t size;
+  std::uint32_t origin;
+  std::int64_t arrival_ns;
+};
+static_assert(std::is_trivially_copyable_v<PacketHeader>);
+
 struct Source::Shared {
-  explicit Shared(std::size_t capacity) : ring(capacity), mask(capacity - 1) {}
+  Shared(std::size_t capacity, std::size_t packet_capacity)
+      : ring(capacity), mask(capacity - 1), packet_ring(packet_capacity) {}
   std::atomic<bool> running{true};
   std::vector<SensorSample> ring;
   std::size_t mask;
   std::atomic<std::uint64_t> head{0};  // next write, reader thread
   std::atomic<std::uint64_t> tail{0};  // next read, the draining consumer
   std::atomic<std::uint64_t> missed{0};
+  // The raw tap: a single-producer single-consumer byte ring of PacketHeader + payload records,
+  // positions counted in bytes since the start (so head - tail is what is in use); its size is
+  // a power of two. Empty when packets are not kept.
+  std::vector<std::uint8_t> packet_ring;
+  std::atomic<std::uint64_t> packet_head{0};  // reader thread
+  std::atomic<std::uint64_t> packet_tail{0};  // drain_packets()
+  std::atomic<std::uint64_t> packets_missed{0}, packet_bytes_missed{0};
   std::array<Slot, kMaxSensors> slots;
   std::atomic<std::uint32_t> slot_count{0};
   // State and decoder statistics change rarely; the reader only ever try_locks, so a consumer
@@ -173,15 +189,18 @@ class Source::Sink final : public SampleSink {
     if (accept_counter(tracks_[std::size_t(slot)], counter)) publish(slot, tracks_[std::size_t(slot)]);
   }
 
-  // After the transport reopened: every sensor's counter starts afresh.
+  // After the transport reopened: each sensor's next counter is taken as after a long silence
+  // (accept_counter), so a counter that starts again counts as a restart and one that went on
+  // counts what it skipped as missing, as SensorStats says, and nothing is dropped as late.
   void forget_counters() {
-    for (Track& t : tracks_) t.has_counter = false;
+    for (Track& t : tracks_) t.reopened = t.has_counter;
   }
 
  private:
   struct Track {
     SlotData data;
     bool has_counter = false;
+    bool reopened = false;  // the transport reopened since this sensor's last counter
     bool counter_is_stuck = false;
     int late_run = 0, duplicate_run = 0;
     std::uint64_t last_counter = 0;
@@ -201,7 +220,8 @@ class Source::Sink final : public SampleSink {
       // Distance from the last counter, in the counter's own period where it has one.
       const std::uint64_t d = modulus_ ? (counter - t.last_counter) % modulus_ : counter - t.last_counter;
       const std::uint64_t half = modulus_ ? modulus_ / 2 : (std::uint64_t(1) << 63);
-      const bool silent = arrival_ns - t.data.stats.last_arrival_ns > kSilenceMeansRestartNs;
+      const bool silent =
+          t.reopened || arrival_ns - t.data.stats.last_arrival_ns > kSilenceMeansRestartNs;
       if (d != 0 && d < half) {
         if (modulus_) t.data.stats.missing += d - 1;  // forward: what lies between was lost
       } else if (d == 0 && !silent) {
@@ -218,6 +238,7 @@ class Source::Sink final : public SampleSink {
     t.late_run = 0;
     t.duplicate_run = 0;
     t.has_counter = true;
+    t.reopened = false;
     t.last_counter = counter;
     return true;
   }
@@ -264,11 +285,42 @@ class Source::Sink final : public SampleSink {
   double pace_origin_s_ = 0.0;
 };
 
+namespace {
+
+// A size option: a power of two (rounded up) between lo and hi; 0 and *error if it is not
+// a number in that range.
+std::size_t parse_buffer_option(const SourceUrl& url, const char* key, const char* unit,
+                                 std::size_t fallback, std::size_t lo, std::size_t hi,
+                                 std::string* error) {
+  const auto it = url.options.find(key);
+  if (it == url.options.end()) return fallback;
+  char* end = nullptr;
+  const unsigned long long n = std::strtoull(it->second.c_str(), &end, 10);
+  if (it->second.empty() || *end != '\0' || n < lo || n > hi) {
+    if (error) {
+      *error = url.text + ": " + key + " must be a number of " + unit + ", " + std::to_string(lo) +
+               " to " + std::to_string(hi);
+    }
+    return 0;
+  }
+  std::size_t size = lo;
+  while (size < n) size *= 2;
+  return size;
+}
+
+}  // namespace
+
 std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) {
+  return open(text, SourceOptions{}, error);
+}
+
+std::unique_ptr<Source> Source::open(std::string_view text, const SourceOptions& options,
+                                     std::string* error) {
   std::optional<SourceUrl> url = parse_source_url(text, error);
   if (!url) return nullptr;
   // A misspelt option ("protocl=xbus") would otherwise be ignored without a word.
   std::vector<std::string> known = {"protocol", "buffer"};
+  const std::vector<std::string> raw_tap = {"packets", "packet_buffer"};  // every scheme
   if (url->scheme == "serial") known.insert(known.end(), {"baud", "measure"});
   if (url->scheme == "file") {
     known.push_back("pace");
@@ -280,11 +332,12 @@ std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) 
   }
   if (url->scheme == "usb") known.insert(known.end(), {"interface", "measure"});
   for (const auto& [key, value] : url->options) {
-    if (std::find(known.begin(), known.end(), key) == known.end()) {
+    if (std::find(known.begin(), known.end(), key) == known.end() &&
+        std::find(raw_tap.begin(), raw_tap.end(), key) == raw_tap.end()) {
       if (error) {
         *error = url->text + ": unknown option '" + key + "' (" + url->scheme + " sources take:";
         for (const std::string& k : known) *error += " " + k;
-        *error += ")";
+        *error += "); any source also takes packets=0|1 and packet_buffer=BYTES";
       }
       return nullptr;
     }
@@ -303,17 +356,21 @@ std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) 
       return nullptr;
     }
   }
-  std::size_t buffer = 1 << 16;
-  if (const auto it = url->options.find("buffer"); it != url->options.end()) {
-    char* end = nullptr;
-    const unsigned long n = std::strtoul(it->second.c_str(), &end, 10);
-    if (*end != '\0' || n < 2 || n > (1ul << 24)) {
-      if (error) *error = url->text + ": buffer must be a number of samples, 2 to 16777216";
+  const std::size_t buffer = parse_buffer_option(*url, "buffer", "samples", 1 << 16, 2, 1 << 24, error);
+  if (buffer == 0) return nullptr;
+  bool keep_packets = options.keep_packets;
+  if (const auto it = url->options.find("packets"); it != url->options.end()) {
+    if (it->second != "0" && it->second != "1") {
+      if (error) *error = url->text + ": packets must be 0 or 1, got '" + it->second + "'";
       return nullptr;
     }
-    buffer = 2;
-    while (buffer < n) buffer *= 2;
+    keep_packets = keep_packets || it->second == "1";
   }
+  // 4 MiB holds seconds of the fastest serial line (921600 baud) and far more UDP traffic than a
+  // suit sends between two 100 ms take commits.
+  const std::size_t packet_buffer =
+      parse_buffer_option(*url, "packet_buffer", "bytes", 1 << 22, 64, std::size_t(1) << 30, error);
+  if (packet_buffer == 0) return nullptr;
   std::unique_ptr<Transport> transport = open_transport(*url, &why);
   if (!transport) {
     if (error) *error = why;
@@ -333,17 +390,18 @@ std::unique_ptr<Source> Source::open(std::string_view text, std::string* error) 
     decoder = std::make_unique<hid::OrientationDecoder>(*hid->orientation_layout());
   }
   std::unique_ptr<Source> source(
-      new Source(std::move(*url), std::move(transport), std::move(decoder), buffer));
+      new Source(std::move(*url), std::move(transport), std::move(decoder), buffer,
+                 keep_packets ? packet_buffer : 0));
   source->thread_ = std::thread([s = source.get()] { s->run(); });
   return source;
 }
 
 Source::Source(SourceUrl url, std::unique_ptr<Transport> transport,
-               std::unique_ptr<Decoder> decoder, std::size_t buffer)
+               std::unique_ptr<Decoder> decoder, std::size_t buffer, std::size_t packet_buffer)
     : url_(std::move(url)),
       transport_(std::move(transport)),
       decoder_(std::move(decoder)),
-      shared_(std::make_unique<Shared>(buffer)) {}
+      shared_(std::make_unique<Shared>(buffer, packet_buffer)) {}
 
 Source::~Source() { close(); }
 
@@ -399,6 +457,9 @@ void Source::run() {
     sink.arrival_ns = steady_ns();
     sink.origin = transport_->origin();
     const std::span<const std::uint8_t> bytes = std::span(buffer).first(r.bytes);
+    // Before decoding, so a consumer that drains samples and then packets has the packet of
+    // every sample it got.
+    if (keeps_packets()) keep_packet(bytes, sink.arrival_ns, sink.origin, sink.wait_for_consumer);
     // A SlimeVR tracker keeps saying hello until a server answers; then it streams to us.
     if (answer_handshakes && slimevr::is_handshake(bytes)) transport_->reply(handshake);
     decoder_->feed(bytes, sink);
@@ -425,6 +486,73 @@ std::size_t Source::drain(std::span<SensorSample> out) {
   return n;
 }
 
+namespace {
+
+// Copies into and out of a power-of-two byte ring at a position counted from its start. An empty
+// UDP datagram is a packet too; its (possibly null) pointer is never handed to memcpy.
+void ring_write(std::vector<std::uint8_t>& ring, std::uint64_t pos, const void* data, std::size_t n) {
+  if (n == 0) return;
+  const std::size_t at = std::size_t(pos & (ring.size() - 1)), first = std::min(n, ring.size() - at);
+  std::memcpy(ring.data() + at, data, first);
+  std::memcpy(ring.data(), static_cast<const std::uint8_t*>(data) + first, n - first);
+}
+void ring_read(const std::vector<std::uint8_t>& ring, std::uint64_t pos, void* data, std::size_t n) {
+  if (n == 0) return;
+  const std::size_t at = std::size_t(pos & (ring.size() - 1)), first = std::min(n, ring.size() - at);
+  std::memcpy(data, ring.data() + at, first);
+  std::memcpy(static_cast<std::uint8_t*>(data) + first, ring.data(), n - first);
+}
+
+}  // namespace
+
+bool Source::keeps_packets() const { return !shared_->packet_ring.empty(); }
+
+// Runs on the reader thread. A live source never waits here: what does not fit is counted.
+void Source::keep_packet(std::span<const std::uint8_t> bytes, std::int64_t arrival_ns,
+                         std::uint32_t origin, bool wait_for_consumer) {
+  Shared& sh = *shared_;
+  const std::size_t need = sizeof(PacketHeader) + bytes.size();
+  const std::uint64_t head = sh.packet_head.load(std::memory_order_relaxed);
+  const auto room = [&] { return sh.packet_ring.size() - (head - sh.packet_tail.load(std::memory_order_acquire)); };
+  if (need <= sh.packet_ring.size()) {
+    while (wait_for_consumer && sh.running.load(std::memory_order_relaxed) && room() < need) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));  // a file can wait for its reader
+    }
+  }
+  if (room() < need) {
+    sh.packets_missed.fetch_add(1, std::memory_order_relaxed);
+    sh.packet_bytes_missed.fetch_add(bytes.size(), std::memory_order_relaxed);
+    return;
+  }
+  const PacketHeader header{std::uint32_t(bytes.size()), origin, arrival_ns};
+  ring_write(sh.packet_ring, head, &header, sizeof header);
+  ring_write(sh.packet_ring, head + sizeof header, bytes.data(), bytes.size());
+  sh.packet_head.store(head + need, std::memory_order_release);
+}
+
+std::size_t Source::drain_packets(RawPackets& out, std::size_t max_packets) {
+  if (!keeps_packets()) return 0;
+  const std::lock_guard consumer(packet_consumer_mutex_);  // the ring has one consumer at a time
+  Shared& sh = *shared_;
+  std::uint64_t tail = sh.packet_tail.load(std::memory_order_relaxed);
+  const std::uint64_t head = sh.packet_head.load(std::memory_order_acquire);
+  if (out.offsets.empty()) out.offsets.push_back(out.bytes.size());
+  std::size_t n = 0;
+  for (; n < max_packets && tail != head; ++n) {
+    PacketHeader header;
+    ring_read(sh.packet_ring, tail, &header, sizeof header);
+    const std::size_t at = out.bytes.size();
+    out.bytes.resize(at + header.size);
+    ring_read(sh.packet_ring, tail + sizeof header, out.bytes.data() + at, header.size);
+    out.offsets.push_back(out.bytes.size());
+    out.arrival_ns.push_back(header.arrival_ns);
+    out.origin.push_back(header.origin);
+    tail += sizeof header + header.size;
+  }
+  sh.packet_tail.store(tail, std::memory_order_release);
+  return n;
+}
+
 SourceStatus Source::status() const {
   SourceStatus s;
   {
@@ -434,6 +562,8 @@ SourceStatus Source::status() const {
     s.decode = shared_->decode;
   }
   s.missed_by_consumer = shared_->missed.load(std::memory_order_relaxed);
+  s.packets_missed_by_consumer = shared_->packets_missed.load(std::memory_order_relaxed);
+  s.packet_bytes_missed_by_consumer = shared_->packet_bytes_missed.load(std::memory_order_relaxed);
   const std::uint32_t n = shared_->slot_count.load(std::memory_order_acquire);
   for (std::uint32_t i = 0; i < n; ++i) s.sensors.push_back(shared_->slots[i].read().stats);
   return s;

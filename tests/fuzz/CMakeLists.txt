@@ -3,3 +3,7 @@
 add_executable(decoder_fuzzer decoder_fuzzer.cpp)
 target_link_libraries(decoder_fuzzer PRIVATE microcap_core)
 target_link_options(decoder_fuzzer PRIVATE -fsanitize=fuzzer)
+
+add_executable(take_fuzzer take_fuzzer.cpp)
+target_link_libraries(take_fuzzer PRIVATE microcap_core)
+target_link_options(take_fuzzer PRIVATE -fsanitize=fuzzer)

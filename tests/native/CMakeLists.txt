@@ -7,13 +7,14 @@ add_executable(microcap_tests
   kinematics_test.cpp
   jacobian_test.cpp
   source_test.cpp
+  take_test.cpp
   protocols/xbus_test.cpp
   protocols/microcap_frame_test.cpp
   protocols/bno08x_rvc_test.cpp
   protocols/slimevr_test.cpp
   usb_hid_test.cpp
 )
-target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main)
+target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main PkgConfig::SQLITE3)
 target_compile_definitions(microcap_tests PRIVATE
   MICROCAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 include(GoogleTest)

@@ -13,6 +13,9 @@
 
 #include <bit>
 #include <chrono>
+#include <cstdio>
+#include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <thread>
@@ -404,6 +407,238 @@ TEST(Source, FileReplayOfARealCapture) {
   ASSERT_EQ(st.sensors.size(), 1u);
   EXPECT_EQ(st.sensors[0].missing, 0u)
       << "the 8 messages without an orientation carry counters too: they are not gaps";
+}
+
+// Polls until `done()` holds or `timeout` passes; whether it held.
+template <typename Done>
+bool eventually(Done done, std::chrono::milliseconds timeout = 10s) {
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  while (!done()) {
+    if (std::chrono::steady_clock::now() > deadline) return done();
+    std::this_thread::sleep_for(2ms);
+  }
+  return true;
+}
+
+double process_cpu_seconds() {
+  timespec t{};
+  ::clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return double(t.tv_sec) + 1e-9 * double(t.tv_nsec);
+}
+
+// Points `link` at `target` in one step, as udev does: a new symlink renamed over the old one.
+void point_link(const std::string& link, const std::string& target) {
+  const std::string fresh = link + ".new";
+  ::unlink(fresh.c_str());
+  ASSERT_EQ(::symlink(target.c_str(), fresh.c_str()), 0) << std::strerror(errno);
+  ASSERT_EQ(::rename(fresh.c_str(), link.c_str()), 0) << std::strerror(errno);
+}
+
+// Frames first..first+count-1 of `sensors` sensors, written in odd-sized pieces as a UART does.
+void write_frames(int master, std::uint16_t first, int count, std::uint8_t sensors) {
+  std::vector<std::uint8_t> stream;
+  for (int k = 0; k < count; ++k) {
+    const auto f = frame(std::uint16_t(first + k), sensors);
+    stream.insert(stream.end(), f.begin(), f.end());
+  }
+  for (std::size_t pos = 0; pos < stream.size(); pos += 37) {
+    const std::size_t n = std::min<std::size_t>(37, stream.size() - pos);
+    ASSERT_EQ(::write(master, stream.data() + pos, n), ssize_t(n));
+  }
+}
+
+// A USB-serial adapter is opened through its udev link (/dev/serial/by-id/...). Unplugged, its
+// tty and the link go away; plugged back, it may come back as another /dev/ttyUSBn, and udev
+// points the link at that. Here the link points at a pseudo-terminal's serial side.
+TEST(Source, ASerialDeviceComesBackUnderItsUdevLink) {
+  char dir_template[] = "/tmp/microcap-by-id-XXXXXX";
+  ASSERT_NE(::mkdtemp(dir_template), nullptr);
+  const std::string dir = dir_template;
+  const std::string link = dir + "/usb-FTDI_FT232R_USB_UART_A50285BI-if00-port0";
+  int first = open_pseudo_terminal();
+  ASSERT_GE(first, 0);
+  const std::string first_tty = ::ptsname(first);
+  ASSERT_NO_FATAL_FAILURE(point_link(link, first_tty));
+  std::string error;
+  auto source = Source::open("serial://" + link + "?protocol=microcap", &error);
+  ASSERT_TRUE(source) << error;
+  ASSERT_NO_FATAL_FAILURE(write_frames(first, 0, 100, 2));
+  ASSERT_EQ(drain_until(*source, 200).size(), 200u);
+
+  // Unplugged in the middle of a frame: the tty goes, and udev removes its link.
+  const auto cut = frame(100, 2);
+  const std::size_t fed = 100 * cut.size() + cut.size() / 2;
+  ASSERT_EQ(::write(first, cut.data(), cut.size() / 2), ssize_t(cut.size() / 2));
+  // Let the reader take them (the status's decoder figures may lag a read; checked below).
+  eventually([&] { return source->status().decode.bytes == fed; }, 3s);
+  // The tty it comes back as, another than the first (which the source still holds open).
+  int second = open_pseudo_terminal();
+  ASSERT_GE(second, 0);
+  const std::string second_tty = ::ptsname(second);
+  ASSERT_NE(second_tty, first_tty);
+  ASSERT_EQ(::unlink(link.c_str()), 0);
+  ::close(first);
+  ASSERT_TRUE(eventually([&] { return source->status().state == SourceState::reconnecting; }));
+  SourceStatus st = source->status();
+  EXPECT_NE(st.message.find("device gone (" + link + ": "), std::string::npos) << st.message;
+  EXPECT_NE(st.message.find("waiting for it to return"), std::string::npos) << st.message;
+  EXPECT_EQ(st.decode.bytes, fed) << "the half frame was read before the device went";
+
+  // While it is away the source retries now and then, without spinning a core.
+  const double cpu_before = process_cpu_seconds();
+  const auto wall_before = std::chrono::steady_clock::now();
+  std::this_thread::sleep_for(2s);  // a window to measure, not an assertion about timing
+  const double cpu = process_cpu_seconds() - cpu_before;
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_before).count();
+  std::printf("[   INFO   ] reconnecting: %.2f ms of CPU in %.2f s away (%.3f%% of a core)\n",
+              cpu * 1e3, wall, 100 * cpu / wall);
+  EXPECT_LT(cpu, 0.1 * wall) << "a reconnect loop that spins would use about a whole core";
+  EXPECT_EQ(source->status().state, SourceState::reconnecting) << "nothing at the link yet";
+
+  // Plugged back: udev points the link at the new tty. The board was power-cycled with it, so
+  // its frame counter starts again from 0.
+  ASSERT_NO_FATAL_FAILURE(point_link(link, second_tty));
+  ASSERT_TRUE(eventually([&] { return source->status().state == SourceState::streaming; }))
+      << source->status().message;
+  EXPECT_EQ(source->status().message, "device back");
+  ASSERT_NO_FATAL_FAILURE(write_frames(second, 0, 100, 2));
+  auto after = drain_until(*source, 200);
+  ASSERT_EQ(after.size(), 200u) << "every frame after the restart is delivered";
+  EXPECT_EQ(after.front().counter, 0u);
+  EXPECT_EQ(after.back().counter, 99u);
+  st = source->status();
+  EXPECT_EQ(st.state, SourceState::streaming);
+  EXPECT_EQ(st.decode.frames, 200u);
+  EXPECT_GE(st.decode.drops(DropReason::bad_checksum), 1u)
+      << "the half frame from before the unplugging, completed by the new device's bytes";
+  ASSERT_EQ(st.sensors.size(), 2u);
+  for (const SensorStats& s : st.sensors) {
+    EXPECT_EQ(s.samples, 200u);
+    EXPECT_EQ(s.restarts, 1u) << "sensor " << s.sensor_id << ": a reconnect restarts the counter";
+    EXPECT_EQ(s.missing, 0u) << "sensor " << s.sensor_id << ": a restart is not a gap";
+    EXPECT_EQ(s.late, 0u);
+    EXPECT_EQ(s.duplicates, 0u);
+  }
+
+  // Only the cable this time: the board kept counting while it was away (frames 100..149 lost),
+  // and it comes back under the link at once.
+  int third = open_pseudo_terminal();
+  ASSERT_GE(third, 0);
+  const std::string third_tty = ::ptsname(third);
+  ASSERT_EQ(::unlink(link.c_str()), 0);
+  ::close(second);
+  ASSERT_TRUE(eventually([&] { return source->status().state == SourceState::reconnecting; }));
+  ASSERT_NO_FATAL_FAILURE(point_link(link, third_tty));
+  ASSERT_TRUE(eventually([&] { return source->status().state == SourceState::streaming; }))
+      << source->status().message;
+  ASSERT_NO_FATAL_FAILURE(write_frames(third, 150, 50, 2));
+  after = drain_until(*source, 100);
+  ASSERT_EQ(after.size(), 100u);
+  EXPECT_EQ(after.front().counter, 150u);
+  st = source->status();
+  ASSERT_EQ(st.sensors.size(), 2u);
+  for (const SensorStats& s : st.sensors) {
+    EXPECT_EQ(s.samples, 250u);
+    EXPECT_EQ(s.missing, 50u) << "sensor " << s.sensor_id << ": 100..149 never arrived";
+    EXPECT_EQ(s.restarts, 1u) << "sensor " << s.sensor_id << ": the counter went on";
+  }
+  source->close();
+  EXPECT_EQ(source->status().state, SourceState::closed);
+  ::close(third);
+  std::filesystem::remove_all(dir);
+}
+
+
+// Drains raw packets until `count` arrived or 5 s passed.
+RawPackets drain_packets_until(Source& source, std::size_t count) {
+  RawPackets all;
+  const auto deadline = std::chrono::steady_clock::now() + 5s;
+  while (all.size() < count && std::chrono::steady_clock::now() < deadline) {
+    if (source.drain_packets(all) == 0) std::this_thread::sleep_for(1ms);
+  }
+  return all;
+}
+
+TEST(Source, KeepsEachDatagramWithItsSenderAndArrival) {
+  std::string error;
+  SourceOptions options;
+  options.keep_packets = true;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", options, &error);
+  ASSERT_TRUE(source) << error;
+  ASSERT_TRUE(source->keeps_packets());
+  UdpSender a(source->local_port()), b(source->local_port());
+  std::vector<std::vector<std::uint8_t>> sent;
+  for (std::uint16_t c = 0; c < 20; ++c) {
+    sent.push_back(frame(c, 1 + c % 3));
+    (c % 2 ? b : a).send(sent.back());
+  }
+  const RawPackets got = drain_packets_until(*source, sent.size());
+  ASSERT_EQ(got.size(), sent.size());
+  for (std::size_t i = 0; i < sent.size(); ++i) {
+    const auto p = got.packet(i);
+    EXPECT_EQ(std::vector<std::uint8_t>(p.begin(), p.end()), sent[i]) << "datagram " << i;
+    EXPECT_EQ(got.origin[i], i % 2) << "datagram " << i;
+  }
+  std::size_t sensors = 0;
+  for (std::uint16_t c = 0; c < 20; ++c) sensors += 1 + c % 3;
+  const auto samples = drain_until(*source, sensors);
+  ASSERT_EQ(samples.size(), sensors);
+  EXPECT_EQ(samples.front().arrival_ns, got.arrival_ns.front()) << "the samples' clock";
+  EXPECT_EQ(samples.back().arrival_ns, got.arrival_ns.back());
+  EXPECT_EQ(source->status().packets_missed_by_consumer, 0u);
+}
+
+TEST(Source, AFileKeepsEveryChunkAndWaitsForThePacketConsumer) {
+  const std::string path = ::testing::TempDir() + "/microcap-raw.bin";
+  std::vector<std::uint8_t> bytes;
+  for (std::uint16_t c = 0; c < 25000; ++c) {
+    const auto f = frame(c, 4);
+    bytes.insert(bytes.end(), f.begin(), f.end());
+  }
+  std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(bytes.data()),
+                                              std::streamsize(bytes.size()));
+  ASSERT_GT(bytes.size(), std::size_t(1) << 20);
+  std::string error;
+  // A ring of two reads' worth: the file reader must wait for drain_packets(), not drop.
+  auto source = Source::open("file://" + path + "?protocol=microcap&packets=1&packet_buffer=131072", &error);
+  ASSERT_TRUE(source) << error;
+  RawPackets got;
+  std::vector<SensorSample> chunk(4096);
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (got.bytes.size() < bytes.size() && std::chrono::steady_clock::now() < deadline) {
+    source->drain(chunk);
+    if (source->drain_packets(got) == 0) std::this_thread::sleep_for(1ms);
+  }
+  EXPECT_TRUE(got.bytes == bytes) << got.bytes.size() << " of " << bytes.size() << " bytes";
+  EXPECT_GT(got.size(), 1u);
+  EXPECT_EQ(source->status().packets_missed_by_consumer, 0u);
+
+  // A ring smaller than one read: that read is counted, never waited for.
+  auto tiny = Source::open("file://" + path + "?protocol=microcap&packets=1&packet_buffer=4096", &error);
+  ASSERT_TRUE(tiny) << error;
+  ASSERT_TRUE(eventually([&] {
+    tiny->drain(chunk);
+    return tiny->status().state == SourceState::finished;
+  }));
+  const SourceStatus st = tiny->status();
+  EXPECT_GT(st.packets_missed_by_consumer, 0u);
+  EXPECT_EQ(st.packet_bytes_missed_by_consumer, bytes.size()) << "every read was larger than the ring";
+  RawPackets none;
+  EXPECT_EQ(tiny->drain_packets(none), 0u);
+  ::unlink(path.c_str());
+}
+
+TEST(Source, PacketOptionsAreChecked) {
+  std::string error;
+  EXPECT_FALSE(Source::open("udp://127.0.0.1:0?packets=on", &error));
+  EXPECT_NE(error.find("packets must be 0 or 1, got 'on'"), std::string::npos) << error;
+  EXPECT_FALSE(Source::open("udp://127.0.0.1:0?packets=1&packet_buffer=12", &error));
+  EXPECT_NE(error.find("packet_buffer must be a number of bytes, 64 to 1073741824"), std::string::npos) << error;
+  auto off = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);
+  ASSERT_TRUE(off) << error;
+  EXPECT_FALSE(off->keeps_packets());
+  RawPackets none;
+  EXPECT_EQ(off->drain_packets(none), 0u);
 }
 
 }  // namespace

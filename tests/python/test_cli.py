@@ -44,3 +44,29 @@ def test_devices_without_any_attached(capsys):
     assert cli.main(["devices"]) == 0
     out = capsys.readouterr().out
     assert "No supported sensor devices found" in out or "://" in out  # or a real device with its URL
+
+
+def test_info_reports_orientations_that_read_as_nan(tmp_path, capsys):
+    import sqlite3
+
+    import numpy as np
+
+    import microcap
+
+    take = str(tmp_path / "bad.mctake")
+    n = 4
+    with microcap.TakeWriter(take) as w:
+        w.append(w.add_source("file://x", "xbus"), {
+            "sensor_id": np.zeros(n, np.uint32), "fields": np.ones(n, np.uint32),
+            "counter": np.arange(n, dtype=np.uint64), "device_time_s": np.zeros(n),
+            "arrival_ns": np.arange(n, dtype=np.int64) * 10**7,
+            "orientation": np.tile(np.float32([0, 0, 0, 1]), (n, 1)),
+            "acceleration": np.zeros((n, 3), np.float32), "angular_rate": np.zeros((n, 3), np.float32),
+            "status": np.zeros(n, np.uint32)})
+    db = sqlite3.connect(take)
+    db.execute("UPDATE samples SET qw = 0.5 WHERE rowid = 2")
+    db.commit()
+    db.close()
+    assert cli.main(["info", take]) == 0
+    out = capsys.readouterr().out
+    assert "4 samples" in out and "1 orientations not unit quaternions (read as NaN)" in out

@@ -1,6 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The simulator on the real CMU capture: what it sends decodes back to the motion it was given,
 its faults are what was asked, and a Source survives them."""
+import csv
+import json
 import math
 import os
 import socket
@@ -10,8 +12,9 @@ import numpy as np
 import pytest
 
 import microcap
-from microcap import quat
-from microcap.simulate import BvhError, SimulationOptions, read_bvh, run, simulate
+from microcap import cli, quat
+from microcap.simulate import (DEFAULT_SENSORS, BvhError, SimulationError, SimulationOptions,
+                               read_bvh, run, simulate)
 
 
 @pytest.fixture
@@ -64,11 +67,185 @@ def test_noise_and_drift_are_what_was_asked(cmu_motion):
     assert abs(np.median(err[-20:]) - 30 * end_time / 60) < 1.5  # the drift angle, plus noise
 
 
-def test_prelude_holds_the_rest_pose(cmu_motion):
-    _, truth = simulate(cmu_motion, SimulationOptions(prelude="tpose:2"))
+# CMU naming: each arm segment's joint and the joint its rest direction points to.
+ARM_CHILDREN = {"LeftShoulder": "LeftElbow", "LeftElbow": "LeftWrist", "LeftWrist": "LFingers",
+                "RightShoulder": "RightElbow", "RightElbow": "RightWrist", "RightWrist": "RFingers"}
+
+
+def rest_direction(bvh, joint, child):
+    v = bvh.offsets[bvh.joints.index(child)]
+    return (v / np.linalg.norm(v)).astype(np.float32)
+
+
+def prelude_directions(truth, bvh, children):
+    """{joint: (prelude samples, 3)}: each listed segment's rest direction turned by the truth."""
+    n = int(truth["prelude_samples"])
+    joints = truth["joints"].tolist()
+    out = {}
+    for joint, child in children.items():
+        q = truth["segment_orientation"][:n, joints.index(joint)]
+        out[joint] = quat.rotate(q, np.tile(rest_direction(bvh, joint, child), (n, 1)))
+    return out
+
+
+def test_npose_prelude_on_cmu(cmu_motion):
+    _, truth = simulate(cmu_motion, SimulationOptions(prelude="npose:2"))
+    bvh = read_bvh(cmu_motion)
+    assert str(truth["prelude_kind"]) == "npose" and truth["prelude_seconds"] == 2.0
     t = truth["time_s"]
-    held = truth["segment_orientation"][t < 1.9]
+    assert truth["prelude_samples"] == 200 and t[200] == pytest.approx(2.0)
+    assert (t[:200] < 2.0).all()
+    for joint, d in prelude_directions(truth, bvh, ARM_CHILDREN).items():
+        np.testing.assert_allclose(d, np.tile([0, -1, 0], (200, 1)), atol=1e-4, err_msg=joint)
+    # CMU's 3ds Max-friendly rest pose already has the arms hanging down: the N-pose is the rest
+    # pose, every segment at the identity; the prelude orientation is written out.
+    held = truth["segment_orientation"][:200]
     np.testing.assert_allclose(np.abs(held[..., 3]), 1, atol=1e-6)
+    np.testing.assert_allclose(truth["prelude_orientation"], held[0])
+    # The motion starts right after, at its first frame.
+    first = bvh.world_rotations()[0, [bvh.joints.index(j) for j in truth["joints"]]]
+    assert angle_between(truth["segment_orientation"][200], first).max() < 1e-5
+    # The rest directions in the truth are the OFFSETs'.
+    joints = truth["joints"].tolist()
+    for joint, child in ARM_CHILDREN.items():
+        np.testing.assert_allclose(truth["segment_rest_direction"][joints.index(joint)],
+                                   rest_direction(bvh, joint, child), atol=1e-6)
+
+
+def test_tpose_prelude_on_cmu(cmu_motion):
+    _, truth = simulate(cmu_motion, SimulationOptions(prelude="tpose:1.5", rate_hz=60))
+    bvh = read_bvh(cmu_motion)
+    n = int(truth["prelude_samples"])
+    assert n == 90 and str(truth["prelude_kind"]) == "tpose"
+    for joint, d in prelude_directions(truth, bvh, ARM_CHILDREN).items():
+        side = 1 if joint.startswith("Left") else -1
+        np.testing.assert_allclose(d, np.tile([side, 0, 0], (n, 1)), atol=1e-4, err_msg=joint)
+    arms = [truth["joints"].tolist().index(j) for j in ARM_CHILDREN]
+    others = [k for k in range(len(truth["joints"])) if k not in arms]
+    np.testing.assert_allclose(np.abs(truth["segment_orientation"][:n, others, 3]), 1, atol=1e-6)
+    _, rest = simulate(cmu_motion, SimulationOptions(prelude="rest:1"))
+    np.testing.assert_allclose(np.abs(rest["segment_orientation"][:100, :, 3]), 1, atol=1e-6)
+
+
+TPOSE_BVH = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+  JOINT LeftHip
+  {
+    OFFSET 1 -1 0
+    CHANNELS 3 Zrotation Yrotation Xrotation
+    JOINT LeftKnee
+    {
+      OFFSET 0 -4 0
+      CHANNELS 3 Zrotation Yrotation Xrotation
+      End Site
+      {
+        OFFSET 0 -4 0
+      }
+    }
+  }
+  JOINT Chest
+  {
+    OFFSET 0 2 0
+    CHANNELS 3 Zrotation Yrotation Xrotation
+    JOINT LeftCollar
+    {
+      OFFSET 0.5 2 0
+      CHANNELS 3 Zrotation Yrotation Xrotation
+      JOINT LeftShoulder
+      {
+        OFFSET 1 0 0
+        CHANNELS 3 Zrotation Yrotation Xrotation
+        JOINT LeftElbow
+        {
+          OFFSET 2.7 0.9 0.6
+          CHANNELS 3 Zrotation Yrotation Xrotation
+          JOINT LeftWrist
+          {
+            OFFSET 2.7 0.9 0.6
+            CHANNELS 3 Zrotation Yrotation Xrotation
+            End Site
+            {
+              OFFSET 0.9 0.3 0.2
+            }
+          }
+        }
+      }
+    }
+    JOINT RightCollar
+    {
+      OFFSET -0.5 2 0
+      CHANNELS 3 Zrotation Yrotation Xrotation
+      JOINT RightShoulder
+      {
+        OFFSET -1 0 0
+        CHANNELS 3 Zrotation Yrotation Xrotation
+        JOINT RightElbow
+        {
+          OFFSET -3 0 0
+          CHANNELS 3 Zrotation Yrotation Xrotation
+          JOINT RightWrist
+          {
+            OFFSET -3 0 0
+            CHANNELS 3 Zrotation Yrotation Xrotation
+            End Site
+            {
+              OFFSET -1 0 0
+            }
+          }
+        }
+      }
+    }
+  }
+}
+MOTION
+Frames: 3
+Frame Time: 0.01
+""" + "\n".join(" ".join(["0"] * 39) for _ in range(3)) + "\n"
+
+TPOSE_SENSORS = {"Hips": "pelvis", "LeftKnee": "l_calf", "Chest": "l5", "LeftShoulder": "l_upperarm",
+                 "LeftElbow": "l_forearm", "LeftWrist": "l_carpal", "RightShoulder": "r_upperarm",
+                 "RightElbow": "r_forearm", "RightWrist": "r_carpal"}
+
+
+def test_npose_from_a_tpose_rest(tmp_path):
+    """A rest pose with the arms out (the left one a little up and forward): the N-pose turns
+    each whole arm down, the palms (down at rest) then face the thighs, the rest stays."""
+    path = tmp_path / "tpose.bvh"
+    path.write_text(TPOSE_BVH)
+    bvh = read_bvh(str(path))
+    _, truth = simulate(str(path), SimulationOptions(prelude="npose:0.5", sensors=TPOSE_SENSORS))
+    n = int(truth["prelude_samples"])
+    assert n == 50
+    children = {"LeftShoulder": "LeftElbow", "LeftElbow": "LeftWrist",
+                "RightShoulder": "RightElbow", "RightElbow": "RightWrist"}
+    for joint, d in prelude_directions(truth, bvh, children).items():
+        np.testing.assert_allclose(d, np.tile([0, -1, 0], (n, 1)), atol=1e-4, err_msg=joint)
+    joints = truth["joints"].tolist()
+    wrist = lambda j: truth["segment_orientation"][0, joints.index(j)]
+    # The hands' End Sites: the rest directions the truth reports for the carpals point down too.
+    for j in ("LeftWrist", "RightWrist"):
+        d = quat.rotate(wrist(j), truth["segment_rest_direction"][joints.index(j)])
+        np.testing.assert_allclose(d, [0, -1, 0], atol=1e-4)
+    # Palms down at rest (-Y) face the body's midline: +X for the right hand, which hangs at -X.
+    np.testing.assert_allclose(quat.rotate(wrist("RightWrist"), np.float32([0, -1, 0])), [1, 0, 0], atol=1e-4)
+    # The whole left arm turned as one: forearm and upper arm share one rotation.
+    assert angle_between(wrist("LeftShoulder"), wrist("LeftElbow")) < 1e-6
+    for j in ("Hips", "LeftKnee", "Chest"):
+        np.testing.assert_allclose(abs(wrist(j)[3]), 1, atol=1e-6)
+    # A T-pose from a T-pose rest: arms out along +-X.
+    _, t = simulate(str(path), SimulationOptions(prelude="tpose:0.5", sensors=TPOSE_SENSORS))
+    q = t["segment_orientation"][0, joints.index("LeftElbow")]
+    np.testing.assert_allclose(quat.rotate(q, rest_direction(bvh, "LeftElbow", "LeftWrist")), [1, 0, 0], atol=1e-4)
+
+
+def test_prelude_errors(cmu_motion):
+    with pytest.raises(SimulationError, match="unknown pose 'apose'"):
+        simulate(cmu_motion, SimulationOptions(prelude="apose:2"))
+    with pytest.raises(SimulationError, match="more than 0"):
+        simulate(cmu_motion, SimulationOptions(prelude="npose:0"))
 
 
 def test_udp_with_loss_reordering_and_duplicates(cmu_motion):
@@ -117,3 +294,181 @@ def test_motion_header_checks(tmp_path, cmu_motion):
     tight = tmp_path / "tight.bvh"
     tight.write_text(text.replace("Frames: 994", "Frames:994"))
     assert read_bvh(str(tight)).motion.shape == (994, 96)
+
+
+@pytest.fixture
+def short_motion(cmu_motion, tmp_path):
+    """The first second (120 frames) of the CMU walk, for tests that run in real time."""
+    text = open(cmu_motion).read()
+    head, _, body = text.partition("Frame Time: .0083333\n")
+    path = tmp_path / "short.bvh"
+    path.write_text(head.replace("Frames: 994", "Frames: 120") + "Frame Time: .0083333\n"
+                    + "\n".join(body.splitlines()[:120]) + "\n")
+    assert read_bvh(str(path)).motion.shape == (120, 96)
+    return str(path)
+
+
+def aligned(got, want):
+    """got with each quaternion's sign flipped to want's hemisphere."""
+    return got * np.sign(np.sum(got * want, axis=-1, keepdims=True))
+
+
+def test_xbus_file_decodes_to_the_truth(cmu_motion, tmp_path):
+    out = tmp_path / "knee.xbus"
+    options = SimulationOptions(protocol="xbus", sensors={"LeftKnee": "l_calf"}, prelude="npose:1",
+                                heading_deg=30, seed=4)
+    summary = run(cmu_motion, f"file://{out}", options, realtime=False)
+    truth = np.load(summary["truth"])
+    assert str(truth["protocol"]) == "xbus" and truth["sensor_ids"].tolist() == [0]
+    assert json.loads(str(truth["sensor_to_segment"])) == {"0": "l_calf"}
+    data = out.read_bytes()
+    assert data[:3] == b"\xfa\xff\x36"
+    decoder = microcap.Decoder("xbus")
+    parts = [decoder.feed(data[i:i + 1000]) for i in range(0, len(data), 1000)]
+    s = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    n = len(truth["time_s"])
+    assert n == summary["frames_sent"] == len(s["sensor_id"]) and not s["sensor_id"].any()
+    assert decoder.stats["frames"] == n and sum(decoder.stats["dropped"].values()) == 0
+    np.testing.assert_array_equal(s["counter"], truth["counter"][:, 0])
+    np.testing.assert_array_equal(s["counter"], np.arange(n) % 65536)
+    np.testing.assert_array_equal(s["device_time_s"], truth["device_time_s"])
+    assert np.abs(s["device_time_s"] - truth["time_s"]).max() <= 0.5e-4 + 1e-9  # 10 kHz ticks
+    want = truth["sensor_orientation"][:, 0]
+    assert np.abs(aligned(s["orientation"], want) - want).max() < 3e-7  # float32 rounding
+    # And back to the segment: q_HB = q_HW q_WS q_SB.
+    q_hw = np.broadcast_to(truth["world_to_hanim"], want.shape).copy()
+    mount = np.broadcast_to(truth["mounting_offset"][0], want.shape).copy()
+    recomposed = quat.multiply(quat.multiply(q_hw, s["orientation"]), mount)
+    assert angle_between(recomposed, truth["segment_orientation"][:, 0]).max() < 2e-5
+    assert truth["prelude_samples"] == 100 and truth["prelude_orientation"].shape == (1, 4)
+
+
+def test_xbus_through_the_command_line(cmu_motion, tmp_path, capsys):
+    out, table = tmp_path / "hips.bin", tmp_path / "hips.csv"
+    assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "xbus", "--sensor", "Hips",
+                     "--precision", "float64", "--to", f"file://{out}", "--fast"]) == 0
+    assert "ground truth in" in capsys.readouterr().err
+    assert cli.main(["decode", "--protocol", "xbus", str(out), "--csv", str(table)]) == 0
+    truth = np.load(str(out) + ".truth.npz")
+    assert truth["segments"].tolist() == ["pelvis"]
+    rows = list(csv.DictReader(open(table)))
+    assert len(rows) == len(truth["time_s"])
+    assert [int(r["frame"]) for r in rows] == truth["counter"][:, 0].tolist()
+    np.testing.assert_allclose([float(r["time_s"]) for r in rows], truth["time_s"], atol=1e-6)
+    got = np.array([[float(r[k]) for k in ("qx", "qy", "qz", "qw")] for r in rows])
+    want = truth["sensor_orientation"][:, 0]
+    assert np.abs(aligned(got, want) - want).max() < 2e-7  # 7 decimals in the CSV
+
+
+def test_command_line_usage_errors(cmu_motion, tmp_path, capsys):
+    sink = f"file://{tmp_path / 'x.bin'}"
+    assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "xbus", "--to", sink]) == 2
+    err = capsys.readouterr().err
+    assert "xbus carries one sensor, got 15" in err and "--sensor JOINT" in err
+    assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "slimevr", "--to", sink]) == 2
+    assert "slimevr is a UDP datagram protocol" in capsys.readouterr().err
+    assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "slimevr", "--to", "serial"]) == 2
+    assert cli.main(["simulate", "--motion", cmu_motion, "--precision", "fp1220", "--to", sink]) == 2
+    assert "for xbus only" in capsys.readouterr().err
+    assert cli.main(["simulate", "--motion", cmu_motion, "--prelude", "npose:soon", "--to", sink]) == 2
+    assert "'soon' is not a number" in capsys.readouterr().err
+    assert cli.main(["simulate", "--motion", cmu_motion, "--sensor", "Tail", "--to", sink]) == 2
+    assert "--sensor Tail=SEGMENT" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "x.bin.truth.npz")
+    with pytest.raises(SystemExit) as exit:
+        cli.main(["simulate", "--motion", cmu_motion, "--protocol", "vmc", "--to", sink])
+    assert exit.value.code == 2
+
+
+@pytest.mark.parametrize("bundle", [False, True], ids=["per-sensor", "bundles"])
+def test_slimevr_tracker_streams_to_a_source(short_motion, tmp_path, bundle):
+    truth_path = str(tmp_path / "truth.npz")
+    options = SimulationOptions(protocol="slimevr", bundle=bundle, prelude="npose:0.3", seed=6)
+    with microcap.Source("udp://127.0.0.1:0?protocol=slimevr") as source:
+        summary = run(short_motion, f"udp://127.0.0.1:{source.local_port}", options,
+                      realtime=True, truth_path=truth_path)
+        time.sleep(0.3)
+        got = source.drain()
+        status = source.status()
+    truth = np.load(truth_path)
+    ids = truth["sensor_ids"]
+    assert ids.tolist() == list(range(15)) and truth["segments"].tolist() == list(DEFAULT_SENSORS.values())
+    assert json.loads(str(truth["sensor_to_segment"])) == {str(i): s for i, s in zip(ids, truth["segments"])}
+    n = len(truth["time_s"])
+    assert summary["frames_sent"] == (n if bundle else n * 15)
+    assert status["decode"]["other_messages"] >= 1  # our handshake
+    assert sorted(s["sensor_id"] for s in status["sensors"]) == ids.tolist()
+    assert len(got["sensor_id"]) == n * 15
+    for j, i in enumerate(ids):
+        mine = got["sensor_id"] == i
+        np.testing.assert_array_equal(got["counter"][mine], truth["counter"][:, j])
+        want = truth["sensor_orientation"][:, j]
+        assert np.abs(aligned(got["orientation"][mine], want) - want).max() < 3e-7
+    if bundle:
+        np.testing.assert_array_equal(truth["counter"][:, 0], np.arange(n) + 1)
+    else:  # one packet number per datagram, in order
+        np.testing.assert_array_equal(truth["counter"].ravel(), np.arange(n * 15) + 1)
+    arrival = got["arrival_ns"][got["sensor_id"] == 0] * 1e-9
+    assert arrival[-1] - arrival[0] == pytest.approx(truth["time_s"][-1], abs=0.25)  # real time
+
+
+def test_slimevr_waits_for_the_server_and_names_it(short_motion, tmp_path):
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))
+    port = silent.getsockname()[1]
+    truth_path = tmp_path / "truth.npz"
+    started = time.monotonic()
+    with pytest.raises(TimeoutError, match=f"from udp://127.0.0.1:{port} within 1.2 s"):
+        run(short_motion, f"udp://127.0.0.1:{port}", SimulationOptions(protocol="slimevr"),
+            truth_path=str(truth_path), handshake_timeout_s=1.2)
+    assert 1.1 < time.monotonic() - started < 2.0
+    assert not truth_path.exists()  # nothing was sent
+    silent.setblocking(False)
+    hellos = []
+    while True:
+        try:
+            hellos.append(silent.recv(2048))
+        except BlockingIOError:
+            break
+    silent.close()
+    assert 2 <= len(hellos) <= 4  # repeated every 0.5 s
+    assert all(h[:12] == b"\0\0\0\x03" + bytes(8) for h in hellos)  # handshake, packet number 0
+
+
+def test_slimevr_refused_port_from_the_command_line(short_motion, capsys):
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nothing listens there now
+    assert cli.main(["simulate", "--motion", short_motion, "--protocol", "slimevr",
+                     "--to", f"udp://127.0.0.1:{port}", "--handshake-timeout", "0.6"]) == 1
+    err = capsys.readouterr().err
+    assert f"udp://127.0.0.1:{port}" in err and "refused" in err
+
+
+def test_xbus_over_a_pseudo_terminal(short_motion, tmp_path):
+    import threading
+
+    names, result = [], {}
+    options = SimulationOptions(protocol="xbus", sensors={"RightKnee": "r_calf"}, seed=8)
+
+    def simulate_on_serial():
+        result["summary"] = run(short_motion, "serial", options, realtime=True,
+                                truth_path=str(tmp_path / "truth.npz"), progress=names.append)
+
+    worker = threading.Thread(target=simulate_on_serial)
+    worker.start()
+    while not names and worker.is_alive():
+        time.sleep(0.01)
+    path = names[0].split()[3]
+    assert names[0] == f"serial: streaming on {path} (open serial://{path}?protocol=xbus)"
+    with microcap.Source(f"serial://{path}?protocol=xbus&baud=921600") as source:
+        worker.join()
+        time.sleep(0.2)
+        got = source.drain()
+    truth = np.load(tmp_path / "truth.npz")
+    n = len(truth["time_s"])
+    assert result["summary"]["frames_sent"] == n and len(got["counter"]) == n
+    np.testing.assert_array_equal(got["counter"], truth["counter"][:, 0])
+    want = truth["sensor_orientation"][:, 0]
+    assert np.abs(aligned(got["orientation"], want) - want).max() < 3e-7

@@ -75,3 +75,63 @@ def test_source_errors():
         microcap.Source("usbx://1234:5678")
     with pytest.raises(ValueError, match="unknown protocol 'nope'"):
         microcap.Source("udp://127.0.0.1:0?protocol=nope")
+
+
+def drain_packets_until(source, count, timeout=5.0):
+    got, deadline = [], time.monotonic() + timeout
+    while len(got) < count and time.monotonic() < deadline:
+        p = source.drain_packets()
+        got += [p["bytes"][p["offsets"][i]:p["offsets"][i + 1]].tobytes() for i in range(len(p["origin"]))]
+        if not len(p["origin"]):
+            time.sleep(0.002)
+    return got
+
+
+def test_raw_packets_are_the_datagrams_as_sent():
+    with microcap.Source("udp://127.0.0.1:0?protocol=microcap", packets=True) as source:
+        assert source.keeps_packets
+        sent = [encode_frame(c, c * 1000, [(0, z_rotation(0.01 * c))]) for c in range(100)]
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for d in sent:
+                tx.sendto(d, ("127.0.0.1", source.local_port))
+        assert drain_packets_until(source, len(sent)) == sent
+        samples = drain_until(source, len(sent))
+        assert len(samples["counter"]) == 100
+        assert source.status()["packets_missed_by_consumer"] == 0
+    with microcap.Source("udp://127.0.0.1:0?protocol=microcap") as plain:
+        assert not plain.keeps_packets, "off unless asked"
+        p = plain.drain_packets()
+        assert len(p["arrival_ns"]) == 0 and p["offsets"].tolist() == [0]
+    with microcap.Source("udp://127.0.0.1:0?protocol=microcap&packets=1") as by_url:
+        assert by_url.keeps_packets
+    with pytest.raises(ValueError, match="packets must be 0 or 1, got 'yes'"):
+        microcap.Source("udp://127.0.0.1:0?packets=yes")
+    with pytest.raises(ValueError, match="packet_buffer must be a number of bytes, 64 to"):
+        microcap.Source("udp://127.0.0.1:0?packets=1&packet_buffer=10")
+
+
+def test_a_full_packet_ring_counts_what_it_lost_and_never_stalls():
+    # 256 bytes hold six 22-byte frames with their 16-byte headers; nobody drains meanwhile.
+    url = "udp://127.0.0.1:0?protocol=microcap&packets=1&packet_buffer=256"
+    with microcap.Source(url) as source:
+        sent = [encode_frame(c, c * 1000, [(0, z_rotation(0.01 * c))]) for c in range(50)]
+        assert {len(d) for d in sent} == {22}
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for d in sent:
+                tx.sendto(d, ("127.0.0.1", source.local_port))
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and source.latest()["counter"].tolist() != [49]:
+            time.sleep(0.002)
+        status = source.status()
+        assert status["sensors"][0]["samples"] == 50, "the reader kept decoding"
+        assert status["packets_missed_by_consumer"] == 44
+        assert status["packet_bytes_missed_by_consumer"] == 44 * 22
+        assert drain_packets_until(source, 6) == sent[:6]
+
+
+def test_drop_reasons_keep_their_python_names():
+    assert list(microcap.Decoder("xbus").stats["dropped"]) == [
+        "garbage", "bad_checksum", "bad_length", "malformed", "bad_orientation"]
+    with microcap.Source("udp://127.0.0.1:0?protocol=microcap") as source:
+        assert list(source.status()["decode"]["dropped"]) == [
+            "garbage", "bad_checksum", "bad_length", "malformed", "bad_orientation"]

@@ -47,6 +47,8 @@ enum class DropReason : std::uint8_t {
   bad_orientation = 4, // an orientation that is NaN, infinite or zero
   count_ = 5,
 };
+// The reason's name as the enum spells it ("bad_checksum"): the key of DecodeStats in Python and
+// in logs.
 const char* to_string(DropReason reason);
 
 struct DecodeStats {

@@ -5,6 +5,7 @@
 #pragma once
 
 #include <atomic>
+#include <cstddef>
 #include <cstdint>
 #include <map>
 #include <memory>
@@ -23,7 +24,11 @@ namespace microcap {
 // udp://HOST:PORT, serial:///dev/ttyUSB0, file://PATH (or file:///abs/path), usb://VID:PID,
 // hid://VID:PID, each with ?key=value&... options: protocol=NAME, buffer=N (samples kept for
 // drain()), baud=N (serial), pace=fast|recorded (file: as fast as the consumer takes it, the
-// default, or at the pace of the device's own clock), interface=N and measure=0|1 (usb).
+// default, or at the pace of the device's own clock), interface=N and measure=0|1 (usb), and on
+// every scheme packets=0|1 (also keep each transport read for drain_packets(), as a take's
+// `packets` table stores them; off by default) and packet_buffer=BYTES (room for raw reads
+// between two drain_packets() calls, default 4 MiB). What does not fit is counted, as for
+// samples; a file source waits for drain_packets() instead, as it waits for drain().
 struct SourceUrl {
   std::string text;    // as given
   std::string scheme;  // udp, serial, file
@@ -83,7 +88,35 @@ struct SourceStatus {
   std::string message;  // the last state change, in words ("device gone: ...", "end of file")
   DecodeStats decode;
   std::uint64_t missed_by_consumer = 0;  // samples drain() lost because its buffer was full
-  std::vector<SensorStats> sensors;      // by order of first appearance
+  // Raw reads (and their payload bytes) drain_packets() lost because its buffer was full, or
+  // because one read was larger than the whole buffer. 0 when packets are not kept.
+  std::uint64_t packets_missed_by_consumer = 0;
+  std::uint64_t packet_bytes_missed_by_consumer = 0;
+  std::vector<SensorStats> sensors;  // by order of first appearance
+};
+
+// Transport reads as the reader thread got them: one UDP datagram, or one chunk of a serial,
+// USB, HID or file read, so the decoders can be run again on exactly what arrived.
+struct RawPackets {
+  std::vector<std::uint8_t> bytes;        // the payloads, back to back
+  std::vector<std::uint64_t> offsets{0};  // packet i is bytes[offsets[i], offsets[i + 1])
+  std::vector<std::int64_t> arrival_ns;   // the steady clock the samples are stamped with
+  std::vector<std::uint32_t> origin;      // Transport::origin() of each (the UDP sender)
+
+  std::size_t size() const { return arrival_ns.size(); }
+  std::span<const std::uint8_t> packet(std::size_t i) const {
+    return std::span(bytes).subspan(offsets[i], offsets[i + 1] - offsets[i]);
+  }
+  void clear() {
+    bytes.clear();
+    offsets.assign(1, 0);
+    arrival_ns.clear();
+    origin.clear();
+  }
+};
+
+struct SourceOptions {
+  bool keep_packets = false;  // as ?packets=1: the URL or this turns the raw tap on
 };
 
 class Source {
@@ -92,6 +125,8 @@ class Source {
 
   // Opens the transport and starts its reader thread; nullptr and *error on failure.
   static std::unique_ptr<Source> open(std::string_view url, std::string* error);
+  static std::unique_ptr<Source> open(std::string_view url, const SourceOptions& options,
+                                      std::string* error);
   ~Source();
   Source(const Source&) = delete;
   Source& operator=(const Source&) = delete;
@@ -104,6 +139,11 @@ class Source {
   // Samples since the previous call, oldest first, at most out.size() (the rest wait for the
   // next call). Callers are serialised, so concurrent calls split the samples between them.
   std::size_t drain(std::span<SensorSample> out);
+  // Appends the raw reads since the previous call to `out`, oldest first, at most
+  // `max_packets`; returns how many. Callers are serialised, like drain()'s (but not with them).
+  // Always 0 when packets are not kept.
+  std::size_t drain_packets(RawPackets& out, std::size_t max_packets = SIZE_MAX);
+  bool keeps_packets() const;
   SourceStatus status() const;
   int local_port() const;
   const SourceUrl& url() const { return url_; }
@@ -111,8 +151,10 @@ class Source {
 
  private:
   Source(SourceUrl url, std::unique_ptr<Transport> transport, std::unique_ptr<Decoder> decoder,
-         std::size_t buffer);
+         std::size_t buffer, std::size_t packet_buffer);
   void run();
+  void keep_packet(std::span<const std::uint8_t> bytes, std::int64_t arrival_ns,
+                   std::uint32_t origin, bool wait_for_consumer);
   class Sink;
   struct Slot;
   struct Shared;
@@ -122,7 +164,7 @@ class Source {
   std::unique_ptr<Decoder> decoder_;
   std::unique_ptr<Shared> shared_;
   std::thread thread_;
-  std::mutex consumer_mutex_, close_mutex_;
+  std::mutex consumer_mutex_, packet_consumer_mutex_, close_mutex_;
 };
 
 }  // namespace microcap

@@ -70,15 +70,26 @@ def cmd_record(args) -> int:
     from . import Source
     from .take import TakeWriter
 
-    source = Source(args.source)
+    source = Source(args.source, packets=True)  # the take keeps the raw bytes as well
     interactive = sys.stderr.isatty()
     started = time.monotonic()
     last_line = 0.0
+
+    def save(take, source_id, everything=False):
+        # Samples first: a sample's packet is kept before it is decoded, so it is among the
+        # packets drained after it, in the same 100 ms transaction or an earlier one.
+        take.append(source_id, source.drain())
+        while True:
+            packets = source.drain_packets()
+            take.append_packets(source_id, packets)
+            if not everything or not len(packets["arrival_ns"]):
+                break
+
     with TakeWriter(args.out, {"source": args.source}) as take:
         source_id = take.add_source(args.source, source.protocol)
         try:
             while args.duration is None or time.monotonic() - started < args.duration:
-                take.append(source_id, source.drain())
+                save(take, source_id)
                 status = source.status()
                 if status["state"] in ("finished", "failed"):
                     break
@@ -94,38 +105,61 @@ def cmd_record(args) -> int:
         except KeyboardInterrupt:
             pass
         source.close()
-        take.append(source_id, source.drain())
+        save(take, source_id, everything=True)
         status = source.status()
     if interactive:
         print(file=sys.stderr)
     missed = status["missed_by_consumer"]
-    print(f"{args.out}: {take.samples_written} samples from {len(status['sensors'])} sensors "
-          f"({status['state']}: {status['message'] or 'stopped'})"
-          + (f"; {missed} samples LOST because recording fell behind" if missed else ""),
+    missed_packets = status["packets_missed_by_consumer"]
+    print(f"{args.out}: {take.samples_written} samples from {len(status['sensors'])} sensors, "
+          f"{take.packets_written} packets ({status['state']}: {status['message'] or 'stopped'})"
+          + (f"; {missed} samples LOST because recording fell behind" if missed else "")
+          + (f"; {missed_packets} raw packets LOST because recording fell behind" if missed_packets else ""),
           file=sys.stderr)
-    return 1 if status["state"] == "failed" or missed else 0
+    return 1 if status["state"] == "failed" or missed or missed_packets else 0
 
 
 def cmd_simulate(args) -> int:
-    from .simulate import BvhError, SimulationOptions, run
+    from .simulate import (DEFAULT_SENSORS, BvhError, SimulationError, SimulationOptions,
+                           check_options, run)
 
-    options = SimulationOptions(rate_hz=args.rate, mount_deg=args.mount, noise_deg=args.noise,
-                                drift_deg_per_min=args.drift, heading_deg=args.heading,
-                                loss=args.loss, reorder=args.reorder, duplicate=args.duplicate,
-                                prelude=args.prelude, seed=args.seed)
     if not args.motion:
         print("microcap simulate: --motion FILE.bvh is needed (a built-in performance comes "
               "with a later release)", file=sys.stderr)
         return 2
+    sensors = dict(DEFAULT_SENSORS)
+    if args.sensor:
+        sensors = {}
+        for item in args.sensor:
+            joint, _, segment = item.partition("=")
+            segment = segment or DEFAULT_SENSORS.get(joint, "")
+            if not joint or not segment:
+                print(f"microcap simulate: --sensor {item}: no H-Anim segment known for joint "
+                      f"'{joint}'; name it: --sensor {joint or 'JOINT'}=SEGMENT", file=sys.stderr)
+                return 2
+            sensors[joint] = segment
+    options = SimulationOptions(rate_hz=args.rate, mount_deg=args.mount, noise_deg=args.noise,
+                                drift_deg_per_min=args.drift, heading_deg=args.heading,
+                                loss=args.loss, reorder=args.reorder, duplicate=args.duplicate,
+                                prelude=args.prelude, seed=args.seed, sensors=sensors,
+                                protocol=args.protocol, precision=args.precision or "float32",
+                                bundle=args.bundle)
+    try:
+        check_options(options, args.to)  # options that do not go together: a usage error
+    except SimulationError as exc:
+        print(f"microcap simulate: {exc}", file=sys.stderr)
+        return 2
     try:
         summary = run(args.motion, args.to, options, realtime=not args.fast,
-                      progress=lambda m: print(m, file=sys.stderr, flush=True))
-    except BvhError as exc:
+                      progress=lambda m: print(m, file=sys.stderr, flush=True),
+                      handshake_timeout_s=args.handshake_timeout)
+    except (BvhError, SimulationError, OSError) as exc:
         print(f"microcap simulate: {exc}", file=sys.stderr)
         return 1
-    print(f"sent {summary['frames_sent']} frames of {summary['sensors']} sensors to {args.to} "
-          f"({summary['frames_lost']} lost on purpose); ground truth in {summary['truth']}",
-          file=sys.stderr)
+    print(f"sent {summary['frames_sent']} {args.protocol} "
+          f"{'datagrams' if args.protocol == 'slimevr' else 'frames'} of {summary['sensors']} "
+          f"sensors to {args.to} ({summary['frames_lost']} lost on purpose); ground truth in "
+          f"{summary['truth']}", file=sys.stderr)
     return 0
 
 
@@ -216,8 +250,10 @@ def cmd_info(args) -> int:
             n = len(s["arrival_ns"])
             span = (s["arrival_ns"][-1] - s["arrival_ns"][0]) * 1e-9 if n > 1 else 0.0
             rate = (n - 1) / span if span > 0 else 0.0
+            bad = s["bad_orientations"]
             print(f"  sensor {s['name']!r} ({s['segment'] or 'no segment'}): {n} samples, "
-                  f"{span:.2f} s, {rate:.1f} Hz, from {s['source_url']}")
+                  f"{span:.2f} s, {rate:.1f} Hz, from {s['source_url']}"
+                  + (f"; {bad} orientations not unit quaternions (read as NaN)" if bad else ""))
         return 0
     # A raw capture: try each byte-stream protocol and report the one that decodes.
     from . import decode
@@ -279,12 +315,33 @@ def build_parser() -> argparse.ArgumentParser:
     n.set_defaults(run=cmd_info)
     s = verbs.add_parser("simulate", help="turn a recorded motion into the streams of a sensor suit",
                          description="Straps virtual IMUs on a BVH motion's segments and sends "
-                                     "what they would, as MicroCap frames, with mounting offsets, "
-                                     "noise, drift, heading and network faults as asked. The "
-                                     "ground truth is written beside the output (.truth.npz).")
+                                     "what they would, in the protocol asked (MicroCap frames, "
+                                     "Xsens Xbus MTData2 of one sensor, or a SlimeVR tracker "
+                                     "that shakes hands with the server first), with mounting "
+                                     "offsets, noise, drift, heading, network faults and a "
+                                     "calibration pose first as asked, in real time or --fast. "
+                                     "The ground truth (segment and sensor orientations per "
+                                     "sample, sensor id to segment, counters, the prelude pose) "
+                                     "is written beside the output (.truth.npz). The poses are "
+                                     "defined in microcap/simulate.py.")
     s.add_argument("--motion", metavar="FILE.bvh", help="the motion (e.g. a CMU capture)")
-    s.add_argument("--protocol", default="microcap", choices=["microcap"])
-    s.add_argument("--to", required=True, metavar="SINK", help="udp://HOST:PORT, file://PATH or serial")
+    from .simulate import PROTOCOLS as SIM_PROTOCOLS
+    s.add_argument("--protocol", default="microcap", choices=list(SIM_PROTOCOLS),
+                   help="; ".join(f"{k}: {v}" for k, v in SIM_PROTOCOLS.items())
+                   + " (default microcap)")
+    s.add_argument("--to", required=True, metavar="SINK",
+                   help="udp://HOST:PORT, file://PATH or serial (a pseudo-terminal; its path is "
+                        "printed)")
+    s.add_argument("--sensor", action="append", metavar="JOINT[=SEGMENT]",
+                   help="a BVH joint to strap a sensor on, and its H-Anim segment (known for "
+                        "CMU joints); repeat for more; sensor ids follow this order (default: 15 "
+                        "CMU joints, pelvis to feet). xbus takes exactly one")
+    s.add_argument("--precision", choices=["float32", "fp1220", "fp1632", "float64"],
+                   help="xbus only: the Quaternion's number format (default float32)")
+    s.add_argument("--bundle", action="store_true",
+                   help="slimevr only: one bundle per instant instead of a packet per sensor")
+    s.add_argument("--handshake-timeout", type=float, default=5.0, metavar="S",
+                   help="slimevr: give up when the server has not answered in S seconds (default 5)")
     s.add_argument("--rate", type=float, default=100.0, help="samples per second (default 100)")
     s.add_argument("--mount", type=float, default=20.0, help="mounting offset size, degrees (default 20)")
     s.add_argument("--noise", type=float, default=0.0, help="orientation noise, degrees RMS")
@@ -293,7 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--loss", type=float, default=0.0, help="fraction of frames lost")
     s.add_argument("--reorder", type=float, default=0.0, help="fraction of frames swapped with the next")
     s.add_argument("--duplicate", type=float, default=0.0, help="fraction of frames sent twice")
-    s.add_argument("--prelude", metavar="tpose:S", help="hold a T-pose for S seconds first")
+    s.add_argument("--prelude", metavar="tpose:S|npose:S",
+                   help="hold a calibration pose for S seconds first: npose (arms straight "
+                        "down), tpose (arms straight out to the sides) or rest (the BVH's rest "
+                        "pose); legs, spine and head as at rest")
     s.add_argument("--fast", action="store_true", help="as fast as possible instead of real time")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(run=cmd_simulate)

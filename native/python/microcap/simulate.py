@@ -8,20 +8,92 @@ alignment (Z-up east-north-up turned to H-Anim's Y-up, plus a heading offset). D
 sensor world about its vertical over time; noise is a small random rotation per sample. Frames
 are then lost, reordered and duplicated on the way, as configured. The ground truth (segment
 orientations at each sample, offsets, what was lost) is written beside the output.
+
+The BVH's own frame is taken as the H-Anim frame (+Y up, the figure facing +Z, +X its left), as
+CMU's captures are, and its rest pose (every channel zero, so every joint's world rotation the
+identity) as H-Anim's rest pose. Segment orientations are BVH joint world rotations.
+
+Protocols (SimulationOptions.protocol)
+    microcap  MicroCap frames (docs/protocol.md), Q14, all sensors of an instant in one frame;
+              sensor ids 0, 1, ... in the order of `sensors`; counter = sample index mod 65536,
+              device time = the sample's time in µs (mod 2^32). Any sink.
+    xbus      Xsens Xbus MTData2 messages (encoders.py): PacketCounter (sample index mod 65536),
+              SampleTimeFine (10 kHz ticks) and Quaternion (east-north-up) in `precision`
+              (float32, fp1220, fp1632 or float64). One Xsens device carries one sensor, and
+              MicroCap's decoder reads only messages with bus id FF and reports each as sensor 0
+              (it does not map an Xbus Master's bus ids to sensors), so several sensors could not
+              be told apart: xbus takes exactly one sensor (`sensors` with one entry; on the
+              command line --sensor JOINT), reported as sensor 0. File, serial or UDP sinks.
+    slimevr   A SlimeVR tracker over UDP only (a datagram protocol: a file or a serial line keeps
+              no datagram boundaries). It sends handshakes (packet number 0) every 0.5 s until
+              the server answers with 3 "Hey OVR =D 5" (or fails after handshake_timeout_s, naming
+              the address), then from the same socket rotation data, one packet per sensor and
+              instant, numbered 1, 2, 3, ... in the order generated (instant by instant, sensors in
+              order), or with `bundle` one bundle per instant holding every sensor, numbered
+              1 + sample index. Sensor ids 0, 1, ... in the order of `sensors`; a MicroCap
+              Source reports them as they are for the first tracker sending to its port.
+    The faults (loss, reorder, duplicate) act on what goes on the wire: frames, messages,
+    datagrams (so for slimevr without bundles, single sensors' packets).
+
+Calibration preludes (SimulationOptions.prelude = "KIND:SECONDS", SECONDS > 0, default 2)
+    The performer holds a pose for SECONDS before the motion starts: every sample with
+    time_s < SECONDS (exactly truth["prelude_samples"] samples, at 0, 1/rate, ...) has the pose's
+    segment orientations, the next one is the motion's first frame (there is no transition), and
+    the motion follows shifted by SECONDS. Each pose is made from the BVH's rest pose: legs,
+    spine, head and clavicles stay as at rest (identity); each arm chain, the upper-arm joint and
+    every joint below it (forearm, hand, fingers), is turned rigidly, all with the same world
+    rotation R_side: the rotation about the axis d × t by the angle between d and t (atan2(|d×t|,
+    d·t)), where d is that arm's rest direction, the rest OFFSET from the upper-arm joint to its
+    first child joint (the elbow) and t the target direction. (Should d and t be opposite, the
+    axis is +Z made perpendicular to d, so the arm swings through the side.) The forearm and
+    hand keep their rest angles to the upper arm, so they point along t only if they are in line
+    with the upper arm at rest, as in CMU's files.
+    npose  t = (0, -1, 0) for both arms: arms hanging straight down; with a rest pose whose
+           palms face down in a T-pose (or face the thighs with arms down), the palms face the
+           thighs.
+    tpose  t = (+1, 0, 0) for the left arm, (-1, 0, 0) for the right: arms straight out to the
+           sides, horizontal (palms down from a rest pose with arms down and palms in).
+    rest   the BVH rest pose itself, R = identity. NOTE: the rest pose of a BVH is whatever its
+           OFFSETs say: CMU's 3ds Max-friendly files (e.g. 131_01.bvh) stand with arms hanging
+           down and legs spread, not in a T-pose, so there npose is the rest pose.
+    The upper-arm joints are those `sensors` maps to l_upperarm and r_upperarm, else "LeftArm"
+    and "RightArm" where the BVH has them, else "LeftShoulder" and "RightShoulder" (CMU naming).
+
+The ground truth (run() writes it as .npz; simulate() returns it as a dict)
+    time_s (N,)                   each sample's time, from 0 (the prelude's start)
+    segment_orientation (N, S, 4) q_HB per sample and sensor, x y z w
+    sensor_orientation (N, S, 4)  q_WS, what each sensor reports (before wire rounding)
+    sensor_ids (S,), segments (S,), joints (S,)  sensor_ids[i] is the id the decoder reports for
+                                  the sensor on H-Anim segment segments[i] (BVH joint joints[i])
+    sensor_to_segment             the same as JSON text: {"0": "pelvis", ...}
+    segment_rest_direction (S, 3) each segment's unit bone direction at rest (joint to its first
+                                  child with a non-zero OFFSET), BVH/H-Anim axes
+    counter (N, S)                the counter each sample carries, as the decoder reports it
+    device_time_s (N,)            the device time on the wire (NaN where there is none: slimevr)
+    lost_counters                 the counters of what was lost on purpose
+    mounting_offset (S, 4), world_to_hanim (4,), drift_deg_per_min, noise_deg, protocol
+    prelude_kind ("none", "tpose", "npose", "rest"), prelude_seconds, prelude_samples,
+    prelude_definition (text), and with a prelude prelude_orientation (S, 4): the pose's q_HB.
 """
 from __future__ import annotations
 
+import fcntl
+import json
 import math
-import re
 import os
+import re
 import socket
+import struct
+import termios
 import time
+import tty
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from . import _core
+from . import encoders
 from . import quat
 
 # BVH joint (CMU naming) -> H-Anim segment the sensor on it stands for.
@@ -33,13 +105,39 @@ DEFAULT_SENSORS: Dict[str, str] = {
     "RightHip": "r_thigh", "RightKnee": "r_calf", "RightAnkle": "r_talus",
 }
 
+PROTOCOLS: Dict[str, str] = {
+    "microcap": "MicroCap frames, all sensors per frame (any sink)",
+    "xbus": "Xsens Xbus MTData2, one sensor: choose it with --sensor (file, serial or udp)",
+    "slimevr": "a SlimeVR tracker: handshake, then rotation data (udp only)",
+}
+PRELUDE_KINDS = ("tpose", "npose", "rest")
+STREAM_SINKS = ("file://", "serial")  # byte streams: no datagram boundaries
+
 # East-north-up (a sensor's world) to H-Anim (X = west, Y = up, Z = north): columns are the
 # images of east, north and up.
 ENU_TO_HANIM = quat.from_matrix(np.array([[-1, 0, 0], [0, 0, 1], [0, 1, 0]], np.float32))
 
+PRELUDE_DEFINITIONS = {
+    "none": "no prelude",
+    "rest": "the BVH rest pose: every joint's world rotation is the identity",
+    "npose": "N-pose from the BVH rest pose: legs, spine, head and clavicles at rest (identity); "
+             "each arm chain (upper-arm joint and every joint below it) turned rigidly by the "
+             "rotation about d x t by the angle between d and t, d the arm's rest direction (the "
+             "upper-arm joint's first child OFFSET), t = (0, -1, 0): arms straight down",
+    "tpose": "T-pose from the BVH rest pose: legs, spine, head and clavicles at rest (identity); "
+             "each arm chain (upper-arm joint and every joint below it) turned rigidly by the "
+             "rotation about d x t by the angle between d and t, d the arm's rest direction (the "
+             "upper-arm joint's first child OFFSET), t = (+1, 0, 0) for the left arm and "
+             "(-1, 0, 0) for the right: arms straight out to the sides",
+}
+
 
 class BvhError(ValueError):
     """A BVH file that cannot be read; the message names the file and line."""
+
+
+class SimulationError(ValueError):
+    """Options that do not go together (a protocol and a sink, a protocol and its sensors)."""
 
 
 @dataclass
@@ -49,6 +147,8 @@ class Bvh:
     channels: List[List[str]]
     frame_time: float
     motion: np.ndarray  # (F, total channels)
+    offsets: Optional[np.ndarray] = None  # (J, 3): each joint's rest OFFSET from its parent
+    end_sites: Dict[int, np.ndarray] = field(default_factory=dict)  # joint -> its End Site OFFSET
 
     def local_rotations(self) -> np.ndarray:
         """(F, J, 4) x y z w: each joint's rotation from its channels, applied in file order
@@ -73,6 +173,38 @@ class Bvh:
             world[:, j] = local[:, j] if p < 0 else quat.multiply(world[:, p], local[:, j])
         return world
 
+    def children(self, j: int) -> List[int]:
+        return [k for k, p in enumerate(self.parents) if p == j]
+
+    def descendants(self, j: int) -> List[int]:
+        out, todo = [], [j]
+        while todo:
+            k = todo.pop()
+            out.append(k)
+            todo += self.children(k)
+        return sorted(out)
+
+    def bone_vector(self, j: int) -> np.ndarray:
+        """The rest vector from joint j along its segment: the OFFSET of its first child joint (in
+        file order), or of its End Site; where that OFFSET is zero (a joint at the same place,
+        like CMU's lhand), the first non-zero OFFSET further down that first-child line. Zero if
+        there is none."""
+        node = j
+        while True:
+            kids = self.children(node)
+            if kids:
+                node = kids[0]
+                v = self.offsets[node]
+            elif node in self.end_sites:
+                v = self.end_sites[node]
+                node = None
+            else:
+                return np.zeros(3)
+            if np.linalg.norm(v) > 1e-9:
+                return np.asarray(v, np.float64)
+            if node is None:
+                return np.zeros(3)
+
 
 def read_bvh(path: str) -> Bvh:
     try:
@@ -80,10 +212,10 @@ def read_bvh(path: str) -> Bvh:
     except OSError as exc:
         raise BvhError(f"{path}: {exc.strerror}") from exc
     tokens = text.split()
-    joints, parents, channels, stack = [], [], [], []
+    joints, parents, channels, offsets, stack = [], [], [], [], []
     i = 0
     try:
-        if tokens[0] != "HIERARCHY":
+        if not tokens or tokens[0] != "HIERARCHY":
             raise BvhError(f"{path}: not a BVH file (it does not start with HIERARCHY)")
         i = 1
         while tokens[i] != "MOTION":
@@ -92,11 +224,13 @@ def read_bvh(path: str) -> Bvh:
                 joints.append(tokens[i + 1])
                 parents.append(stack[-1] if stack else -1)
                 channels.append([])
+                offsets.append([0.0, 0.0, 0.0])
                 i += 2
             elif t == "End":
                 joints.append(None)  # end sites have no channels; kept to balance braces
                 parents.append(stack[-1])
                 channels.append([])
+                offsets.append([0.0, 0.0, 0.0])
                 i += 2
             elif t == "{":
                 stack.append(len(joints) - 1)
@@ -105,6 +239,7 @@ def read_bvh(path: str) -> Bvh:
                 stack.pop()
                 i += 1
             elif t == "OFFSET":
+                offsets[stack[-1]] = [float(v) for v in tokens[i + 1:i + 4]]
                 i += 4
             elif t == "CHANNELS":
                 n = int(tokens[i + 1])
@@ -133,10 +268,14 @@ def read_bvh(path: str) -> Bvh:
                        f"numbers, the file has {values.size}")
     keep = [k for k, name in enumerate(joints) if name is not None]
     remap = {old: new for new, old in enumerate(keep)}
+    end_sites = {remap[parents[k]]: np.array(offsets[k]) for k, name in enumerate(joints)
+                 if name is None and parents[k] in remap}
     return Bvh(joints=[joints[k] for k in keep],
                parents=[remap.get(parents[k], -1) for k in keep],
                channels=[channels[k] for k in keep], frame_time=frame_time,
-               motion=values[:frames * width].reshape(frames, width))
+               motion=values[:frames * width].reshape(frames, width),
+               offsets=np.array([offsets[k] for k in keep], np.float64).reshape(-1, 3),
+               end_sites=end_sites)
 
 
 @dataclass
@@ -147,11 +286,71 @@ class SimulationOptions:
     noise_deg: float = 0.0        # RMS of the per-sample orientation noise
     drift_deg_per_min: float = 0.0
     heading_deg: float = 0.0      # the sensor world's heading against H-Anim's
-    loss: float = 0.0             # probability a frame is lost
-    reorder: float = 0.0          # probability a frame is swapped with the next
-    duplicate: float = 0.0        # probability a frame is sent twice
-    prelude: Optional[str] = None  # "tpose:2": hold the BVH rest pose (CMU: a T-pose) for 2 s
+    loss: float = 0.0             # probability a wire unit (frame, message, datagram) is lost
+    reorder: float = 0.0          # probability one is swapped with the next
+    duplicate: float = 0.0        # probability one is sent twice
+    prelude: Optional[str] = None  # "npose:2", "tpose:2" or "rest:2" (see the module docstring)
     seed: int = 0
+    protocol: str = "microcap"    # microcap, xbus or slimevr (see the module docstring)
+    precision: str = "float32"    # xbus quaternion: float32, fp1220, fp1632 or float64
+    bundle: bool = False          # slimevr: one bundle per instant instead of a packet per sensor
+
+
+def parse_prelude(text: Optional[str]) -> Tuple[str, float]:
+    """("none", 0.0) for no prelude, else (kind, seconds) from "KIND[:SECONDS]"."""
+    if not text:
+        return "none", 0.0
+    kind, _, seconds = text.partition(":")
+    usage = f"prelude '{text}': expected tpose:SECONDS, npose:SECONDS or rest:SECONDS"
+    if kind not in PRELUDE_KINDS:
+        raise SimulationError(f"{usage} (unknown pose '{kind}')")
+    try:
+        value = float(seconds) if seconds else 2.0
+    except ValueError:
+        raise SimulationError(f"{usage} ('{seconds}' is not a number)") from None
+    if not (math.isfinite(value) and 0 < value <= 3600):
+        raise SimulationError(f"{usage} (the seconds must be more than 0 and at most 3600)")
+    return kind, value
+
+
+def check_options(options: SimulationOptions, sink: Optional[str] = None) -> None:
+    """Raises SimulationError when the protocol, its options, the sensors and the sink do not go
+    together; says what to change."""
+    p = options.protocol
+    if p not in PROTOCOLS:
+        raise SimulationError(f"protocol '{p}': expected one of {', '.join(PROTOCOLS)}")
+    if options.precision not in encoders.XBUS_PRECISIONS:
+        raise SimulationError(f"precision '{options.precision}': expected one of "
+                              f"{', '.join(encoders.XBUS_PRECISIONS)}")
+    if options.precision != "float32" and p != "xbus":
+        raise SimulationError(f"precision {options.precision} is for xbus only ({p} has its own "
+                              f"fixed encoding)")
+    if options.bundle and p != "slimevr":
+        raise SimulationError(f"bundles are for slimevr only, not {p}")
+    if not options.sensors:
+        raise SimulationError("no sensors to simulate")
+    n = len(options.sensors)
+    if p == "microcap" and n > 24:
+        raise SimulationError(f"at most 24 sensors fit a MicroCap frame, got {n}")
+    if p == "slimevr" and n > 256:
+        raise SimulationError(f"a SlimeVR tracker's sensor ids are bytes: at most 256 sensors, got {n}")
+    if p == "xbus" and n != 1:
+        raise SimulationError(
+            f"xbus carries one sensor, got {n}: an Xsens device sends bus id FF and MicroCap's xbus "
+            f"decoder reports every message as sensor 0 (it maps no Xbus Master bus ids to "
+            f"sensors), so several could not be told apart. Choose the one to simulate with "
+            f"--sensor JOINT (in Python sensors={{JOINT: SEGMENT}}), e.g. --sensor Hips")
+    parse_prelude(options.prelude)
+    if sink is not None:
+        if p == "slimevr" and sink.startswith(STREAM_SINKS):
+            raise SimulationError(
+                f"sink '{sink}': slimevr is a UDP datagram protocol (a tracker sends each packet "
+                f"as one datagram, and a file or a serial line keeps no datagram boundaries): "
+                f"send it to udp://HOST:PORT")
+        if not sink.startswith(("udp://", "file://")) and sink != "serial":
+            raise SimulationError(f"sink '{sink}': expected udp://HOST:PORT, file://PATH or serial")
+        if sink.startswith("udp://"):
+            _udp_address(sink)
 
 
 def _random_rotation(rng, angle_deg, n):
@@ -160,38 +359,96 @@ def _random_rotation(rng, angle_deg, n):
     return quat.from_axis_angle(axes, np.float32(math.radians(angle_deg)))
 
 
+def swing_between(d, t) -> np.ndarray:
+    """The rotation (x y z w, float64) about d × t by the angle between d and t: the smallest one
+    that turns direction d onto direction t. Opposite directions turn about +Z made
+    perpendicular to d (or +X if d is along Z)."""
+    d = np.asarray(d, np.float64) / np.linalg.norm(d)
+    t = np.asarray(t, np.float64) / np.linalg.norm(t)
+    axis = np.cross(d, t)
+    s, c = np.linalg.norm(axis), float(np.dot(d, t))
+    if s < 1e-12:
+        if c > 0:
+            return np.array([0.0, 0.0, 0.0, 1.0])
+        for fallback in ([0.0, 0.0, 1.0], [1.0, 0.0, 0.0]):
+            axis = np.asarray(fallback) - np.dot(fallback, d) * d
+            if np.linalg.norm(axis) > 1e-6:
+                break
+        s = np.linalg.norm(axis)
+    angle = math.atan2(s, c)
+    return np.concatenate([axis / s * math.sin(angle / 2), [math.cos(angle / 2)]])
+
+
+def upper_arm_joints(bvh: Bvh, sensors: Dict[str, str]) -> Dict[str, str]:
+    """{"left": joint, "right": joint}: the BVH joints that move each upper arm."""
+    by_segment = {seg: joint for joint, seg in sensors.items()}
+    out = {}
+    for side, segment, names in (("left", "l_upperarm", ("LeftArm", "LeftShoulder")),
+                                 ("right", "r_upperarm", ("RightArm", "RightShoulder"))):
+        candidates = [by_segment[segment]] if segment in by_segment else list(names)
+        found = [c for c in candidates if c in bvh.joints]
+        if not found:
+            raise BvhError(f"a prelude pose needs the {side} upper arm: no joint "
+                           f"{' or '.join(candidates)} (map one to {segment} in the sensors)")
+        out[side] = found[0]
+    return out
+
+
+PRELUDE_TARGETS = {"npose": {"left": (0.0, -1.0, 0.0), "right": (0.0, -1.0, 0.0)},
+                   "tpose": {"left": (1.0, 0.0, 0.0), "right": (-1.0, 0.0, 0.0)}}
+
+
+def prelude_pose(bvh: Bvh, kind: str, sensors: Dict[str, str]) -> np.ndarray:
+    """(J, 4) float32 world rotations of every BVH joint in a prelude pose (module docstring)."""
+    world = np.tile(np.float64([0, 0, 0, 1]), (len(bvh.joints), 1))
+    if kind == "rest":
+        return world.astype(np.float32)
+    for side, joint in upper_arm_joints(bvh, sensors).items():
+        j = bvh.joints.index(joint)
+        d = bvh.bone_vector(j)
+        if not np.linalg.norm(d) > 0:
+            raise BvhError(f"joint {joint} has no rest direction (its children's OFFSETs are zero)")
+        world[bvh.descendants(j)] = swing_between(d, PRELUDE_TARGETS[kind][side])
+    return world.astype(np.float32)
+
+
+def _resample(segment_q: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Normalised lerp between neighbouring motion frames at fractional frame indexes."""
+    frames_in = segment_q.shape[0]
+    i0 = np.minimum(frame.astype(int), frames_in - 1)
+    i1 = np.minimum(i0 + 1, frames_in - 1)
+    a = (frame - i0).astype(np.float32)[:, None, None]
+    q0, q1 = segment_q[i0], segment_q[i1]
+    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
+    out = (1 - a) * q0 + a * q1
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
 def simulate(motion_path: str, options: SimulationOptions):
-    """Returns (frames: list of (counter, time_s, bytes)), the ground truth dict, in send order."""
+    """Returns (units, truth): units are what goes on the wire in send order, each
+    (counter, time_s, bytes) with counter as the decoder reports it; truth as the module
+    docstring says."""
+    check_options(options)
     bvh = read_bvh(motion_path)
     missing = [j for j in options.sensors if j not in bvh.joints]
     if missing:
         raise BvhError(f"{motion_path}: no joint {', '.join(missing)} for a sensor "
                        f"(joints: {', '.join(bvh.joints)})")
-    if len(options.sensors) > 24:
-        raise ValueError(f"at most 24 sensors fit a frame, got {len(options.sensors)}")
     rng = np.random.default_rng(options.seed)
-    world = bvh.world_rotations()
     cols = [bvh.joints.index(j) for j in options.sensors]
-    segment_q = world[:, cols]  # (F, S, 4)
-    if options.prelude:
-        kind, _, seconds = options.prelude.partition(":")
-        if kind != "tpose":
-            raise ValueError(f"prelude '{kind}': only tpose (the BVH rest pose) is supported")
-        hold = int(round(float(seconds or 2) / bvh.frame_time))
-        rest = np.tile(np.float32([0, 0, 0, 1]), (hold, len(cols), 1))
-        segment_q = np.concatenate([rest, segment_q])
-    frames_in = segment_q.shape[0]
-    duration = (frames_in - 1) * bvh.frame_time
-    times = np.arange(0.0, duration + 1e-9, 1.0 / options.rate_hz)
-    # Resample: normalised lerp between neighbouring motion frames (motion is 120 Hz or more).
-    f = times / bvh.frame_time
-    i0 = np.minimum(f.astype(int), frames_in - 1)
-    i1 = np.minimum(i0 + 1, frames_in - 1)
-    a = (f - i0).astype(np.float32)[:, None, None]
-    q0, q1 = segment_q[i0], segment_q[i1]
-    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
-    truth_q = (1 - a) * q0 + a * q1
-    truth_q /= np.linalg.norm(truth_q, axis=-1, keepdims=True)
+    motion_q = bvh.world_rotations()[:, cols]  # (F, S, 4)
+    kind, prelude_s = parse_prelude(options.prelude)
+
+    # Sample k at k / rate, from the prelude's start to the motion's last frame.
+    duration = prelude_s + (motion_q.shape[0] - 1) * bvh.frame_time
+    times = np.arange(int(math.floor(duration * options.rate_hz + 1e-9)) + 1) / options.rate_hz
+    in_prelude = times < prelude_s - 1e-9
+    truth_q = np.empty((len(times), len(cols), 4), np.float32)
+    truth_q[~in_prelude] = _resample(motion_q, (times[~in_prelude] - prelude_s) / bvh.frame_time)
+    pose = None
+    if kind != "none":
+        pose = prelude_pose(bvh, kind, options.sensors)[cols]
+        truth_q[in_prelude] = pose
 
     n_sensors = len(cols)
     mount = _random_rotation(rng, options.mount_deg, n_sensors)  # q_SB per sensor
@@ -213,71 +470,227 @@ def simulate(motion_path: str, options: SimulationOptions):
         readings = quat.multiply(readings, noise)
 
     ids = np.arange(n_sensors, dtype=np.uint32)
-    packets = [(k, float(t), _core.encode_microcap_frame(k & 0xFFFF, int(round(t * 1e6)), ids, readings[k]))
-               for k, t in enumerate(times)]
+    units, counters, device_time = _encode(options, times, ids, readings)
     sent, lost = [], []
     k = 0
-    while k < len(packets):
+    while k < len(units):
         if rng.random() < options.loss:
-            lost.append(packets[k][0])
+            lost.append(units[k][0])
             k += 1
             continue
-        if k + 1 < len(packets) and rng.random() < options.reorder:
-            sent += [packets[k + 1], packets[k]]
+        if k + 1 < len(units) and rng.random() < options.reorder:
+            sent += [units[k + 1], units[k]]
             k += 2
             continue
-        sent.append(packets[k])
+        sent.append(units[k])
         if rng.random() < options.duplicate:
-            sent.append(packets[k])
+            sent.append(units[k])
         k += 1
+    segments = list(options.sensors.values())
+    rest_dir = np.array([bvh.bone_vector(j) for j in cols], np.float64)
+    norms = np.linalg.norm(rest_dir, axis=1, keepdims=True)
+    rest_dir = np.where(norms > 0, rest_dir / np.where(norms > 0, norms, 1), 0)
     truth = {
-        "time_s": times, "segments": np.array(list(options.sensors.values())),
+        "protocol": options.protocol,
+        "time_s": times, "segments": np.array(segments),
         "joints": np.array(list(options.sensors)), "sensor_ids": ids,
-        "segment_orientation": truth_q.astype(np.float32), "mounting_offset": mount,
+        "sensor_to_segment": json.dumps({str(int(i)): s for i, s in zip(ids, segments)}),
+        "segment_orientation": truth_q, "sensor_orientation": readings.astype(np.float32),
+        "segment_rest_direction": rest_dir.astype(np.float32),
+        "counter": counters, "device_time_s": device_time,
+        "mounting_offset": mount,
         "world_to_hanim": q_hw, "lost_counters": np.array(lost, dtype=np.int64),
         "drift_deg_per_min": options.drift_deg_per_min, "noise_deg": options.noise_deg,
+        "prelude_kind": kind, "prelude_seconds": prelude_s,
+        "prelude_samples": int(np.count_nonzero(in_prelude)),
+        "prelude_definition": PRELUDE_DEFINITIONS[kind],
     }
+    if pose is not None:
+        truth["prelude_orientation"] = pose
     return sent, truth
 
 
+def _encode(options: SimulationOptions, times, ids, readings):
+    """(units, counter (N, S), device_time_s (N,)) for the protocol."""
+    n, s = readings.shape[:2]
+    index = np.arange(n, dtype=np.uint64)
+    if options.protocol == "microcap":
+        us = np.round(times * 1e6).astype(np.int64)
+        units = [(k & 0xFFFF, float(t), _core.encode_microcap_frame(k & 0xFFFF, int(us[k]), ids, readings[k]))
+                 for k, t in enumerate(times)]
+        counters = np.repeat((index & np.uint64(0xFFFF))[:, None], s, axis=1)
+        return units, counters, (us % (1 << 32)) / 1e6
+    if options.protocol == "xbus":
+        units = [(k & 0xFFFF, float(t), encoders.xbus_mtdata2(k, float(t), readings[k, 0], options.precision))
+                 for k, t in enumerate(times)]
+        ticks = np.round(times * encoders.XBUS_TICKS_PER_SECOND).astype(np.int64) % (1 << 32)
+        return (units, (index & np.uint64(0xFFFF))[:, None].copy(),
+                ticks / encoders.XBUS_TICKS_PER_SECOND)
+    # slimevr: packet numbers from 1 (the handshakes carry 0)
+    units = []
+    if options.bundle:
+        for k, t in enumerate(times):
+            inner = [(encoders.SLIMEVR_ROTATION_DATA, encoders.slimevr_rotation_body(int(i), readings[k, j]))
+                     for j, i in enumerate(ids)]
+            units.append((k + 1, float(t), encoders.slimevr_bundle(k + 1, inner)))
+        counters = np.repeat((index + np.uint64(1))[:, None], s, axis=1)
+    else:
+        counters = (index[:, None] * np.uint64(s) + np.arange(s, dtype=np.uint64)[None, :] + np.uint64(1))
+        for k, t in enumerate(times):
+            for j, i in enumerate(ids):
+                number = int(counters[k, j])
+                units.append((number, float(t), encoders.slimevr_rotation(number, int(i), readings[k, j])))
+    return units, counters, np.full(n, np.nan)
+
+
 def run(motion_path: str, sink: str, options: SimulationOptions, realtime: bool = True,
-        truth_path: Optional[str] = None, progress=None) -> dict:
+        truth_path: Optional[str] = None, progress=None, handshake_timeout_s: float = 5.0) -> dict:
     """Simulates and sends to `sink` (udp://HOST:PORT, file://PATH, or "serial", which makes a
-    pseudo-terminal and reports its path through progress). Returns a summary; writes the ground
-    truth to truth_path (default: beside a file sink, else microcap-simulation-truth.npz)."""
-    packets, truth = simulate(motion_path, options)
+    pseudo-terminal and reports its path through progress), in real time or as fast as possible
+    (over UDP that can overflow a receiver's socket buffer; the truth says what was sent). For
+    slimevr it first shakes hands with the server (TimeoutError naming the address if none
+    answers within handshake_timeout_s). Returns a summary; writes the ground truth to truth_path
+    (default: beside a file sink, else microcap-simulation-truth.npz)."""
+    check_options(options, sink)
+    units, truth = simulate(motion_path, options)
     if truth_path is None:
         truth_path = (sink[len("file://"):] + ".truth.npz") if sink.startswith("file://") \
             else "microcap-simulation-truth.npz"
-    np.savez(truth_path, **truth)
-    send, close = _open_sink(sink, progress)
-    start = time.monotonic()
+    send, close = _open_sink(sink, options, progress, handshake_timeout_s)
     try:
-        for counter, t, frame in packets:
+        np.savez(truth_path, **truth)
+        start = time.monotonic()
+        for counter, t, unit in units:
             if realtime:
                 delay = start + t - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
-            send(frame)
+            send(unit)
     finally:
         close()
-    return {"frames_sent": len(packets), "frames_lost": len(truth["lost_counters"]),
-            "sensors": len(truth["sensor_ids"]), "truth": truth_path}
+    return {"frames_sent": len(units), "frames_lost": len(truth["lost_counters"]),
+            "sensors": len(truth["sensor_ids"]), "truth": truth_path,
+            "protocol": options.protocol}
 
 
-def _open_sink(sink: str, progress):
+def _udp_address(sink: str) -> Tuple[str, int]:
+    host, _, port = sink[len("udp://"):].rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not 0 < number < 65536:
+        raise SimulationError(f"sink '{sink}': expected udp://HOST:PORT with a port 1..65535")
+    return host or "127.0.0.1", number
+
+
+def _open_sink(sink: str, options: SimulationOptions, progress, handshake_timeout_s: float):
     if sink.startswith("udp://"):
-        host, _, port = sink[len("udp://"):].rpartition(":")
-        address = (host or "127.0.0.1", int(port))
+        address = _udp_address(sink)
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        return (lambda b: s.sendto(b, address)), s.close
+        if options.protocol != "slimevr":
+            return (lambda b: s.sendto(b, address)), s.close
+        try:
+            _slimevr_handshake(s, address, handshake_timeout_s, options.seed)
+        except BaseException:
+            s.close()
+            raise
+
+        def send(datagram):
+            try:
+                s.send(datagram)
+            except ConnectionRefusedError:
+                pass  # the server went away for a moment: a tracker keeps sending
+        return send, s.close
     if sink.startswith("file://"):
         f = open(sink[len("file://"):], "wb")
         return f.write, f.close
     if sink == "serial":
-        master, slave = os.openpty()
-        name = os.ttyname(slave)
+        pty = _PseudoTerminal(progress)
         if progress:
-            progress(f"serial: streaming on {name} (open serial://{name}?protocol=microcap)")
-        return (lambda b: os.write(master, b)), (lambda: (os.close(master), os.close(slave)))
-    raise ValueError(f"sink '{sink}': expected udp://HOST:PORT, file://PATH or serial")
+            progress(f"serial: streaming on {pty.name} (open serial://{pty.name}?protocol={options.protocol})")
+        return pty.write, pty.close
+    raise SimulationError(f"sink '{sink}': expected udp://HOST:PORT, file://PATH or serial")
+
+
+class _PseudoTerminal:
+    """The serial sink: a pseudo-terminal in raw mode (a new one is cooked, CR turned to LF and
+    echoed, which would mangle bytes written before a reader sets its own mode). Like a line with
+    nobody listening, it does not wait for ever: once the terminal has taken nothing for a second,
+    what it will not take is dropped (and reported through progress at the end) until it takes
+    bytes again. Closing waits up to 2 s for a reader to take what is still queued."""
+
+    def __init__(self, progress=None):
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        self.name = os.ttyname(self.slave)
+        self.progress = progress
+        self.dropped_bytes = 0
+        self.stuck_since = None
+
+    def write(self, data: bytes):
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(self.master, view):]
+                self.stuck_since = None
+            except BlockingIOError:
+                now = time.monotonic()
+                self.stuck_since = self.stuck_since or now
+                if now - self.stuck_since > 1.0:
+                    self.dropped_bytes += len(view)
+                    return
+                time.sleep(0.001)
+
+    def queued(self) -> int:
+        return struct.unpack("i", fcntl.ioctl(self.slave, termios.FIONREAD, b"\0\0\0\0"))[0]
+
+    def close(self):
+        # The kernel hands written bytes to the reading side a moment later, so "nothing
+        # queued" counts only when seen twice, 20 ms apart.
+        give_up, empty = time.monotonic() + 2.0, 0
+        try:
+            while empty < 2 and time.monotonic() < give_up:
+                time.sleep(0.02)
+                empty = empty + 1 if not self.queued() else 0
+        finally:
+            os.close(self.master)
+            os.close(self.slave)
+        if self.dropped_bytes and self.progress:
+            self.progress(f"serial: {self.dropped_bytes} bytes dropped: nobody read {self.name}")
+
+
+def _slimevr_handshake(s: socket.socket, address: Tuple[str, int], timeout_s: float, seed: int):
+    """Says hello every 0.5 s, as a tracker does, until the server answers; the socket stays
+    connected to the server, so every later packet comes from the same address and port."""
+    s.connect(address)
+    mac = bytes([0x02, 0x4D, 0x43]) + int(seed & 0xFFFFFF).to_bytes(3, "big")  # locally administered
+    hello = encoders.slimevr_handshake(0, mac=mac)
+    deadline = time.monotonic() + timeout_s
+    refused = False
+    while True:
+        try:
+            s.send(hello)
+        except ConnectionRefusedError:
+            refused = True
+        resend = min(deadline, time.monotonic() + 0.5)
+        while (left := resend - time.monotonic()) > 0:
+            s.settimeout(left)
+            try:
+                reply = s.recv(2048)
+            except socket.timeout:
+                break
+            except ConnectionRefusedError:
+                refused = True
+                time.sleep(min(0.05, max(0.0, resend - time.monotonic())))
+                continue
+            if encoders.is_slimevr_handshake_reply(reply):
+                s.settimeout(None)
+                return
+        if time.monotonic() >= deadline:
+            raise TimeoutError(
+                f"slimevr: no answer to the tracker handshake from udp://{address[0]}:{address[1]} "
+                f"within {timeout_s:g} s" + (" (the port refused: nothing listens there)" if refused else "")
+                + f"; start a SlimeVR server or a MicroCap source (udp://{address[0]}:{address[1]}"
+                f"?protocol=slimevr) there first")

@@ -8,10 +8,11 @@ import json
 import os
 import sqlite3
 import time
-import urllib.request
 from typing import Mapping, Optional
 
 import numpy as np
+
+from . import _core
 
 FORMAT = "microcap-take"
 VERSION = 1
@@ -30,7 +31,7 @@ CREATE TABLE samples (sensor_id INTEGER NOT NULL REFERENCES sensors(id), arrival
                       ax REAL, ay REAL, az REAL, gx REAL, gy REAL, gz REAL, status INTEGER);
 CREATE INDEX samples_by_sensor ON samples (sensor_id, arrival_ns);
 CREATE TABLE packets (source_id INTEGER NOT NULL REFERENCES sources(id), arrival_ns INTEGER NOT NULL,
-                      bytes BLOB NOT NULL);
+                      bytes BLOB NOT NULL, origin INTEGER);
 CREATE TABLE calibrations (id INTEGER PRIMARY KEY, created_utc TEXT NOT NULL, method TEXT NOT NULL,
                            data TEXT NOT NULL);
 CREATE TABLE events (arrival_ns INTEGER NOT NULL, kind TEXT NOT NULL, data TEXT);
@@ -69,6 +70,7 @@ class TakeWriter:
         self._db.execute("BEGIN")
         self._opened = time.monotonic()
         self.samples_written = 0
+        self.packets_written = 0
 
     def add_source(self, url: str, protocol: str) -> int:
         cur = self._db.execute("INSERT INTO sources (url, protocol, opened_utc) VALUES (?, ?, ?)",
@@ -103,6 +105,24 @@ class TakeWriter:
                 ))
             self._db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
             self.samples_written += n
+        self._commit_when_due()
+
+    def append_packets(self, source_id: int, packets: Mapping[str, np.ndarray]) -> None:
+        """Appends the raw transport reads of Source.drain_packets(), in the same 100 ms
+        transactions as the samples."""
+        arrival, origin, offsets = packets["arrival_ns"], packets["origin"], packets["offsets"]
+        n = len(arrival)
+        if n:
+            payload = memoryview(np.ascontiguousarray(packets["bytes"], np.uint8))
+            bounds = offsets.tolist()
+            self._db.executemany(
+                "INSERT INTO packets (source_id, arrival_ns, bytes, origin) VALUES (?, ?, ?, ?)",
+                ((source_id, a, payload[bounds[i]:bounds[i + 1]], o)
+                 for i, (a, o) in enumerate(zip(arrival.tolist(), origin.tolist()))))
+            self.packets_written += n
+        self._commit_when_due()
+
+    def _commit_when_due(self) -> None:
         if time.monotonic() - self._opened >= COMMIT_INTERVAL_S:
             self.flush()
 
@@ -132,47 +152,26 @@ class TakeWriter:
         self.close()
 
 
-def read_take(path: str) -> dict:
+def read_take(path: str, packets: bool = False) -> dict:
     """A take's metadata and, per sensor, its samples as numpy arrays:
     {"meta": {...}, "sensors": {sensor id: {"name", "segment", "source_url", "arrival_ns",
     "device_time_s", "counter", "orientation" (N, 4) x y z w, "acceleration", "angular_rate",
-    "status"}}}. Missing values are NaN (floats) or -1 (integers)."""
-    if not os.path.isfile(path):
-        raise TakeError(f"{path}: no such take file")
-    try:
-        # A URI, so the file opens read-only; quoted, so '#', '?' or '%' in a name stay the name.
-        db = sqlite3.connect("file:" + urllib.request.pathname2url(os.path.abspath(path)) + "?mode=ro",
-                             uri=True)
-        meta = dict(db.execute("SELECT key, value FROM meta"))
-    except sqlite3.DatabaseError as exc:
-        raise TakeError(f"{path}: not a readable take ({exc})") from exc
-    if meta.get("format") != FORMAT:
-        raise TakeError(f"{path}: not a MicroCap take (format {meta.get('format')!r})")
-    if int(meta.get("version", 0)) > VERSION:
-        raise TakeError(f"{path}: take version {meta['version']} is newer than this MicroCap reads ({VERSION})")
-    sensors = {}
-    for sid, key, name, segment, url in db.execute(
-            "SELECT s.id, s.sensor_key, s.name, s.segment, src.url FROM sensors s "
-            "JOIN sources src ON src.id = s.source_id ORDER BY s.id"):
-        rows = db.execute("SELECT arrival_ns, device_time_s, counter, qx, qy, qz, qw, ax, ay, az, "
-                          "gx, gy, gz, status FROM samples WHERE sensor_id = ? ORDER BY rowid",
-                          (sid,)).fetchall()
-        table = np.array(rows, dtype=object).reshape(-1, 14)
+    "status"}}}. Missing values are NaN (floats) or -1 (integers). A stored orientation that is
+    not finite or not of unit length (within 1e-3) reads as NaN too; each sensor's
+    "bad_orientations" counts them. With packets=True, also "packets": the raw transport reads,
+    {"source_id", "arrival_ns", "origin" (-1 where unknown), "bytes" (uint8, the payloads back to
+    back), "offsets" (N + 1; packet i is bytes[offsets[i]:offsets[i + 1]])}.
 
-        def column(cols, dtype, missing):
-            out = table[:, cols]
-            out = np.where(out == None, missing, out)  # noqa: E711 (elementwise None test)
-            return out.astype(dtype)
+    The native reader (native/src/take.cpp) checks every value against the schema; any problem
+    raises TakeError naming the file. A take that is still being recorded reads as of its last
+    commit."""
+    take, error = _core.read_take(os.fspath(path), bool(packets))
+    if take is None:
+        raise TakeError(error)
+    return take
 
-        sensors[sid] = {
-            "sensor_key": key, "name": name, "segment": segment, "source_url": url,
-            "arrival_ns": column(0, np.int64, -1),
-            "device_time_s": column(1, np.float64, np.nan),
-            "counter": column(2, np.int64, -1),
-            "orientation": column(slice(3, 7), np.float32, np.nan),
-            "acceleration": column(slice(7, 10), np.float32, np.nan),
-            "angular_rate": column(slice(10, 13), np.float32, np.nan),
-            "status": column(13, np.int64, -1),
-        }
-    db.close()
-    return {"meta": meta, "sensors": sensors}
+
+def packet_bytes(packets: Mapping[str, np.ndarray], i: int) -> bytes:
+    """Packet i of read_take(..., packets=True)["packets"] (or Source.drain_packets()) as bytes."""
+    offsets = packets["offsets"]
+    return packets["bytes"][int(offsets[i]):int(offsets[i + 1])].tobytes()

@@ -1,0 +1,199 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Encoders for the sensor protocols the simulator speaks, written with `struct` from the protocol
+facts in ../shared/reference/protocols.md, independently of the C++ decoders, so that a test that
+encodes here and decodes there is a real cross-check of both.
+
+Quaternions come in MicroCap's order, x, y, z, w (docs/conventions.md); each encoder puts them in
+its wire's order.
+
+Xsens Xbus (serial/USB byte stream, big-endian)
+    A message is ``FA BID MID LEN DATA CS``. A device sends bus id ``FF``. ``LEN`` is the data
+    length when it is at most 254; for 255 to 2048 bytes ``LEN`` is ``FF`` and two big-endian
+    length bytes follow (an extended message). ``CS`` makes every byte after ``FA`` (bus id, MID,
+    length bytes, data and CS itself) sum to 0 mod 256. MTData2 (MID ``36``) data is a run of
+    items ``ID (u16) | size (u8) | data``; the encoder writes PacketCounter (``1020``, u16),
+    SampleTimeFine (``1060``, u32 ticks of 10 kHz) and Quaternion (``2010`` | precision, w x y z
+    in the east-north-up frame) in float32, FP12.20, FP16.32 or float64.
+
+SlimeVR tracker (UDP datagrams to the server, big-endian)
+    Every packet is ``u32 type | u64 packet number | body``. Handshake (type 3): i32 board,
+    i32 IMU type, i32 MCU, 3 × i32 reserved, i32 protocol version, firmware as a short string
+    (u8 length, bytes), 6-byte MAC. The server answers with the byte 3 and ASCII ``Hey OVR =D 5``.
+    Rotation data (type 17): u8 sensor id, u8 data type, f32 x, y, z, w, u8 accuracy (31 bytes
+    with the header). Bundle (type 100): the header, then repeated ``u16 length | u32 type |
+    body`` (inner packets carry no packet number; the length counts their type and body).
+"""
+from __future__ import annotations
+
+import math
+import struct
+from typing import Iterable, Optional, Sequence, Tuple
+
+# --- Xsens Xbus --------------------------------------------------------------------------------
+
+XBUS_PREAMBLE = 0xFA
+XBUS_DEVICE_BUS_ID = 0xFF  # what a device (not an Xbus Master's sub-device) sends
+XBUS_MID_MTDATA2 = 0x36
+XBUS_MID_GOTO_CONFIG = 0x30
+XBUS_MID_GOTO_MEASUREMENT = 0x10
+XBUS_MAX_DATA = 2048
+
+XBUS_PACKET_COUNTER = 0x1020
+XBUS_SAMPLE_TIME_FINE = 0x1060
+XBUS_TEMPERATURE = 0x0810
+XBUS_QUATERNION = 0x2010
+XBUS_STATUS_WORD = 0xE020
+
+XBUS_TICKS_PER_SECOND = 10000  # SampleTimeFine
+XBUS_PRECISIONS = {"float32": 0, "fp1220": 1, "fp1632": 2, "float64": 3}  # ID & 0x0003
+XBUS_FRAMES = {"enu": 0x0, "ned": 0x4, "nwu": 0x8}  # ID & 0x000C
+
+
+class EncodeError(ValueError):
+    """Values a protocol cannot carry (out of range, too long); the message says which."""
+
+
+def xbus_message(mid: int, data: bytes = b"", bus_id: int = XBUS_DEVICE_BUS_ID) -> bytes:
+    """One Xbus message with its checksum; extended length for more than 254 data bytes."""
+    if not 0 <= mid <= 0xFF or not 0 <= bus_id <= 0xFF:
+        raise EncodeError(f"xbus: MID {mid} and bus id {bus_id} must be bytes")
+    n = len(data)
+    if n > XBUS_MAX_DATA:
+        raise EncodeError(f"xbus: {n} data bytes do not fit a message (at most {XBUS_MAX_DATA})")
+    head = struct.pack(">BBB", bus_id, mid, n) if n < 0xFF else struct.pack(">BBBH", bus_id, mid, 0xFF, n)
+    checksum = (-sum(head + data)) & 0xFF
+    return bytes([XBUS_PREAMBLE]) + head + bytes(data) + bytes([checksum])
+
+
+def mtdata2_item(item_id: int, payload: bytes) -> bytes:
+    if len(payload) > 0xFF:
+        raise EncodeError(f"xbus: an MTData2 item holds at most 255 bytes, got {len(payload)}")
+    return struct.pack(">HB", item_id, len(payload)) + bytes(payload)
+
+
+def xbus_value(value: float, precision: str) -> bytes:
+    """One number in an Xbus precision: float32, FP12.20 (signed 32-bit / 2^20), FP16.32 (u32
+    fraction, then the signed 16-bit integer part; value = int + frac / 2^32) or float64."""
+    if precision == "float32":
+        return struct.pack(">f", value)
+    if precision == "float64":
+        return struct.pack(">d", value)
+    if precision == "fp1220":
+        raw = int(round(value * (1 << 20)))
+        if not -(1 << 31) <= raw < (1 << 31):
+            raise EncodeError(f"xbus: {value} does not fit FP12.20")
+        return struct.pack(">i", raw)
+    if precision == "fp1632":
+        raw = int(round(value * (1 << 32)))  # the whole number in units of 2^-32
+        integer, fraction = raw >> 32, raw & 0xFFFFFFFF  # floor division keeps frac >= 0
+        if not -(1 << 15) <= integer < (1 << 15):
+            raise EncodeError(f"xbus: {value} does not fit FP16.32")
+        return struct.pack(">Ih", fraction, integer)
+    raise EncodeError(f"xbus: precision '{precision}': expected one of {', '.join(XBUS_PRECISIONS)}")
+
+
+def xbus_quantize(value: float, precision: str) -> float:
+    """What a decoder reads back from xbus_value(value, precision)."""
+    b = xbus_value(value, precision)
+    if precision == "float32":
+        return struct.unpack(">f", b)[0]
+    if precision == "float64":
+        return struct.unpack(">d", b)[0]
+    if precision == "fp1220":
+        return struct.unpack(">i", b)[0] / float(1 << 20)
+    fraction, integer = struct.unpack(">Ih", b)
+    return integer + fraction / 4294967296.0
+
+
+def xbus_mtdata2(counter: Optional[int] = None, time_s: Optional[float] = None,
+                 quaternion_xyzw: Optional[Sequence[float]] = None, precision: str = "float32",
+                 frame: str = "enu", extra_items: Iterable[bytes] = ()) -> bytes:
+    """A whole MTData2 message: PacketCounter (counter mod 65536), SampleTimeFine (time_s in
+    10 kHz ticks, mod 2^32) and Quaternion (w, x, y, z on the wire), each only if given, then
+    any extra items (from mtdata2_item) in order."""
+    data = b""
+    if counter is not None:
+        data += mtdata2_item(XBUS_PACKET_COUNTER, struct.pack(">H", counter & 0xFFFF))
+    if time_s is not None:
+        ticks = int(round(time_s * XBUS_TICKS_PER_SECOND)) & 0xFFFFFFFF
+        data += mtdata2_item(XBUS_SAMPLE_TIME_FINE, struct.pack(">I", ticks))
+    if quaternion_xyzw is not None:
+        if precision not in XBUS_PRECISIONS:
+            raise EncodeError(f"xbus: precision '{precision}': expected one of "
+                              f"{', '.join(XBUS_PRECISIONS)}")
+        if frame not in XBUS_FRAMES:
+            raise EncodeError(f"xbus: frame '{frame}': expected one of {', '.join(XBUS_FRAMES)}")
+        x, y, z, w = (float(c) for c in quaternion_xyzw)
+        if not all(math.isfinite(c) for c in (x, y, z, w)):
+            raise EncodeError(f"xbus: quaternion {quaternion_xyzw} is not finite")
+        item_id = XBUS_QUATERNION | XBUS_FRAMES[frame] | XBUS_PRECISIONS[precision]
+        data += mtdata2_item(item_id, b"".join(xbus_value(c, precision) for c in (w, x, y, z)))
+    for item in extra_items:
+        data += item
+    return xbus_message(XBUS_MID_MTDATA2, data)
+
+
+# --- SlimeVR -----------------------------------------------------------------------------------
+
+SLIMEVR_SERVER_PORT = 6969
+SLIMEVR_HEARTBEAT = 0
+SLIMEVR_HANDSHAKE = 3
+SLIMEVR_ROTATION_DATA = 17
+SLIMEVR_BUNDLE = 100
+SLIMEVR_DATA_TYPE_NORMAL = 1  # the "data type" byte of rotation data: an ordinary reading
+SLIMEVR_REPLY_PREFIX = bytes([SLIMEVR_HANDSHAKE]) + b"Hey OVR =D"  # then " 5" (a version)
+
+# What the simulated tracker says about itself. The board, IMU and MCU codes are 0 ("unknown"
+# to MicroCap, which reads none of them); the protocol version is only informative here.
+SLIMEVR_FIRMWARE = "microcap-simulator"
+SLIMEVR_PROTOCOL_VERSION = 0
+
+
+def slimevr_packet(packet_type: int, number: int, body: bytes = b"") -> bytes:
+    if not 0 <= number < (1 << 64):
+        raise EncodeError(f"slimevr: packet number {number} is not a u64")
+    return struct.pack(">IQ", packet_type, number) + bytes(body)
+
+
+def slimevr_handshake(number: int = 0, mac: bytes = b"\x02\x00\x00\x00\x00\x01",
+                      firmware: str = SLIMEVR_FIRMWARE, board: int = 0, imu: int = 0, mcu: int = 0,
+                      protocol_version: int = SLIMEVR_PROTOCOL_VERSION) -> bytes:
+    name = firmware.encode("ascii")
+    if len(name) > 255 or len(mac) != 6:
+        raise EncodeError("slimevr: the firmware name holds at most 255 bytes and a MAC 6")
+    body = struct.pack(">iiiiiii", board, imu, mcu, 0, 0, 0, protocol_version)
+    body += struct.pack(">B", len(name)) + name + bytes(mac)
+    return slimevr_packet(SLIMEVR_HANDSHAKE, number, body)
+
+
+def is_slimevr_handshake_reply(datagram: bytes) -> bool:
+    """The server's answer: the byte 3, then ASCII "Hey OVR =D" and a version digit."""
+    return bytes(datagram[:len(SLIMEVR_REPLY_PREFIX)]) == SLIMEVR_REPLY_PREFIX
+
+
+def slimevr_rotation_body(sensor_id: int, quaternion_xyzw: Sequence[float], accuracy: int = 0,
+                          data_type: int = SLIMEVR_DATA_TYPE_NORMAL) -> bytes:
+    if not 0 <= sensor_id <= 255:
+        raise EncodeError(f"slimevr: sensor id {sensor_id} is not a byte (0..255)")
+    x, y, z, w = (float(c) for c in quaternion_xyzw)
+    return struct.pack(">BBffffB", sensor_id, data_type, x, y, z, w, accuracy)
+
+
+def slimevr_rotation(number: int, sensor_id: int, quaternion_xyzw: Sequence[float],
+                     accuracy: int = 0) -> bytes:
+    """One rotation data packet (31 bytes): one sensor's orientation, x y z w as float32."""
+    return slimevr_packet(SLIMEVR_ROTATION_DATA, number,
+                          slimevr_rotation_body(sensor_id, quaternion_xyzw, accuracy))
+
+
+def slimevr_bundle(number: int, inner: Iterable[Tuple[int, bytes]]) -> bytes:
+    """A bundle of (type, body) packets under one header and packet number."""
+    body = b""
+    for packet_type, packet_body in inner:
+        if packet_type == SLIMEVR_BUNDLE:
+            raise EncodeError("slimevr: a bundle cannot hold another bundle")
+        inner_packet = struct.pack(">I", packet_type) + bytes(packet_body)
+        if len(inner_packet) > 0xFFFF:
+            raise EncodeError("slimevr: an inner packet holds at most 65535 bytes")
+        body += struct.pack(">H", len(inner_packet)) + inner_packet
+    return slimevr_packet(SLIMEVR_BUNDLE, number, body)
