@@ -7,6 +7,7 @@ add_library(microcap_core STATIC
   src/kinematics.cpp
   src/kinematics_simd.cpp
   src/jacobian.cpp
+  src/solve.cpp
   src/sample.cpp
   src/source.cpp
   src/transports.cpp

@@ -10,6 +10,7 @@
 #include <numbers>
 #include <sstream>
 
+#include <glm/geometric.hpp>
 #include <nlohmann/json.hpp>
 
 namespace microcap {
@@ -181,6 +182,38 @@ bool parse_site(const json& s, std::size_t index, RigSite& site, const Context& 
   return read_vec3(*position, site.position, ctx, where, "position");
 }
 
+bool parse_pose(const std::string& name, const json& p, RigPose& pose, const Context& ctx) {
+  const std::string where = "pose '" + name + "': ";
+  pose.name = name;
+  if (!p.is_object()) return ctx.fail(where, "expected an object, got " + type_of(p));
+  if (!check_keys(p, {"rotations", "comment"}, ctx, where)) return false;
+  const auto rotations = p.find("rotations");
+  if (rotations == p.end()) return true;  // the rest pose itself
+  if (!rotations->is_object()) {
+    return ctx.fail(where, "field 'rotations': expected an object of joint: {axis, degrees}, got " +
+                               type_of(*rotations));
+  }
+  constexpr float kDegToRad = std::numbers::pi_v<float> / 180.0f;
+  for (const auto& [joint, r] : rotations->items()) {
+    const std::string at = where + "joint '" + joint + "': ";
+    if (!r.is_object()) return ctx.fail(at, "expected {\"axis\": [x, y, z], \"degrees\": a}");
+    if (!check_keys(r, {"axis", "degrees"}, ctx, at)) return false;
+    RigPoseRotation rotation;
+    rotation.joint = joint;
+    const auto axis = r.find("axis");
+    const auto degrees = r.find("degrees");
+    if (axis == r.end() || degrees == r.end()) return ctx.fail(at, "needs both 'axis' and 'degrees'");
+    if (!read_vec3(*axis, rotation.axis, ctx, at, "axis")) return false;
+    if (!(glm::length(rotation.axis) > 1e-6f)) return ctx.fail(at, "field 'axis' is zero");
+    if (!is_sane_number(*degrees) || std::abs(degrees->get<double>()) > 360.0) {
+      return ctx.fail(at, "field 'degrees': expected a number within +-360, got " + degrees->dump());
+    }
+    rotation.angle = float(degrees->get<double>()) * kDegToRad;
+    pose.rotations.push_back(rotation);
+  }
+  return true;
+}
+
 }  // namespace
 
 const RigJoint* RigDescription::find_joint(std::string_view joint_name) const {
@@ -226,7 +259,7 @@ std::optional<RigDescription> parse_rig_json(std::string_view text, std::string_
     return std::nullopt;
   }
   if (!check_keys(root, {"format", "version", "name", "comment", "height", "centre_of_gravity",
-                         "joints", "sites"},
+                         "joints", "sites", "poses"},
                   ctx, "")) {
     return std::nullopt;
   }
@@ -258,6 +291,16 @@ std::optional<RigDescription> parse_rig_json(std::string_view text, std::string_
     rig.sites.resize(sites->size());
     for (std::size_t i = 0; i < sites->size(); ++i) {
       if (!parse_site((*sites)[i], i, rig.sites[i], ctx)) return std::nullopt;
+    }
+  }
+  if (const auto poses = root.find("poses"); poses != root.end()) {
+    if (!poses->is_object()) {
+      ctx.fail("", "field 'poses': expected an object of named poses, got " + type_of(*poses));
+      return std::nullopt;
+    }
+    for (const auto& [name, pose] : poses->items()) {
+      rig.poses.emplace_back();
+      if (!parse_pose(name, pose, rig.poses.back(), ctx)) return std::nullopt;
     }
   }
   return rig;

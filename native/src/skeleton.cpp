@@ -37,6 +37,13 @@ int Skeleton::find_joint(std::string_view joint_name) const {
   return -1;
 }
 
+const SkeletonPose* Skeleton::find_pose(std::string_view pose_name) const {
+  for (const SkeletonPose& pose : poses_) {
+    if (pose.name == pose_name) return &pose;
+  }
+  return nullptr;
+}
+
 int Skeleton::find_site(std::string_view site_name) const {
   for (std::size_t i = 0; i < site_names_.size(); ++i) {
     if (site_names_[i] == site_name) return int(i);
@@ -303,6 +310,20 @@ std::optional<Skeleton> build_skeleton(const RigDescription& rig, const BuildOpt
     sk.site_names_[s] = rig.sites[s].name;
     sk.site_joints_[s] = new_index[site_joint[s]];
     sk.site_positions_[s] = sk.rest_positions_[std::size_t(sk.site_joints_[s])] + site_offset[s];
+  }
+
+  for (const RigPose& pose : rig.poses) {
+    SkeletonPose& ready = sk.poses_.emplace_back();
+    ready.name = pose.name;
+    ready.local_rotations.assign(n, Quat(1, 0, 0, 0));
+    for (const RigPoseRotation& r : pose.rotations) {
+      const auto it = joint_by_name.find(r.joint);
+      if (it == joint_by_name.end()) {
+        return fail("pose '" + pose.name + "' rotates an unknown joint '" + r.joint + "'");
+      }
+      ready.local_rotations[std::size_t(new_index[it->second])] =
+          from_axis_angle(glm::normalize(r.axis), r.angle);
+    }
   }
 
   if (rig.centre_of_gravity.empty()) {

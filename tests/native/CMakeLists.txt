@@ -6,6 +6,7 @@ add_executable(microcap_tests
   dynamics_test.cpp
   kinematics_test.cpp
   jacobian_test.cpp
+  solve_test.cpp
   source_test.cpp
   protocols/xbus_test.cpp
   protocols/microcap_frame_test.cpp

@@ -43,6 +43,18 @@ struct RigSite {
   glm::vec3 position{0.0f};  // rest position, H-Anim frame, metres
 };
 
+// A named static pose (a calibration pose such as the T-pose): rotations of some joints relative
+// to their parents, in the rest frame; every joint not listed keeps its rest orientation.
+struct RigPoseRotation {
+  std::string joint;
+  glm::vec3 axis{1.0f, 0.0f, 0.0f};  // H-Anim frame; need not be unit
+  float angle = 0.0f;                // radians (degrees in the file)
+};
+struct RigPose {
+  std::string name;
+  std::vector<RigPoseRotation> rotations;
+};
+
 struct RigDescription {
   std::string name;
   std::string source;             // file the description came from, for messages
@@ -50,6 +62,7 @@ struct RigDescription {
   std::string centre_of_gravity;  // joint the paper treats as the centre of gravity
   std::vector<RigJoint> joints;
   std::vector<RigSite> sites;
+  std::vector<RigPose> poses;
 
   const RigJoint* find_joint(std::string_view name) const;
   RigJoint* find_joint(std::string_view name);

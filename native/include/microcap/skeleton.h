@@ -37,6 +37,13 @@ struct BuildOptions {
   std::vector<std::pair<std::string, float>> segment_lengths;
 };
 
+// A rig pose made ready: one local rotation per joint (identity where the pose leaves a joint at
+// rest), in the skeleton's joint order.
+struct SkeletonPose {
+  std::string name;
+  std::vector<Quat> local_rotations;
+};
+
 class Skeleton;
 std::optional<Skeleton> build_skeleton(const RigDescription& description,
                                        const BuildOptions& options, std::string* error);
@@ -62,6 +69,10 @@ class Skeleton {
   std::span<const JointIndex> site_joints() const { return site_joints_; }
   std::span<const Vec3> site_positions() const { return site_positions_; }  // rest, H-Anim frame
 
+  // Named static poses from the rig file (calibration poses: "tpose", "npose", ...).
+  std::span<const SkeletonPose> poses() const { return poses_; }
+  const SkeletonPose* find_pose(std::string_view name) const;
+
   const std::string& name() const { return name_; }
   float height() const { return height_; }
   JointIndex centre_of_gravity() const { return centre_of_gravity_; }
@@ -86,6 +97,7 @@ class Skeleton {
   std::vector<std::string> site_names_;
   std::vector<JointIndex> site_joints_;
   std::vector<Vec3> site_positions_;
+  std::vector<SkeletonPose> poses_;
 };
 
 // Checks the description (unique names, exactly one root, known parents, no cycle, finite

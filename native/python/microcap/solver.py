@@ -1,0 +1,516 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""From sensor orientations to a solved H-Anim pose: calibration, heading, solve (paper sections
+2.2 and 3.2.1; docs/calibration.md).
+
+    frames = frames_from_take(read_take("walk.mctake"))       # resampled onto one clock
+    cal = calibrate(skeleton, frames, pose="tpose")           # mounting offsets + heading
+    solved = solve(skeleton, cal, frames)                     # (F, J) rotations and positions
+
+Composition order (docs/conventions.md): q_HB = q_HW q_WS q_SB. q_HW turns the sensors' common
+Z-up world into H-Anim's Y-up frame and holds the performer's heading; q_SB is each sensor's
+mounting offset. Quaternions are numpy float32 (..., 4) x, y, z, w.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from . import _core
+from . import quat
+
+# A sensor world is Z-up (east-north-up for Xsens, the Android/BNO08x convention likewise):
+# east -> -X, north -> +Z, up -> +Y of H-Anim. A heading turns it further about H-Anim's +Y.
+ENU_TO_HANIM = quat.from_matrix(np.array([[-1, 0, 0], [0, 0, 1], [0, 1, 0]], np.float32))
+UP = np.float32([0, 1, 0])
+
+# A sensor moving more than this (RMS, degrees) during the calibration window is not still.
+STILL_DEG = 2.0
+# A mounting this far (degrees) from the expected one is reported; past UPSIDE_DOWN_DEG the sensor
+# is most likely upside down or turned round on its strap.
+FAR_FROM_EXPECTED_DEG = 60.0
+UPSIDE_DOWN_DEG = 135.0
+
+
+def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (radians) of the rotation between unit quaternions a and b, elementwise."""
+    d = quat.multiply(quat.conjugate(a), b)
+    return 2 * np.arctan2(np.linalg.norm(d[..., :3], axis=-1), np.abs(d[..., 3]))
+
+
+def world_to_hanim(heading_deg: float) -> np.ndarray:
+    """q_HW for a Z-up sensor world whose north is turned heading_deg about the vertical."""
+    turn = quat.from_axis_angle(UP, np.float32(math.radians(heading_deg)))
+    return quat.multiply(turn, ENU_TO_HANIM).astype(np.float32)
+
+
+@dataclass
+class Frames:
+    """Sensor readings on one clock: readings[f, s] is sensor s at times[f] (NaN: no sample)."""
+    times: np.ndarray                 # (F,) seconds from the take's start
+    readings: np.ndarray              # (F, S, 4) float32 q_WS, x y z w
+    names: List[str]                  # per sensor
+    segments: List[Optional[str]]     # per sensor: the H-Anim segment it is on (None: unassigned)
+    sensor_ids: List[int] = field(default_factory=list)
+
+    @property
+    def frame_time(self) -> float:
+        return float(np.median(np.diff(self.times))) if len(self.times) > 1 else 0.01
+
+    def assigned(self) -> "Frames":
+        """Only the sensors that have a segment."""
+        keep = [i for i, s in enumerate(self.segments) if s]
+        return Frames(self.times, np.ascontiguousarray(self.readings[:, keep]),
+                      [self.names[i] for i in keep], [self.segments[i] for i in keep],
+                      [self.sensor_ids[i] for i in keep] if self.sensor_ids else [])
+
+
+def _sensor_times(s: dict) -> np.ndarray:
+    """A sensor's sample times in seconds on the recording clock (arrival), made regular by the
+    device's own clock where it has one: device time, shifted onto the arrival clock."""
+    arrival = s["arrival_ns"].astype(np.float64) * 1e-9
+    device = s["device_time_s"]
+    if len(device) and np.all(np.isfinite(device)) and np.all(np.diff(device) >= 0):
+        return device + float(np.median(arrival - device))
+    return arrival
+
+
+def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: float = 0.1,
+                     assignment: Optional[Dict[str, str]] = None) -> Frames:
+    """Resamples every sensor of a take (read_take's dict) onto one clock at rate_hz (default: the
+    fastest sensor's rate). Between two samples at most max_gap_s apart the orientation is
+    interpolated (normalised lerp, shortest way); in longer gaps, and outside a sensor's first and
+    last sample, the reading is NaN, which the solve treats as "no sample". `assignment` maps
+    sensor names (or ids as strings) to segments, over what the take says."""
+    sensors = list(take["sensors"].values())
+    if not sensors:
+        raise ValueError("the take has no sensors")
+    times = [_sensor_times(s) for s in sensors]
+    valid = [t for t in times if len(t) > 1]
+    if not valid:
+        raise ValueError("no sensor of the take has two samples")
+    start = min(t[0] for t in valid)
+    end = max(t[-1] for t in valid)
+    if rate_hz is None:
+        rate_hz = max(1.0 / float(np.median(np.diff(t))) for t in valid if np.median(np.diff(t)) > 0)
+    rate_hz = float(round(rate_hz, 3))
+    grid = np.arange(0.0, end - start + 0.5 / rate_hz, 1.0 / rate_hz)
+    out = np.full((len(grid), len(sensors), 4), np.nan, np.float32)
+    for k, (s, t) in enumerate(zip(sensors, times)):
+        q = s["orientation"].astype(np.float32)
+        ok = np.all(np.isfinite(q), axis=1)
+        t, q = t[ok] - start, q[ok]
+        if len(t) == 0:
+            continue
+        q = quat.make_continuous(q.copy())
+        i1 = np.searchsorted(t, grid, side="left")
+        i1c = np.clip(i1, 1, max(len(t) - 1, 1))
+        i0 = i1c - 1
+        if len(t) == 1:
+            hit = np.abs(grid - t[0]) <= 0.5 / rate_hz
+            out[hit, k] = q[0]
+            continue
+        t0, t1 = t[i0], t[i1c]
+        span = t1 - t0
+        a = np.where(span > 0, (grid - t0) / np.where(span > 0, span, 1), 0).astype(np.float32)
+        a = np.clip(a, 0, 1)[:, None]
+        mixed = (1 - a) * q[i0] + a * q[i1c]
+        mixed /= np.linalg.norm(mixed, axis=1, keepdims=True)
+        inside = (grid >= t[0] - 1e-9) & (grid <= t[-1] + 1e-9) & (span <= max_gap_s + 1e-9)
+        exact = np.isclose(grid, t0) | np.isclose(grid, t1)
+        out[inside | (exact & (grid >= t[0] - 1e-9) & (grid <= t[-1] + 1e-9)), k] = \
+            mixed[inside | (exact & (grid >= t[0] - 1e-9) & (grid <= t[-1] + 1e-9))]
+    names = [s["name"] or f"sensor {s['sensor_key']}" for s in sensors]
+    segments = [s["segment"] for s in sensors]
+    ids = [int(s["sensor_key"]) for s in sensors]
+    for i, (n, sid) in enumerate(zip(names, ids)):
+        if assignment:
+            for key in (n, str(sid)):
+                if key in assignment:
+                    segments[i] = assignment[key] or None
+    return Frames(grid, out, names, segments, ids)
+
+
+# ----------------------------------------------------------------------------------------------
+# Calibration
+
+
+@dataclass
+class SensorCalibration:
+    name: str
+    segment: str
+    mounting: np.ndarray          # q_SB (4,)
+    stillness_deg: float          # RMS motion during the window
+    samples: int
+    deviation_deg: float          # angle between the mounting and the expected one
+    warnings: List[str] = field(default_factory=list)
+    twist_deg: float = 0.0        # twist about the segment's axis added by refine_mounting_twists
+
+
+@dataclass
+class Calibration:
+    pose: str
+    heading_deg: float
+    heading_observable: bool
+    world_to_hanim: np.ndarray    # q_HW (4,)
+    window: tuple                 # (first frame, end frame) of the static window
+    sensors: List[SensorCalibration]
+    warnings: List[str] = field(default_factory=list)
+
+    @property
+    def segments(self) -> List[str]:
+        return [s.segment for s in self.sensors]
+
+    @property
+    def mountings(self) -> np.ndarray:
+        return np.array([s.mounting for s in self.sensors], np.float32).reshape(-1, 4)
+
+    def nudge(self, sensor: str, axis: Sequence[float], degrees: float) -> None:
+        """Turns one sensor's mounting by a small rotation in its segment's frame (q_SB <- q_SB n),
+        for a strap the calibration got slightly wrong."""
+        for s in self.sensors:
+            if sensor in (s.name, s.segment):
+                n = quat.from_axis_angle(np.float32(axis) / np.linalg.norm(axis),
+                                         np.float32(math.radians(degrees)))
+                s.mounting = quat.multiply(s.mounting, n).astype(np.float32)
+                return
+        raise KeyError(f"no calibrated sensor or segment '{sensor}' "
+                       f"(sensors: {', '.join(s.name for s in self.sensors)})")
+
+    def to_json(self) -> str:
+        return json.dumps({
+            "pose": self.pose, "heading_deg": self.heading_deg,
+            "heading_observable": self.heading_observable,
+            "world_to_hanim": [float(v) for v in self.world_to_hanim], "window": list(self.window),
+            "warnings": self.warnings,
+            "sensors": [{"name": s.name, "segment": s.segment,
+                         "mounting_xyzw": [float(v) for v in s.mounting],
+                         "stillness_deg": s.stillness_deg, "samples": s.samples,
+                         "deviation_deg": s.deviation_deg, "twist_deg": s.twist_deg,
+                         "warnings": s.warnings}
+                        for s in self.sensors]}, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Calibration":
+        d = json.loads(text)
+        return cls(d["pose"], d["heading_deg"], d["heading_observable"],
+                   np.float32(d["world_to_hanim"]), tuple(d["window"]),
+                   [SensorCalibration(s["name"], s["segment"], np.float32(s["mounting_xyzw"]),
+                                      s["stillness_deg"], s["samples"], s["deviation_deg"],
+                                      s["warnings"], s.get("twist_deg", 0.0))
+                    for s in d["sensors"]], d["warnings"])
+
+
+def find_still_window(frames: Frames, seconds: float = 1.0, search_s: float = 10.0) -> tuple:
+    """The stillest window of `seconds` in the first `search_s` of the take: where the sensors'
+    orientations change least (every sensor must read throughout). Returns (first, end)."""
+    dt = frames.frame_time
+    n = max(2, int(round(seconds / dt)))
+    limit = min(len(frames.times), max(n, int(round(search_s / dt))))
+    q = frames.readings[:limit]
+    if limit < n:
+        raise ValueError(f"the take is {len(frames.times) * dt:.2f} s long; calibration needs a "
+                         f"still window of {seconds} s")
+    step = np.abs(np.sum(q[1:] * q[:-1], axis=-1))
+    motion = np.arccos(np.clip(step, 0, 1)).sum(axis=1)       # per frame step, all sensors
+    motion = np.where(np.isfinite(motion), motion, np.inf)
+    csum = np.concatenate([[0], np.cumsum(motion)])
+    costs = csum[n - 1:] - csum[:len(csum) - n + 1]
+    first = int(np.argmin(costs))
+    if not np.isfinite(costs[first]):
+        raise ValueError("no window of the first seconds has every assigned sensor reading; "
+                         "cannot calibrate")
+    return first, first + n
+
+
+def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tuple] = None,
+              heading_deg: Optional[float] = None, expected_mountings: Optional[np.ndarray] = None,
+              restrict_heading_search: bool = True, refine_twists: bool = True) -> Calibration:
+    """Calibrates the assigned sensors of `frames` on the skeleton from a static pose (a name of
+    Skeleton.pose_names: "tpose", "npose", or one the rig file defines).
+
+    - window: (first, end) frames of the pose; default the stillest second of the first 10 s.
+    - heading_deg: the performer's heading in the sensors' world, if known. A static pose cannot
+      show it (a heading turns every mounting alike), so by default it is estimated from the
+      motion that follows: the heading at which the knees and elbows move most like the hinges
+      the dynamics model says they are (estimate_heading).
+    - expected_mountings: (S, 4) how the straps are meant to sit (default: sensor axes along the
+      segment's), for the quality figures and warnings.
+    - refine_twists: a held pose fixes each segment's direction well but its twist about its own
+      long axis only as well as the performer matched the pose (palms, feet). With motion after
+      the pose, each twist is refined so the joint above the segment moves within its degrees of
+      freedom (refine_twists); the segment's direction, and so every bone direction, is unchanged."""
+    frames = frames.assigned()
+    if not frames.segments:
+        raise ValueError("no sensor is assigned to a segment; nothing to calibrate "
+                         "(assign sensors with --assign SENSOR=SEGMENT)")
+    if pose not in skeleton.pose_names:
+        raise KeyError(f"rig '{skeleton.name}' has no pose '{pose}' (poses: "
+                       f"{', '.join(skeleton.pose_names) or 'none'})")
+    if window is None:
+        window = find_still_window(frames)
+    first, end = window
+    pose_world = skeleton.pose_world_rotations(pose)
+    warnings: List[str] = []
+    observable = True
+    if heading_deg is None:
+        heading_deg, observable = estimate_heading(skeleton, frames, pose, window,
+                                                   use_limits=restrict_heading_search)
+        if not observable:
+            warnings.append("heading: the take has too little knee or elbow motion to tell which "
+                            "way the performer faced at calibration; assumed the sensors' north "
+                            "(pass a heading to set it)")
+    q_hw = world_to_hanim(heading_deg)
+    window_readings = np.ascontiguousarray(frames.readings[first:end])
+    mountings, stillness, used = _core.calibrate(skeleton, pose_world, q_hw, frames.segments,
+                                                 window_readings)
+    expected = (np.tile(np.float32([0, 0, 0, 1]), (len(frames.segments), 1))
+                if expected_mountings is None else np.asarray(expected_mountings, np.float32))
+    deviation = np.degrees(angle_between(mountings, expected))
+    twists = np.zeros(len(frames.segments))
+    if refine_twists:
+        mountings, twists = refine_mounting_twists(skeleton, frames, q_hw, mountings, window)
+    sensors = []
+    for i, (name, segment) in enumerate(zip(frames.names, frames.segments)):
+        s = SensorCalibration(name, segment, mountings[i], float(np.degrees(stillness[i])),
+                              int(used[i]), float(deviation[i]), twist_deg=float(twists[i]))
+        if used[i] == 0:
+            s.warnings.append(f"sensor '{name}' ({segment}): no reading during the calibration "
+                              f"window; its segment will follow its parent")
+        elif s.stillness_deg > STILL_DEG:
+            s.warnings.append(f"sensor '{name}' ({segment}): moved {s.stillness_deg:.1f} deg RMS "
+                              f"during the calibration pose (more than {STILL_DEG}); calibrate again "
+                              f"holding still")
+        if used[i] and s.deviation_deg > UPSIDE_DOWN_DEG:
+            s.warnings.append(f"sensor '{name}' ({segment}): sits {s.deviation_deg:.0f} deg from its "
+                              f"expected mounting: upside down or turned round on its strap?")
+        elif used[i] and s.deviation_deg > FAR_FROM_EXPECTED_DEG:
+            s.warnings.append(f"sensor '{name}' ({segment}): sits {s.deviation_deg:.0f} deg from "
+                              f"its expected mounting")
+        sensors.append(s)
+    warnings += _swapped_pairs(frames.segments, frames.names, mountings, expected, deviation)
+    for s in sensors:
+        warnings += s.warnings
+    return Calibration(pose, float(heading_deg), observable, q_hw, (int(first), int(end)), sensors,
+                       warnings)
+
+
+def _swapped_pairs(segments, names, mountings, expected, deviation) -> List[str]:
+    """Left/right pairs whose mountings each look like the other side's expected one: the
+    sensors were most likely strapped on the wrong limbs (or assigned the wrong way round)."""
+    out = []
+    index = {s: i for i, s in enumerate(segments)}
+    for i, s in enumerate(segments):
+        if not s.startswith("l_"):
+            continue
+        j = index.get("r_" + s[2:])
+        if j is None:
+            continue
+        crossed = np.degrees(angle_between(mountings[[i, j]], expected[[j, i]]))
+        if (deviation[i] > FAR_FROM_EXPECTED_DEG and deviation[j] > FAR_FROM_EXPECTED_DEG
+                and crossed.max() < 0.5 * min(deviation[i], deviation[j])):
+            out.append(f"sensors '{names[i]}' ({s}) and '{names[j]}' ({segments[j]}) look swapped: "
+                       f"each matches the other side's expected mounting")
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Heading
+
+# Joints the heading is read from: hinges, whose locked axes must stay still however they bend.
+# Knees first: they are true hinges. Elbows (whose carrying angle and forearm twist make them
+# poorer hinges) are used only when no knee pair is sensed.
+HINGE_JOINTS = (("l_knee", "r_knee"), ("l_elbow", "r_elbow"))
+
+
+def _joint_frame_components(local: np.ndarray, joint_frame: np.ndarray) -> np.ndarray:
+    """(N, 3) twist angle about X and the swing's rotation-vector Y, Z of local rotations (N, 4)
+    seen in a joint frame: the coordinates the dynamics model limits (docs/dynamics.md)."""
+    jf = np.broadcast_to(joint_frame, local.shape)
+    q = quat.multiply(quat.multiply(quat.conjugate(jf), local), jf)
+    q = np.where(q[:, 3:4] < 0, -q, q)
+    tn = np.sqrt(q[:, 3] ** 2 + q[:, 0] ** 2)
+    tn = np.where(tn > 1e-9, tn, 1.0)
+    tw, tx = q[:, 3] / tn, q[:, 0] / tn
+    sw = q[:, 3] * tw + q[:, 0] * tx
+    sy = q[:, 1] * tw - q[:, 2] * tx   # swing = q twist*, whose x part is zero
+    sz = q[:, 2] * tw + q[:, 1] * tx
+    s = np.sqrt(sy * sy + sz * sz)
+    scale = np.where(s > 1e-7, 2 * np.arctan2(s, sw) / np.where(s > 1e-7, s, 1), 2.0)
+    return np.stack([2 * np.arctan2(tx, tw), sy * scale, sz * scale], axis=1)
+
+
+def estimate_heading(skeleton, frames: Frames, pose: str, window: tuple, max_frames: int = 3000,
+                     use_limits: bool = True) -> tuple:
+    """The performer's heading (degrees) at calibration, from the motion after it.
+
+    With the heading wrong by h, every solved segment turns as conjugated by h about the
+    vertical, so a knee or elbow seems to bend about an axis turned by h and its locked axes move
+    with its flexion. The estimate is the heading at which the locked axes of the hinges
+    (HINGE_JOINTS: knee twist and side swing, elbow side swing) vary least over the take; of the
+    two headings 180 degrees apart that fit a hinge equally, the one whose flexion stays within
+    the joint's limits wins. Returns (heading, observable): not observable when the hinges hardly
+    move (a static take)."""
+    frames = frames.assigned()
+    first, end = window
+    pose_world = skeleton.pose_world_rotations(pose)
+    names = list(skeleton.joint_names)
+    sensor_joints = set()
+    for seg in frames.segments:
+        for k, (jn, sn) in enumerate(zip(names, skeleton.segment_names)):
+            if seg in (jn, sn):
+                sensor_joints.add(k)
+    parents = skeleton.parents
+    hinges = []
+    for group in HINGE_JOINTS:
+        hinges = [names.index(j) for j in group if j in names]
+        hinges = [j for j in hinges if j in sensor_joints and parents[j] in sensor_joints]
+        if hinges:
+            break
+    if not hinges:
+        return 0.0, False
+    after = frames.readings[end:]
+    usable = np.all(np.isfinite(after[:, :, 0]), axis=1)
+    after = after[usable]
+    if len(after) < 10:
+        return 0.0, False
+    after = np.ascontiguousarray(after[:: max(1, len(after) // max_frames)])
+    window_readings = np.ascontiguousarray(frames.readings[first:end])
+    locked = [np.array([lim[1] - lim[0] == 0 for lim in skeleton.dof_limits[j]]) for j in hinges]
+    limits = [skeleton.dof_limits[j] for j in hinges]
+
+    def score(h):
+        q_hw = world_to_hanim(h)
+        m, _, _ = _core.calibrate(skeleton, pose_world, q_hw, frames.segments, window_readings)
+        out = _core.solve(skeleton, q_hw, frames.segments, m, after, restrict=False)
+        spread, outside = 0.0, 0.0
+        for j, lock, lim in zip(hinges, locked, limits):
+            c = _joint_frame_components(out["local_rotations"][:, j], skeleton.joint_frames[j])
+            spread += float(np.sum(np.var(c[:, lock], axis=0)))
+            free = ~lock
+            over = np.maximum(lim[free, 0] - c[:, free], 0) + np.maximum(c[:, free] - lim[free, 1], 0)
+            outside += float(np.mean(over))
+        return spread, outside
+
+    coarse = np.arange(0.0, 360.0, 5.0)
+    spreads = np.array([score(h)[0] for h in coarse])
+    best = float(coarse[int(np.argmin(spreads))])
+    # A hinge's axis has no sign: the heading half a turn away bends it the same way backwards.
+    candidates = [best, (best + 180.0) % 360.0]
+    refined = []
+    for c in candidates:
+        lo, hi = c - 5.0, c + 5.0
+        for _ in range(20):  # golden-section search on the spread
+            m1, m2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
+            if score(m1)[0] < score(m2)[0]:
+                hi = m2
+            else:
+                lo = m1
+        refined.append(0.5 * (lo + hi))
+    if use_limits:
+        outside = [score(h)[1] for h in refined]
+        heading = refined[int(np.argmin(outside))]
+    else:
+        heading = refined[0]
+    # Observable when the best heading explains the hinges clearly better than the worst one.
+    observable = bool(spreads.max() > 4.0 * max(spreads.min(), 1e-6) and
+                      spreads.max() > math.radians(2.0) ** 2 * len(hinges))
+    return float((heading + 180.0) % 360.0 - 180.0), observable
+
+
+def _motion_sample(frames: Frames, window: tuple, max_frames: int) -> Optional[np.ndarray]:
+    """Frames after the calibration window where every assigned sensor reads, thinned to at most
+    max_frames; None when there are fewer than 10."""
+    after = frames.readings[window[1]:]
+    after = after[np.all(np.isfinite(after[:, :, 0]), axis=1)]
+    if len(after) < 10:
+        return None
+    return np.ascontiguousarray(after[:: max(1, len(after) // max_frames)])
+
+
+def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings: np.ndarray,
+                           window: tuple, max_frames: int = 1500, max_twist_deg: float = 90.0):
+    """Turns each sensor's mounting about its segment's long axis (the joint frame's X) by the
+    angle that lets the joints at both ends of the segment move with the least taken away by the
+    dynamics model, parents first. The segment's twist decides its own joint's twist (a knee
+    cannot twist) and the axis its children bend about (an elbow bends about an axis fixed in the
+    upper arm). Only when the motion after the window decides it: a flat cost keeps the twist at 0.
+    Returns (mountings, twists in degrees)."""
+    sample = _motion_sample(frames, window, max_frames)
+    mountings = mountings.copy()
+    twists = np.zeros(len(frames.segments))
+    if sample is None:
+        return mountings, twists
+    names, segs = list(skeleton.joint_names), list(skeleton.segment_names)
+    joint_of = [names.index(s) if s in names else segs.index(s) for s in frames.segments]
+    sensed = set(joint_of)
+    x_axes = quat.rotate(skeleton.joint_frames, np.float32([1, 0, 0]))  # rest, H-Anim frame
+    pose_axes = x_axes  # a mounting turns in the segment frame, whose rest axes these are
+    limited = [j for j in range(len(names)) if np.any(np.abs(skeleton.dof_limits[j]) < math.pi - 1e-6)]
+    order = sorted(range(len(joint_of)), key=lambda i: joint_of[i])  # parents before children
+    for i in order:
+        j = joint_of[i]
+        # The joints this segment's twist moves: its own (if its parent is sensed) and its sensed
+        # children's, where the dynamics model limits them.
+        affected = [c for c in range(len(names)) if c > 0 and c in limited and c in sensed and
+                    (c == j and skeleton.parents[c] in sensed or skeleton.parents[c] == j)]
+        if j == 0 or not affected or names[j] == names[0]:
+            continue
+        axis = pose_axes[j] / np.linalg.norm(pose_axes[j])
+        base = mountings[i].copy()
+
+        def cost(deg):
+            mountings[i] = quat.multiply(base, quat.from_axis_angle(axis, np.float32(math.radians(deg))))
+            out = _core.solve(skeleton, q_hw, frames.segments, mountings, sample, restrict=True)
+            removed = out["removed_angles"][:, affected]
+            return float(np.mean(removed ** 2)) + 1e-7 * deg * deg  # ties go to the smallest turn
+
+        grid = np.arange(-max_twist_deg, max_twist_deg + 1e-9, 10.0)
+        costs = np.array([cost(d) for d in grid])
+        if costs.max() - costs.min() < 1e-6:
+            mountings[i] = base
+            continue
+        k = int(np.argmin(costs))
+        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+        for _ in range(16):
+            m1, m2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
+            if cost(m1) < cost(m2):
+                hi = m2
+            else:
+                lo = m1
+        best = 0.5 * (lo + hi)
+        if cost(best) > cost(0.0):
+            best = 0.0
+        mountings[i] = quat.multiply(base, quat.from_axis_angle(axis, np.float32(math.radians(best))))
+        twists[i] = best
+    return mountings.astype(np.float32), twists
+
+
+# ----------------------------------------------------------------------------------------------
+# Solve
+
+
+def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = True,
+          filter_mode: str = "off", amount: float = 0.5, root_translations=None) -> dict:
+    """Solves every frame: readings -> (filtered) -> segment orientations -> local rotations ->
+    restricted -> forward kinematics. Returns the arrays of _core.solve plus "times" and
+    "joint_names". Sensors are matched to the calibration by segment."""
+    frames = frames.assigned()
+    index = {seg: i for i, seg in enumerate(frames.segments)}
+    missing = [s.segment for s in calibration.sensors if s.segment not in index]
+    if missing:
+        raise ValueError(f"the calibration has sensors on {', '.join(missing)}, which the frames "
+                         f"do not have")
+    order = [index[s.segment] for s in calibration.sensors]
+    readings = np.ascontiguousarray(frames.readings[:, order])
+    if filter_mode != "off":
+        readings = _core.filter_orientations(readings, filter_mode, amount, frames.frame_time)
+    out = _core.solve(skeleton, calibration.world_to_hanim, calibration.segments,
+                      calibration.mountings, readings, root_translations=root_translations,
+                      restrict=restrict)
+    out["times"] = frames.times
+    out["joint_names"] = list(skeleton.joint_names)
+    return out

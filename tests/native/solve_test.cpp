@@ -1,0 +1,446 @@
+// SPDX-License-Identifier: GPL-3.0-or-later
+#include "microcap/solve.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+#include <numbers>
+#include <vector>
+
+#include "microcap/dynamics.h"
+#include "microcap/fp_env.h"
+#include "microcap/kinematics.h"
+#include "test_support.h"
+
+namespace microcap {
+namespace {
+
+using testing::load_loa1;
+using testing::RandomRotations;
+constexpr float kDeg = std::numbers::pi_v<float> / 180.0f;
+const Quat kNaN(std::numeric_limits<float>::quiet_NaN(), 0, 0, 0);
+
+// One sensor on every segment of LOA-1, random mounting offsets and a random world alignment:
+// readings made from known segment orientations by inverting q_HB = q_HW q_WS q_SB.
+struct Suit {
+  const Skeleton& sk;
+  std::vector<JointIndex> joints;
+  std::vector<Quat> mountings;
+  Quat world_to_hanim;
+  Suit(const Skeleton& skeleton, RandomRotations& rng) : sk(skeleton) {
+    for (std::size_t j = 0; j < sk.joint_count(); ++j) {
+      joints.push_back(JointIndex(j));
+      mountings.push_back(rng.next_float());
+    }
+    world_to_hanim = rng.next_float();
+  }
+  std::size_t sensors() const { return joints.size(); }
+  // Readings for segment orientations (frames x joints).
+  std::vector<Quat> readings_for(std::span<const Quat> segments, std::size_t frames) const {
+    std::vector<Quat> out(frames * sensors());
+    for (std::size_t f = 0; f < frames; ++f) {
+      for (std::size_t s = 0; s < sensors(); ++s) {
+        const Quat q_hb = segments[f * sk.joint_count() + std::size_t(joints[s])];
+        out[f * sensors() + s] =
+            glm::normalize(conjugate(world_to_hanim) * q_hb * conjugate(mountings[s]));
+      }
+    }
+    return out;
+  }
+};
+
+struct SolveOutput {
+  std::vector<Quat> local, world;
+  std::vector<Vec3> position;
+  std::vector<float> removed;
+  std::vector<std::uint32_t> flags;
+  SolveOutput(std::size_t frames, std::size_t joints)
+      : local(frames * joints), world(frames * joints), position(frames * joints),
+        removed(frames * joints), flags(frames) {}
+  void attach(SolveJob& job) {
+    job.local_rotations = local;
+    job.world_rotations = world;
+    job.world_positions = position;
+    job.removed_angles = removed;
+    job.frame_flags = flags;
+  }
+};
+
+// Segment orientations of a random pose within every joint's limits: FK of restricted locals.
+std::vector<Quat> random_poses(const Skeleton& sk, std::size_t frames, RandomRotations& rng,
+                               double spread) {
+  const std::size_t joints = sk.joint_count();
+  std::vector<Quat> local(frames * joints), restricted(frames * joints), world(frames * joints);
+  std::vector<Vec3> position(frames * joints);
+  for (std::size_t k = 0; k < local.size(); ++k) {
+    local[k] = k % joints == 0 ? rng.next_float() : Quat(rng.small(spread));
+  }
+  RestrictJob restrict{&sk, frames, local, restricted, {}};
+  EXPECT_TRUE(restrict.Run());
+  ForwardKinematicsJob fk{&sk, frames, restricted, {}, world, position};
+  EXPECT_TRUE(fk.Run());
+  return world;
+}
+
+TEST(Solve, PerfectSensorsReproduceTheSegmentOrientationsExactly) {
+  const Skeleton sk = load_loa1();
+  RandomRotations rng(11);
+  const Suit suit(sk, rng);
+  const std::size_t frames = 64, joints = sk.joint_count();
+  const std::vector<Quat> truth = random_poses(sk, frames, rng, 0.6);
+  const std::vector<Quat> readings = suit.readings_for(truth, frames);
+  SolveOutput out(frames, joints);
+  SolveJob job;
+  job.skeleton = &sk;
+  job.world_to_hanim = suit.world_to_hanim;
+  job.sensor_joints = suit.joints;
+  job.mountings = suit.mountings;
+  job.frame_count = frames;
+  job.readings = readings;
+  out.attach(job);
+  std::string why;
+  ASSERT_TRUE(job.Run(&why)) << why;
+  for (std::size_t k = 0; k < truth.size(); ++k) {
+    ASSERT_LT(angle_between(out.world[k], truth[k]), 2e-3f)
+        << "frame " << k / joints << " joint " << sk.names()[k % joints];
+    ASSERT_LT(out.removed[k], 1e-3f);  // poses within the limits lose nothing
+  }
+  for (std::uint32_t f : out.flags) EXPECT_EQ(f, 0u);
+}
+
+TEST(Solve, MatchesTheScalarReferenceWithRestrictionAndGaps) {
+  const Skeleton sk = load_loa1();
+  RandomRotations rng(12);
+  const Suit suit(sk, rng);
+  const std::size_t frames = 200, joints = sk.joint_count();
+  // Free random segment orientations: most joints leave their limits, so the slow path runs.
+  std::vector<Quat> truth(frames * joints);
+  for (Quat& q : truth) q = rng.next_float();
+  std::vector<Quat> readings = suit.readings_for(truth, frames);
+  for (std::size_t k = 0; k < readings.size(); k += 7) readings[k] = kNaN;  // gaps everywhere
+  SolveOutput fast(frames, joints), slow(frames, joints);
+  SolveJob job;
+  job.skeleton = &sk;
+  job.world_to_hanim = suit.world_to_hanim;
+  job.sensor_joints = suit.joints;
+  job.mountings = suit.mountings;
+  job.frame_count = frames;
+  job.readings = readings;
+  fast.attach(job);
+  ASSERT_TRUE(job.Run());
+  slow.attach(job);
+  ASSERT_TRUE(solve_reference(job));
+  std::size_t limited = 0;
+  for (std::size_t k = 0; k < truth.size(); ++k) {
+    ASSERT_LT(angle_between(fast.local[k], slow.local[k]), 1e-3f)
+        << "frame " << k / joints << " joint " << sk.names()[k % joints] << " removed "
+        << fast.removed[k] << " vs " << slow.removed[k] << " flags " << fast.flags[k / joints];
+    ASSERT_LT(glm::length(fast.position[k] - slow.position[k]), 1e-4f) << "at " << k;
+    ASSERT_NEAR(fast.removed[k], slow.removed[k], 1e-3f) << "at " << k;
+    limited += fast.removed[k] > 0.0f;
+  }
+  EXPECT_GT(limited, truth.size() / 4);  // the comparison did cover the restriction
+  EXPECT_EQ(fast.flags, slow.flags);
+}
+
+TEST(Solve, AMissingSensorHoldsItsJointAndFlagsTheFrame) {
+  const Skeleton sk = load_loa1();
+  RandomRotations rng(13);
+  const Suit suit(sk, rng);
+  const std::size_t frames = 3, joints = sk.joint_count();
+  const std::vector<Quat> truth = random_poses(sk, frames, rng, 0.5);
+  std::vector<Quat> readings = suit.readings_for(truth, frames);
+  const std::size_t knee = std::size_t(sk.find_joint("l_knee"));
+  readings[1 * suit.sensors() + knee] = kNaN;                   // frame 1: the shank sensor drops out
+  readings[2 * suit.sensors() + knee] = Quat(0.5f, 0, 0, 0);    // frame 2: not unit, also a gap
+  SolveOutput out(frames, joints);
+  SolveJob job;
+  job.skeleton = &sk;
+  job.world_to_hanim = suit.world_to_hanim;
+  job.sensor_joints = suit.joints;
+  job.mountings = suit.mountings;
+  job.frame_count = frames;
+  job.readings = readings;
+  out.attach(job);
+  ASSERT_TRUE(job.Run());
+  EXPECT_EQ(out.flags[0], 0u);
+  EXPECT_EQ(out.flags[1], std::uint32_t(kSolveSensorMissing));
+  EXPECT_EQ(out.flags[2], std::uint32_t(kSolveSensorMissing));
+  for (std::size_t f = 1; f < frames; ++f) {
+    // The knee keeps frame 0's bend while the thigh moves on.
+    EXPECT_LT(angle_between(out.local[f * joints + knee], out.local[knee]), 1e-5f);
+    const std::size_t hip = std::size_t(sk.find_joint("l_hip"));
+    EXPECT_LT(angle_between(out.world[f * joints + hip], truth[f * joints + hip]), 2e-3f);
+    for (std::size_t j = 0; j < joints; ++j) {
+      ASSERT_TRUE(is_finite(out.world[f * joints + j]));
+      ASSERT_TRUE(std::isfinite(out.position[f * joints + j].x));
+    }
+  }
+}
+
+TEST(Solve, HoldCarriesAcrossCallsForLiveUse) {
+  const Skeleton sk = load_loa1();
+  RandomRotations rng(14);
+  const Suit suit(sk, rng);
+  const std::size_t joints = sk.joint_count();
+  const std::vector<Quat> truth = random_poses(sk, 1, rng, 0.5);
+  std::vector<Quat> readings = suit.readings_for(truth, 1);
+  std::vector<Quat> hold(joints, Quat(1, 0, 0, 0));
+  SolveOutput first(1, joints), second(1, joints);
+  SolveJob job;
+  job.skeleton = &sk;
+  job.world_to_hanim = suit.world_to_hanim;
+  job.sensor_joints = suit.joints;
+  job.mountings = suit.mountings;
+  job.frame_count = 1;
+  job.readings = readings;
+  job.hold = hold;
+  first.attach(job);
+  ASSERT_TRUE(job.Run());
+  for (Quat& q : readings) q = kNaN;  // next call: every sensor silent
+  second.attach(job);
+  ASSERT_TRUE(job.Run());
+  EXPECT_EQ(second.flags[0], std::uint32_t(kSolveSensorMissing | kSolveNoRoot));
+  for (std::size_t j = 0; j < joints; ++j) {
+    EXPECT_LT(angle_between(second.world[j], first.world[j]), 1e-5f) << sk.names()[j];
+  }
+}
+
+TEST(Solve, AJointWithoutSensorFollowsItsParentAndTheRootFollowsThePelvis) {
+  const Skeleton sk = load_loa1();
+  RandomRotations rng(15);
+  const std::size_t joints = sk.joint_count();
+  const JointIndex pelvis = sk.centre_of_gravity();
+  const JointIndex thigh = JointIndex(sk.find_joint("l_hip"));
+  const std::vector<JointIndex> sensor_joints{pelvis, thigh};
+  const std::vector<Quat> mountings{rng.next_float(), rng.next_float()};
+  const Quat q_hw = rng.next_float();
+  const Quat pelvis_world = rng.next_float(), thigh_world = rng.next_float();
+  const std::vector<Quat> readings{conjugate(q_hw) * pelvis_world * conjugate(mountings[0]),
+                                   conjugate(q_hw) * thigh_world * conjugate(mountings[1])};
+  SolveOutput out(1, joints);
+  SolveJob job;
+  job.skeleton = &sk;
+  job.world_to_hanim = q_hw;
+  job.sensor_joints = sensor_joints;
+  job.mountings = mountings;
+  job.restrict_dofs = false;
+  job.frame_count = 1;
+  job.readings = readings;
+  out.attach(job);
+  ASSERT_TRUE(job.Run());
+  EXPECT_EQ(out.flags[0], 0u);
+  EXPECT_LT(angle_between(out.world[0], pelvis_world), 1e-5f);            // humanoid_root
+  EXPECT_LT(angle_between(out.world[std::size_t(pelvis)], pelvis_world), 1e-5f);
+  EXPECT_LT(angle_between(out.world[std::size_t(thigh)], thigh_world), 1e-5f);
+  const std::size_t knee = std::size_t(sk.find_joint("l_knee"));
+  EXPECT_LT(angle_between(out.world[knee], thigh_world), 1e-5f);          // no shank sensor
+  const std::size_t head = std::size_t(sk.find_joint("skullbase"));
+  EXPECT_LT(angle_between(out.world[head], pelvis_world), 1e-5f);         // follows the root
+}
+
+TEST(Solve, RestrictionClampsAKneeBentSideways) {
+  const Skeleton sk = load_loa1();
+  const std::size_t joints = sk.joint_count();
+  const JointIndex thigh = JointIndex(sk.find_joint("l_hip"));
+  const JointIndex shank = JointIndex(sk.find_joint("l_knee"));
+  const std::vector<JointIndex> sensor_joints{thigh, shank};
+  const std::vector<Quat> mountings(2, Quat(1, 0, 0, 0));
+  // The shank turned 40 degrees about the knee frame's Y axis: a sideways bend no knee makes.
+  const Vec3 knee_y = rotate(sk.joint_frames()[std::size_t(shank)], Vec3(0, 1, 0));
+  const Quat sideways = from_axis_angle(knee_y, 40 * kDeg);
+  const std::vector<Quat> readings{Quat(1, 0, 0, 0), sideways};
+  SolveOutput out(1, joints);
+  SolveJob job;
+  job.skeleton = &sk;
+  job.sensor_joints = sensor_joints;
+  job.mountings = mountings;
+  job.frame_count = 1;
+  job.readings = readings;
+  out.attach(job);
+  ASSERT_TRUE(job.Run());
+  EXPECT_NEAR(out.removed[std::size_t(shank)], 40 * kDeg, 1e-3f);
+  // No pelvis sensor either, so the root holds (the rest pose) and the frame says that too.
+  EXPECT_EQ(out.flags[0], std::uint32_t(kSolveLimited | kSolveNoRoot));
+  EXPECT_LT(angle_between(out.local[std::size_t(shank)], Quat(1, 0, 0, 0)), 1e-4f);
+  job.restrict_dofs = false;
+  ASSERT_TRUE(job.Run());
+  EXPECT_LT(angle_between(out.world[std::size_t(shank)], sideways), 1e-5f);
+  EXPECT_EQ(out.flags[0], std::uint32_t(kSolveNoRoot));
+}
+
+TEST(Solve, ValidateNamesWhatIsWrong) {
+  const Skeleton sk = load_loa1();
+  const std::vector<JointIndex> twice{1, 1};
+  const std::vector<Quat> two(2, Quat(1, 0, 0, 0));
+  std::vector<Quat> readings(2), local(sk.joint_count()), world(sk.joint_count());
+  std::vector<Vec3> position(sk.joint_count());
+  SolveJob job;
+  job.skeleton = &sk;
+  job.sensor_joints = twice;
+  job.mountings = two;
+  job.frame_count = 1;
+  job.readings = readings;
+  job.local_rotations = local;
+  job.world_rotations = world;
+  job.world_positions = position;
+  std::string why;
+  EXPECT_FALSE(job.Validate(&why));
+  EXPECT_NE(why.find("second on 'pelvis'"), std::string::npos) << why;
+  const std::vector<JointIndex> ok{1, 2};
+  job.sensor_joints = ok;
+  job.frame_count = 2;
+  EXPECT_FALSE(job.Validate(&why));
+  EXPECT_NE(why.find("readings: expected 4 quaternions"), std::string::npos) << why;
+  job.frame_count = 1;
+  const std::vector<Quat> bad_mount{Quat(1, 0, 0, 0), Quat(2, 0, 0, 0)};
+  job.mountings = bad_mount;
+  EXPECT_FALSE(job.Validate(&why));
+  EXPECT_NE(why.find("mountings[1]"), std::string::npos) << why;
+  job.mountings = two;
+  EXPECT_TRUE(job.Validate(&why)) << why;
+}
+
+TEST(Solve, RestoresTheCallersFloatingPointMode) {
+  const Skeleton sk = load_loa1();
+  RandomRotations rng(16);
+  const Suit suit(sk, rng);
+  const std::vector<Quat> truth = random_poses(sk, 4, rng, 0.4);
+  const std::vector<Quat> readings = suit.readings_for(truth, 4);
+  SolveOutput out(4, sk.joint_count());
+  SolveJob job;
+  job.skeleton = &sk;
+  job.world_to_hanim = suit.world_to_hanim;
+  job.sensor_joints = suit.joints;
+  job.mountings = suit.mountings;
+  job.frame_count = 4;
+  job.readings = readings;
+  out.attach(job);
+  const unsigned before = _mm_getcsr();
+  ASSERT_TRUE(job.Run());
+  EXPECT_EQ(_mm_getcsr(), before);
+}
+
+TEST(Calibrate, MountingsMakeTheSolveReproduceThePose) {
+  const Skeleton sk = load_loa1();
+  RandomRotations rng(21);
+  const Suit suit(sk, rng);
+  const std::size_t joints = sk.joint_count(), window = 20;
+  const SkeletonPose* tpose = sk.find_pose("tpose");
+  ASSERT_NE(tpose, nullptr);
+  std::vector<Quat> pose(joints);
+  pose_world_rotations(sk, *tpose, pose);
+  // The left upper arm points sideways in the T-pose: +X is the figure's left.
+  const std::size_t shoulder = std::size_t(sk.find_joint("l_shoulder"));
+  const std::size_t elbow = std::size_t(sk.find_joint("l_elbow"));
+  const Vec3 arm = rotate(pose[shoulder], sk.rest_positions()[elbow] - sk.rest_positions()[shoulder]);
+  EXPECT_GT(glm::normalize(arm).x, 0.99f);
+  // A slightly shaky hold of the pose: 0.5 degree random wobble per sample.
+  std::vector<Quat> held(window * joints);
+  for (std::size_t f = 0; f < window; ++f) {
+    for (std::size_t j = 0; j < joints; ++j) held[f * joints + j] = Quat(rng.small(0.5 * kDeg)) * pose[j];
+  }
+  const std::vector<Quat> readings = suit.readings_for(held, window);
+  std::vector<Quat> mountings(joints);
+  std::vector<float> stillness(joints);
+  std::vector<std::uint32_t> used(joints);
+  CalibrateJob cal;
+  cal.skeleton = &sk;
+  cal.pose_world = pose;
+  cal.world_to_hanim = suit.world_to_hanim;
+  cal.sensor_joints = suit.joints;
+  cal.window_frames = window;
+  cal.readings = readings;
+  cal.mountings = mountings;
+  cal.stillness = stillness;
+  cal.samples_used = used;
+  std::string why;
+  ASSERT_TRUE(cal.Run(&why)) << why;
+  for (std::size_t s = 0; s < joints; ++s) {
+    EXPECT_LT(angle_between(mountings[s], suit.mountings[s]), 0.4f * kDeg) << sk.names()[s];
+    EXPECT_GT(stillness[s], 0.1f * kDeg);
+    EXPECT_LT(stillness[s], 0.6f * kDeg);
+    EXPECT_EQ(used[s], window);
+  }
+}
+
+TEST(Calibrate, GapsAreSkippedAndASilentSensorSaysSo) {
+  const Skeleton sk = load_loa1();
+  const std::size_t joints = sk.joint_count();
+  std::vector<Quat> pose(joints, Quat(1, 0, 0, 0));
+  const std::vector<JointIndex> sensor_joints{1, 2};
+  const Quat reading = from_axis_angle(Vec3(0, 1, 0), 0.3f);
+  const std::vector<Quat> readings{reading, kNaN, kNaN, kNaN, -reading, kNaN};  // 3 frames x 2
+  std::vector<Quat> mountings(2);
+  std::vector<float> stillness(2);
+  std::vector<std::uint32_t> used(2);
+  CalibrateJob cal{&sk, pose, Quat(1, 0, 0, 0), sensor_joints, 3, readings, mountings, stillness, used};
+  ASSERT_TRUE(cal.Run());
+  EXPECT_EQ(used[0], 2u);  // the negated reading is the same rotation, averaged correctly
+  EXPECT_LT(angle_between(mountings[0], conjugate(reading)), 1e-5f);
+  EXPECT_LT(stillness[0], 1e-3f);
+  EXPECT_EQ(used[1], 0u);
+  EXPECT_TRUE(std::isnan(stillness[1]));
+}
+
+TEST(Filter, SmoothingLagsARampByItsTimeConstantAndPredictionDoesNot) {
+  const std::size_t frames = 400;
+  const float dt = 0.005f, rate = 1.0f;  // 1 rad/s about Y
+  std::vector<Quat> in(frames), smooth(frames), predict(frames);
+  for (std::size_t f = 0; f < frames; ++f) in[f] = from_axis_angle(Vec3(0, 1, 0), rate * dt * float(f));
+  const float amount = 0.2f;  // tau = 20 ms
+  FilterJob job{FilterMode::smooth, amount, dt, frames, 1, in, smooth, {}};
+  ASSERT_TRUE(job.Run());
+  job.mode = FilterMode::predict;
+  job.output = predict;
+  ASSERT_TRUE(job.Run());
+  const float lag_smooth = angle_between(smooth.back(), in.back()) / rate;
+  const float lag_predict = angle_between(predict.back(), in.back()) / rate;
+  // Discrete EMA lag: dt (1 - alpha) / alpha, which is tau to within dt.
+  EXPECT_NEAR(lag_smooth, 0.02f, 0.004f);
+  EXPECT_LT(lag_predict, 0.001f);
+}
+
+TEST(Filter, SmoothingReducesNoiseAndGapsStayGaps) {
+  RandomRotations rng(31);
+  const std::size_t frames = 2000;
+  std::vector<Quat> in(frames), out(frames);
+  for (std::size_t f = 0; f < frames; ++f) in[f] = Quat(rng.small(2 * kDeg));
+  in[100] = kNaN;
+  FilterJob job{FilterMode::smooth, 0.5f, 0.01f, frames, 1, in, out, {}};
+  ASSERT_TRUE(job.Run());
+  EXPECT_TRUE(std::isnan(out[100].w));
+  double noise_in = 0, noise_out = 0;
+  for (std::size_t f = 200; f < frames; ++f) {
+    noise_in += angle_between(in[f], Quat(1, 0, 0, 0));
+    noise_out += angle_between(out[f], Quat(1, 0, 0, 0));
+  }
+  EXPECT_LT(noise_out, 0.5 * noise_in);
+  job.amount = 1.5f;
+  std::string why;
+  EXPECT_FALSE(job.Validate(&why));
+  EXPECT_NE(why.find("amount must lie in [0, 1]"), std::string::npos);
+}
+
+TEST(RigPoses, PosesAreReadCheckedAndBuilt) {
+  const Skeleton sk = load_loa1();
+  ASSERT_NE(sk.find_pose("npose"), nullptr);
+  for (const Quat& q : sk.find_pose("npose")->local_rotations) EXPECT_EQ(q, Quat(1, 0, 0, 0));
+  std::string error;
+  const std::string bad = R"({"format": "microcap-rig", "version": 1, "name": "t", "height": 1,
+    "joints": [{"name": "root", "parent": null, "segment": "s", "center": [0, 1, 0], "dof": {}}],
+    "poses": {"p": {"rotations": {"elbow": {"axis": [0, 0, 1], "degrees": 90}}}}})";
+  auto rig = parse_rig_json(bad, "bad.json", &error);
+  ASSERT_TRUE(rig) << error;
+  EXPECT_FALSE(build_skeleton(*rig, {}, &error));
+  EXPECT_NE(error.find("pose 'p' rotates an unknown joint 'elbow'"), std::string::npos) << error;
+  const std::string zero_axis = R"({"format": "microcap-rig", "version": 1, "name": "t", "height": 1,
+    "joints": [{"name": "root", "parent": null, "segment": "s", "center": [0, 1, 0], "dof": {}}],
+    "poses": {"p": {"rotations": {"root": {"axis": [0, 0, 0], "degrees": 90}}}}})";
+  EXPECT_FALSE(parse_rig_json(zero_axis, "zero.json", &error));
+  EXPECT_NE(error.find("zero.json: pose 'p': joint 'root': field 'axis' is zero"), std::string::npos) << error;
+}
+
+}  // namespace
+}  // namespace microcap
