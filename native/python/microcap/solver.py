@@ -514,3 +514,62 @@ def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = T
     out["times"] = frames.times
     out["joint_names"] = list(skeleton.joint_names)
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Root motion from foot contact
+
+# Per foot: the joint and the sites that touch the floor (rigs/hanim/loa1.json).
+FEET = (("l_talocrural", ("l_calcaneus_posterior_pt", "l_forefoot_tip")),
+        ("r_talocrural", ("r_calcaneus_posterior_pt", "r_forefoot_tip")))
+
+
+def _foot_points(skeleton, world_rotations, world_positions):
+    """(F, feet, points, 3) floor-contact points of each foot (heel, toe and the ankle itself)."""
+    names, sites = list(skeleton.joint_names), list(skeleton.site_names)
+    rest, site_pos = skeleton.rest_positions, skeleton.site_positions
+    feet = []
+    for joint, points in FEET:
+        if joint not in names:
+            raise ValueError(f"foot-contact root motion needs the joint '{joint}' in the rig "
+                             f"'{skeleton.name}'")
+        j = names.index(joint)
+        offsets = [site_pos[sites.index(p)] - rest[j] for p in points if p in sites]
+        offsets.append(np.zeros(3, np.float32))
+        pts = [world_positions[:, j] + quat.rotate(world_rotations[:, j], np.float32(o))
+               for o in offsets]
+        feet.append(np.stack(pts, axis=1))
+    return np.stack(feet, axis=1)
+
+
+def foot_contact_root_motion(skeleton, world_rotations: np.ndarray, world_positions: np.ndarray,
+                             switch_margin: float = 0.02) -> tuple:
+    """Root translations (F, 3) that keep the planted foot where it is, so a walking performer
+    walks instead of sliding on the spot. world_* are a solve with the root at rest.
+
+    The planted foot is the lower one; it changes only when the other foot's lowest point is
+    `switch_margin` metres lower (hysteresis, so a foot rolling from heel to toe does not flicker).
+    While a foot is planted, the root moves by the opposite of that foot's lowest point's
+    horizontal motion relative to the root (the same point on both frames), and vertically so the
+    lower foot's lowest point stays on the floor (y = 0). Returns (translations, planted foot
+    index per frame: 0 left, 1 right)."""
+    points = _foot_points(skeleton, world_rotations, world_positions)  # (F, 2, P, 3)
+    frames = points.shape[0]
+    lowest_y = points[..., 1].min(axis=2)                                 # (F, 2)
+    planted = np.zeros(frames, np.int64)
+    current = int(np.argmin(lowest_y[0])) if frames else 0
+    for f in range(frames):
+        other = 1 - current
+        if lowest_y[f, other] < lowest_y[f, current] - switch_margin:
+            current = other
+        planted[f] = current
+    translations = np.zeros((frames, 3), np.float32)
+    for f in range(1, frames):
+        foot = planted[f]
+        k = int(np.argmin(points[f, foot, :, 1]))  # its lowest point now
+        step = points[f, foot, k] - points[f - 1, foot, k]
+        translations[f, 0] = translations[f - 1, 0] - step[0]
+        translations[f, 2] = translations[f - 1, 2] - step[2]
+    # Whichever foot is lower touches the floor: continuous, unlike the planted foot's height.
+    translations[:, 1] = -lowest_y.min(axis=1)
+    return translations, planted

@@ -1,0 +1,188 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""`microcap convert`: any recording into a solved H-Anim motion (BVH or CSV).
+
+    convert("walk.mctake", "walk.bvh", calibrate="tpose", root_motion="foot-contact")
+
+Inputs: a take (.mctake, or any SQLite take), a raw capture as a source URL
+(`file://capture.bin?protocol=xbus`), MVNX (its own solved segments by default, or its raw sensor
+orientations with from_="sensors"), and the recordings the importers read (Xsens DOT CSV,
+OpenSense/MTw text via its mapping .xml). Outputs: .bvh (write_bvh) and .csv (write_csv).
+
+Every step is a plain function (solver.py, motion.py), so scripts, tests, the add-on and
+`blender --background` run exactly what the command line does.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import urllib.parse
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+from . import load_skeleton
+from . import solver
+from .motion import Motion, MotionError, motion_from_mvnx, write_bvh, write_csv
+from .take import TakeError, read_take
+
+CALIBRATIONS = ("tpose", "npose", "none")
+ROOT_MOTIONS = ("none", "foot-contact")
+FILTERS = ("off", "smooth", "predict")
+
+
+class ConvertError(ValueError):
+    """An input that cannot be converted; the message names the file and the problem."""
+
+
+@dataclass
+class ConvertOptions:
+    rig: str = "hanim/loa1"
+    calibrate: str = "tpose"          # a pose of the rig, or "none" (straps taken as aligned)
+    root_motion: str = "none"
+    filter_mode: str = "off"
+    amount: float = 0.5
+    source: str = "auto"              # MVNX: "segments" (the file's solve) or "sensors"
+    rate_hz: Optional[float] = None   # output frame rate (default: the fastest sensor's)
+    restrict: bool = True             # the dynamics model's degrees of freedom and limits
+    heading_deg: Optional[float] = None
+    height: Optional[float] = None    # subject height, metres (rig scaled to it)
+    segment_lengths: Dict[str, float] = field(default_factory=dict)
+    assignment: Dict[str, str] = field(default_factory=dict)  # sensor name or id -> segment
+
+
+@dataclass
+class ConvertResult:
+    motion: Motion
+    calibration: Optional[solver.Calibration]
+    warnings: List[str]
+    frames_with_missing_sensors: int
+    frames_limited: int
+
+
+def _input_kind(path: str) -> str:
+    if path.startswith("file://"):
+        return "capture"
+    lower = path.lower()
+    if lower.endswith(".mvnx"):
+        return "mvnx"
+    if os.path.isdir(path) or lower.endswith((".csv", ".xml", ".txt")):
+        return "import"
+    return "take"
+
+
+def _take_from_capture(url: str, take_path: str) -> None:
+    """A raw capture (file://PATH?protocol=NAME) decoded into a take, as `microcap record` would."""
+    from . import Source
+    from .take import TakeWriter
+
+    parsed = urllib.parse.urlsplit(url)
+    if "protocol" not in urllib.parse.parse_qs(parsed.query):
+        raise ConvertError(f"{url}: name the capture's protocol (file://PATH?protocol=xbus)")
+    source = Source(url)
+    with TakeWriter(take_path, {"source": url}) as take:
+        source_id = take.add_source(url, source.protocol)
+        while True:
+            take.append(source_id, source.drain())
+            status = source.status()
+            if status["state"] in ("finished", "failed"):
+                break
+        source.close()
+        take.append(source_id, source.drain())
+    if status["state"] == "failed":
+        raise ConvertError(f"{url}: {status['message']}")
+
+
+def load_frames(path: str, options: ConvertOptions, workdir: str) -> solver.Frames:
+    kind = _input_kind(path)
+    take_path = path
+    if kind == "capture":
+        take_path = os.path.join(workdir, "capture.mctake")
+        _take_from_capture(path, take_path)
+    elif kind in ("import", "mvnx"):
+        from .importers import import_file, import_xsens_dot_csv
+
+        take_path = os.path.join(workdir, "import.mctake")
+        entries = os.listdir(path) if os.path.isdir(path) else []
+        csvs = sorted(os.path.join(path, e) for e in entries if e.lower().endswith(".csv"))
+        if csvs and not any(e.lower().endswith(".xml") for e in entries):
+            import_xsens_dot_csv(csvs, take_path)
+        else:
+            import_file(path, take_path)
+    elif not os.path.isfile(path):
+        raise ConvertError(f"{path}: no such file")
+    take = read_take(take_path)
+    frames = solver.frames_from_take(take, rate_hz=options.rate_hz, assignment=options.assignment)
+    if not any(frames.segments):
+        raise ConvertError(f"{path}: no sensor is assigned to a segment (sensors: "
+                           f"{', '.join(frames.names)}); assign them with --assign NAME=SEGMENT")
+    return frames
+
+
+def _uncalibrated(skeleton, frames: solver.Frames, heading_deg: float) -> solver.Calibration:
+    """Straps taken as aligned with their segments: q_SB = identity."""
+    f = frames.assigned()
+    sensors = [solver.SensorCalibration(n, s, np.float32([0, 0, 0, 1]), float("nan"), 0, 0.0)
+               for n, s in zip(f.names, f.segments)]
+    return solver.Calibration("none", heading_deg, False, solver.world_to_hanim(heading_deg),
+                              (0, 0), sensors, [])
+
+
+def convert(input_path: str, output_path: Optional[str], options: Optional[ConvertOptions] = None,
+            progress: Optional[Callable[[str], None]] = None) -> ConvertResult:
+    """Solves `input_path` and writes `output_path` (.bvh or .csv; None: only return it)."""
+    options = options or ConvertOptions()
+    say = progress or (lambda message: None)
+    if options.root_motion not in ROOT_MOTIONS:
+        raise ConvertError(f"root motion '{options.root_motion}': expected {' or '.join(ROOT_MOTIONS)}")
+    if options.filter_mode not in FILTERS:
+        raise ConvertError(f"filter '{options.filter_mode}': expected {', '.join(FILTERS)}")
+    if output_path is not None and not output_path.lower().endswith((".bvh", ".csv")):
+        raise ConvertError(f"{output_path}: the output must end in .bvh or .csv")
+    kind = _input_kind(input_path)
+    warnings: List[str] = []
+    calibration = None
+    try:
+        if kind == "mvnx" and options.source in ("auto", "segments"):
+            say(f"{input_path}: the file's own solved segments (use --from sensors to solve its sensors)")
+            motion = motion_from_mvnx(input_path, rig=options.rig)
+            missing = limited = 0
+        else:
+            skeleton = load_skeleton(options.rig, options.height, options.segment_lengths)
+            with tempfile.TemporaryDirectory(prefix="microcap-convert-") as workdir:
+                frames = load_frames(input_path, options, workdir)
+            say(f"{input_path}: {len(frames.times)} frames at {1 / frames.frame_time:.1f} Hz from "
+                f"{sum(1 for s in frames.segments if s)} assigned sensors")
+            if options.calibrate == "none":
+                calibration = _uncalibrated(skeleton, frames, options.heading_deg or 0.0)
+            else:
+                calibration = solver.calibrate(skeleton, frames, options.calibrate,
+                                               heading_deg=options.heading_deg)
+                say(f"calibrated in the {options.calibrate} pose over frames {calibration.window[0]}-"
+                    f"{calibration.window[1]}, heading {calibration.heading_deg:.1f} deg")
+            warnings += calibration.warnings
+            solved = solver.solve(skeleton, calibration, frames, restrict=options.restrict,
+                                  filter_mode=options.filter_mode, amount=options.amount)
+            root = None
+            if options.root_motion == "foot-contact":
+                root, _ = solver.foot_contact_root_motion(skeleton, solved["world_rotations"],
+                                                          solved["world_positions"])
+            motion = Motion.from_local(skeleton, frames.times, solved["local_rotations"], root,
+                                       flags=solved["flags"])
+            from . import _core
+            missing = int(np.count_nonzero(solved["flags"] & _core.SOLVE_SENSOR_MISSING))
+            limited = int(np.count_nonzero(solved["flags"] & _core.SOLVE_LIMITED))
+    except (TakeError, MotionError, KeyError) as exc:
+        raise ConvertError(f"{input_path}: {exc}") from exc
+    if output_path is not None:
+        total = motion.frame_count
+
+        def report(done, all_frames=total):
+            if done == all_frames or done % 10000 == 0:
+                say(f"writing {output_path}: {done}/{all_frames} frames")
+
+        if output_path.lower().endswith(".bvh"):
+            write_bvh(motion, output_path, progress=report)
+        else:
+            write_csv(motion, output_path)
+    return ConvertResult(motion, calibration, warnings, missing, limited)
