@@ -1,13 +1,16 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The whole solve on LOA-1 (17 sensors -> calibrated segment orientations -> local rotations ->
 // restricted -> forward kinematics), frames per second on one core, beside forward kinematics
-// alone and the scalar reference solve, all measured in the same run.
+// alone and the scalar reference solve, all measured in the same run. Each path of the job
+// (scalar, SSE2 blocks of 4 frames, AVX2 blocks of 8) is measured too, on two takes: random
+// 30-degree local rotations, and a "realistic" one (see Take).
 #include <benchmark/benchmark.h>
 
 #include <random>
 #include <string>
 #include <vector>
 
+#include "../native/src/solve_simd.h"  // run_solve on a chosen path
 #include "microcap/dynamics.h"
 #include "microcap/kinematics.h"
 #include "microcap/skeleton.h"
@@ -40,7 +43,11 @@ struct Take {
   std::vector<std::uint32_t> flags;
   Quat world_to_hanim;
   std::size_t limited = 0;
-  explicit Take(std::size_t frames) {
+  // realistic: each joint within its range on its free axes, and its locked axes off by sensor
+  // noise (0.5 degrees RMS), as in real motion: every hinge and every locked axis is slightly
+  // violated in every frame, so the clamping runs for all of those joints each frame (the random
+  // take leaves 36 % of the joints unclamped).
+  explicit Take(std::size_t frames, bool realistic = false) {
     const Skeleton& sk = loa1();
     const std::size_t joints = sk.joint_count();
     std::mt19937 rng(5);
@@ -55,7 +62,35 @@ struct Take {
     world_to_hanim = random_rotation(1.0f);
     std::vector<Quat> pose_local(frames * joints), pose_world(frames * joints);
     std::vector<Vec3> pose_position(frames * joints);
-    for (Quat& q : pose_local) q = random_rotation(0.25f);  // ~30 degrees
+    if (!realistic) {
+      for (Quat& q : pose_local) q = random_rotation(0.25f);  // ~30 degrees
+    } else {
+      std::uniform_real_distribution<float> unit(0.0f, 1.0f);
+      const float noise = 0.5f * 3.14159265f / 180.0f;
+      for (std::size_t k = 0; k < pose_local.size(); ++k) {
+        const std::size_t j = k % joints;
+        if (j == 0) {
+          pose_local[k] = random_rotation(1.0f);
+          continue;
+        }
+        float angle[3];
+        for (int a = 0; a < 3; ++a) {
+          const DofRange& r = sk.dofs()[j].axes[std::size_t(a)];
+          // Free axes: anywhere in the inner 90 % of the range (at most +-90 degrees).
+          const float lo = std::max(r.min, -1.5708f), hi = std::min(r.max, 1.5708f);
+          angle[a] = r.locked() ? noise * normal(rng)
+                                : lo + (hi - lo) * (0.05f + 0.9f * unit(rng));
+        }
+        // The joint-frame rotation swing(y, z) * twist(x), seen in the H-Anim frame.
+        const Quat twist = from_axis_angle(Vec3(1, 0, 0), angle[0]);
+        const Vec3 swing(0.0f, angle[1], angle[2]);
+        const float swing_angle = glm::length(swing);
+        const Quat swing_q = swing_angle > 0.0f ? from_axis_angle(swing / swing_angle, swing_angle)
+                                                : Quat(1, 0, 0, 0);
+        const Quat frame = sk.joint_frames()[j];
+        pose_local[k] = glm::normalize(frame * swing_q * twist * conjugate(frame));
+      }
+    }
     ForwardKinematicsJob fk{&sk, frames, pose_local, {}, pose_world, pose_position};
     fk.Run();
     readings.resize(frames * joints);
@@ -130,8 +165,33 @@ void BM_ForwardKinematicsOnly(benchmark::State& state) {
   report(state, kFrames);
 }
 
+// One path of the job (lowered to what the CPU has), on the random or the realistic take.
+void BM_SolvePath(benchmark::State& state, detail::FkIsa isa, bool restrict_dofs, bool realistic) {
+  Take take(kFrames, realistic);
+  const SolveJob job = take.job(kFrames, restrict_dofs);
+  for (auto _ : state) {
+    detail::run_solve(job, isa);
+    benchmark::DoNotOptimize(take.position.data());
+    benchmark::ClobberMemory();
+  }
+  std::size_t limited = 0;
+  for (float r : take.removed) limited += r > 0.0f;
+  state.counters["limited_joints_%"] = 100.0 * double(limited) / double(take.removed.size());
+  if (std::min(isa, detail::fk_best_isa()) != isa) state.SetLabel("CPU lacks this path: ran a narrower one");
+  report(state, kFrames);
+}
+
 BENCHMARK_CAPTURE(BM_Solve, restricted, true);
 BENCHMARK_CAPTURE(BM_Solve, unrestricted, false);
+BENCHMARK_CAPTURE(BM_SolvePath, avx2_restricted, detail::FkIsa::avx2, true, false);
+BENCHMARK_CAPTURE(BM_SolvePath, avx2_unrestricted, detail::FkIsa::avx2, false, false);
+BENCHMARK_CAPTURE(BM_SolvePath, sse2_restricted, detail::FkIsa::sse2, true, false);
+BENCHMARK_CAPTURE(BM_SolvePath, sse2_unrestricted, detail::FkIsa::sse2, false, false);
+BENCHMARK_CAPTURE(BM_SolvePath, scalar_restricted, detail::FkIsa::scalar, true, false);
+BENCHMARK_CAPTURE(BM_SolvePath, scalar_unrestricted, detail::FkIsa::scalar, false, false);
+BENCHMARK_CAPTURE(BM_SolvePath, avx2_restricted_realistic, detail::FkIsa::avx2, true, true);
+BENCHMARK_CAPTURE(BM_SolvePath, sse2_restricted_realistic, detail::FkIsa::sse2, true, true);
+BENCHMARK_CAPTURE(BM_SolvePath, scalar_restricted_realistic, detail::FkIsa::scalar, true, true);
 BENCHMARK(BM_SolveReference);
 BENCHMARK(BM_ForwardKinematicsOnly);
 

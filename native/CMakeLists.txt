@@ -6,6 +6,7 @@ add_library(microcap_core STATIC
   src/dynamics.cpp
   src/kinematics.cpp
   src/kinematics_simd.cpp
+  src/solve_simd.cpp
   src/jacobian.cpp
   src/solve.cpp
   src/sample.cpp

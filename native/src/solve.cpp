@@ -8,6 +8,7 @@
 
 #include "microcap/dynamics.h"
 #include "microcap/fp_env.h"
+#include "solve_simd.h"
 
 namespace microcap {
 namespace {
@@ -212,16 +213,7 @@ bool SolveJob::Validate(std::string* why) const {
 
 namespace {
 
-// The per-joint constants of the restriction, precomputed once per Run.
-struct JointLimits {
-  Quat frame, frame_conj;      // joint frame -> H-Anim, and back
-  bool free = true;            // all three axes unlimited: nothing to restrict
-  // Twist limits as tan(angle / 2), comparable with x / w of the twist quaternion (w > 0), and
-  // the twist quaternion's (w, x) at each limit.
-  float twist_lo = 0.0f, twist_hi = 0.0f;
-  float twist_lo_w = 1.0f, twist_lo_x = 0.0f, twist_hi_w = 1.0f, twist_hi_x = 0.0f;
-  DofRange swing_y, swing_z;
-};
+using detail::JointLimits;
 
 JointLimits limits_of(const Quat& frame, const JointDof& dof) {
   constexpr float kPi = 3.14159265358979f;
@@ -346,76 +338,128 @@ inline Quat restrict_fast(const Quat& local, const JointLimits& l, const JointDo
   return l.frame * allowed * l.frame_conj;
 }
 
-}  // namespace
+// detail::solve_local(), inlined into the scalar frame loop: the kernels' fallback and the scalar
+// path are this one piece of code.
+[[gnu::always_inline]] inline Quat local_of(const detail::SolvePlan& plan, std::size_t j,
+                                            const Quat& raw_parent, const Quat& raw, float* removed) {
+  *removed = 0.0f;
+  if (j == 0) return glm::normalize(raw);
+  const Quat free_local = glm::normalize(conjugate(raw_parent) * raw);
+  return restrict_fast(free_local, plan.limits[j], plan.dofs[j], removed);
+}
 
-bool SolveJob::Run(std::string* why) const {
-  if (!Validate(why)) return false;
-  const ScopedFlushDenormals flush;
-  const std::size_t joints = skeleton->joint_count(), sensors = sensor_joints.size();
-  const auto parents = skeleton->parents();
-  const auto offsets = skeleton->rest_offsets();
-  const auto dofs = skeleton->dofs();
-  const Vec3 root_rest = skeleton->rest_positions()[0];
-  const SensorTable table(joints, sensor_joints);
-  const std::int16_t cog_sensor = table.of_joint[std::size_t(skeleton->centre_of_gravity())];
-  std::array<JointLimits, kMaxJoints> limits;
-  for (std::size_t j = 0; j < joints; ++j) {
-    limits[j] = restrict_dofs ? limits_of(skeleton->joint_frames()[j], dofs[j]) : JointLimits{};
-  }
-  // Each reading's segment orientation composes as q_HW * q_WS * q_SB; the sensor orientation
-  // of each joint's segment (before restriction) lives here for one frame.
+// Each reading's segment orientation composes as q_HW * q_WS * q_SB. Frames [first, last) one
+// by one; the frames before `first` are solved already.
+void solve_frames_scalar(const detail::SolvePlan& plan, std::size_t first, std::size_t last) {
+  const SolveJob& job = plan.job;
+  const std::size_t joints = plan.joints, sensors = plan.sensors;
+  // The sensor orientation of each joint's segment (before restriction), for one frame.
   std::array<Quat, kMaxJoints> raw;
-  // The root's orientation: its own sensor, else the centre of gravity's.
-  const std::int16_t root_sensor = table.of_joint[0] >= 0 ? table.of_joint[0] : cog_sensor;
-
-  for (std::size_t f = 0; f < frame_count; ++f) {
-    const Quat* reading = readings.data() + f * sensors;
-    const Quat* previous = f > 0 ? local_rotations.data() + (f - 1) * joints
-                                 : (hold.empty() ? nullptr : hold.data());
-    Quat* local = local_rotations.data() + f * joints;
-    Quat* world = world_rotations.data() + f * joints;
-    Vec3* position = world_positions.data() + f * joints;
+  for (std::size_t f = first; f < last; ++f) {
+    const Quat* reading = job.readings.data() + f * sensors;
+    Quat* local = job.local_rotations.data() + f * joints;
+    Quat* world = job.world_rotations.data() + f * joints;
+    Vec3* position = job.world_positions.data() + f * joints;
     std::uint32_t flags = 0;
     float worst = 0.0f;
 
     for (std::size_t j = 0; j < joints; ++j) {
-      const std::int16_t s = j == 0 ? root_sensor : table.of_joint[j];
+      const std::int16_t s = plan.sensor[j];
+      const std::size_t p = j == 0 ? 0 : std::size_t(plan.parents[j]);
       if (s >= 0 && is_unit(reading[s])) {
-        raw[j] = world_to_hanim * reading[s] * mountings[std::size_t(s)];
+        raw[j] = job.world_to_hanim * reading[s] * job.mountings[std::size_t(s)];
       } else if (j == 0) {
         // Nothing gives the root's orientation this frame: it holds its last one.
-        raw[0] = previous ? previous[0] : kIdentity;
+        raw[0] = plan.previous_local(f, 0);
         flags |= kSolveNoRoot | (s >= 0 ? kSolveSensorMissing : 0u);
       } else if (s >= 0) {
         // A sensor without a reading: its joint holds its last local rotation.
-        raw[j] = raw[std::size_t(parents[j])] * (previous ? previous[j] : kIdentity);
+        raw[j] = raw[p] * plan.previous_local(f, j);
         flags |= kSolveSensorMissing;
       } else {
-        raw[j] = raw[std::size_t(parents[j])];  // no sensor on this segment: it follows its parent
+        raw[j] = raw[p];  // no sensor on this segment: it follows its parent
       }
       float removed = 0.0f;
+      local[j] = local_of(plan, j, raw[p], raw[j], &removed);
       if (j == 0) {
-        local[0] = glm::normalize(raw[0]);
         world[0] = local[0];
-        position[0] = root_rest + (root_translations.empty() ? Vec3(0.0f) : root_translations[f]);
+        position[0] = plan.root_rest +
+                      (job.root_translations.empty() ? Vec3(0.0f) : job.root_translations[f]);
       } else {
-        const std::size_t p = std::size_t(parents[j]);
-        const Quat free_local = glm::normalize(conjugate(raw[p]) * raw[j]);
-        local[j] = restrict_dofs ? restrict_fast(free_local, limits[j], dofs[j], &removed)
-                                 : free_local;
         world[j] = world[p] * local[j];
-        position[j] = position[p] + rotate(world[p], offsets[j]);
+        position[j] = position[p] + rotate(world[p], plan.offsets[j]);
       }
-      if (!removed_angles.empty()) removed_angles[f * joints + j] = removed;
+      if (!job.removed_angles.empty()) job.removed_angles[f * joints + j] = removed;
       worst = std::max(worst, removed);
     }
-    if (worst > limit_report_angle) flags |= kSolveLimited;
-    if (!frame_flags.empty()) frame_flags[f] = flags;
+    if (worst > job.limit_report_angle) flags |= kSolveLimited;
+    if (!job.frame_flags.empty()) job.frame_flags[f] = flags;
   }
-  if (!hold.empty() && frame_count > 0) {
-    const Quat* last = local_rotations.data() + (frame_count - 1) * joints;
-    for (std::size_t j = 0; j < joints; ++j) hold[j] = last[j];
+}
+
+// A validated job: whole SIMD blocks first (AVX2's 8 frames, then SSE2's 4 for AVX2's tail),
+// the remaining frames one by one. Blocks and frames run in frame order, so a hold always finds
+// the previous frame solved.
+void run_validated(const SolveJob& job, detail::FkIsa isa) {
+  const detail::SolvePlan plan(job);
+  if (plan.joints == 0) return;
+  if (plan.joints > detail::kSolveSimdMaxJoints) isa = detail::FkIsa::scalar;
+  std::size_t f = 0;
+#if MICROCAP_FK_SIMD
+  if (isa == detail::FkIsa::avx2) f = detail::solve_blocks_avx2(plan, f, job.frame_count);
+  if (isa != detail::FkIsa::scalar) f = detail::solve_blocks_sse2(plan, f, job.frame_count);
+#endif
+  solve_frames_scalar(plan, f, job.frame_count);
+  if (!job.hold.empty() && job.frame_count > 0) {
+    const Quat* last = job.local_rotations.data() + (job.frame_count - 1) * plan.joints;
+    for (std::size_t j = 0; j < plan.joints; ++j) job.hold[j] = last[j];
   }
+}
+
+}  // namespace
+
+namespace detail {
+
+SolvePlan::SolvePlan(const SolveJob& j)
+    : job(j),
+      joints(j.skeleton->joint_count()),
+      sensors(j.sensor_joints.size()),
+      parents(j.skeleton->parents().data()),
+      offsets(j.skeleton->rest_offsets().data()),
+      dofs(j.skeleton->dofs().data()),
+      root_rest(j.skeleton->rest_positions()[0]) {
+  const SensorTable table(joints, j.sensor_joints);
+  for (std::size_t k = 0; k < joints; ++k) sensor[k] = table.of_joint[k];
+  // The root's orientation: its own sensor, else the centre of gravity's.
+  if (joints > 0 && sensor[0] < 0) sensor[0] = table.of_joint[std::size_t(j.skeleton->centre_of_gravity())];
+  for (std::size_t k = 0; k < joints; ++k) {
+    limits[k] = j.restrict_dofs ? limits_of(j.skeleton->joint_frames()[k], dofs[k]) : JointLimits{};
+  }
+}
+
+const Quat& SolvePlan::previous_local(std::size_t frame, std::size_t j) const {
+  if (frame > 0) return job.local_rotations[(frame - 1) * joints + j];
+  return job.hold.empty() ? kIdentity : job.hold[j];
+}
+
+Quat solve_local(const SolvePlan& plan, std::size_t j, const Quat& raw_parent, const Quat& raw,
+                 float* removed) {
+  return local_of(plan, j, raw_parent, raw, removed);
+}
+
+bool run_solve(const SolveJob& job, FkIsa isa, std::string* why) {
+  if (!job.Validate(why)) return false;
+  const ScopedFlushDenormals flush;
+  run_validated(job, std::min(isa, fk_best_isa()));
+  return true;
+}
+
+}  // namespace detail
+
+bool SolveJob::Run(std::string* why) const {
+  if (!Validate(why)) return false;
+  const ScopedFlushDenormals flush;
+  run_validated(*this, detail::fk_best_isa());
   return true;
 }
 

@@ -364,7 +364,7 @@ def test_command_line_usage_errors(cmu_motion, tmp_path, capsys):
     sink = f"file://{tmp_path / 'x.bin'}"
     assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "xbus", "--to", sink]) == 2
     err = capsys.readouterr().err
-    assert "xbus carries one sensor, got 15" in err and "--sensor JOINT" in err
+    assert f"xbus carries one sensor, got {len(DEFAULT_SENSORS)}" in err and "--sensor JOINT" in err
     assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "slimevr", "--to", sink]) == 2
     assert "slimevr is a UDP datagram protocol" in capsys.readouterr().err
     assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "slimevr", "--to", "serial"]) == 2
@@ -392,13 +392,13 @@ def test_slimevr_tracker_streams_to_a_source(short_motion, tmp_path, bundle):
         status = source.status()
     truth = np.load(truth_path)
     ids = truth["sensor_ids"]
-    assert ids.tolist() == list(range(15)) and truth["segments"].tolist() == list(DEFAULT_SENSORS.values())
+    assert ids.tolist() == list(range(len(DEFAULT_SENSORS))) and truth["segments"].tolist() == list(DEFAULT_SENSORS.values())
     assert json.loads(str(truth["sensor_to_segment"])) == {str(i): s for i, s in zip(ids, truth["segments"])}
     n = len(truth["time_s"])
-    assert summary["frames_sent"] == (n if bundle else n * 15)
+    assert summary["frames_sent"] == (n if bundle else n * len(DEFAULT_SENSORS))
     assert status["decode"]["other_messages"] >= 1  # our handshake
     assert sorted(s["sensor_id"] for s in status["sensors"]) == ids.tolist()
-    assert len(got["sensor_id"]) == n * 15
+    assert len(got["sensor_id"]) == n * len(DEFAULT_SENSORS)
     for j, i in enumerate(ids):
         mine = got["sensor_id"] == i
         np.testing.assert_array_equal(got["counter"][mine], truth["counter"][:, j])
@@ -407,7 +407,7 @@ def test_slimevr_tracker_streams_to_a_source(short_motion, tmp_path, bundle):
     if bundle:
         np.testing.assert_array_equal(truth["counter"][:, 0], np.arange(n) + 1)
     else:  # one packet number per datagram, in order
-        np.testing.assert_array_equal(truth["counter"].ravel(), np.arange(n * 15) + 1)
+        np.testing.assert_array_equal(truth["counter"].ravel(), np.arange(n * len(DEFAULT_SENSORS)) + 1)
     arrival = got["arrival_ns"][got["sensor_id"] == 0] * 1e-9
     assert arrival[-1] - arrival[0] == pytest.approx(truth["time_s"][-1], abs=0.25)  # real time
 

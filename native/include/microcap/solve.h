@@ -62,6 +62,9 @@ enum SolveFlags : std::uint32_t {
 //   `hold`, or the previous frame), and the frame is flagged.
 // Local rotations are computed from the unrestricted (sensor) orientations of both segments, so
 // a joint clamped at its limit does not push its error into its children.
+// Run() solves blocks of frames side by side (8 frames with AVX2+FMA, 4 with SSE2, picked at run
+// time; the remaining frames, and other CPUs, one by one) with the same results to float rounding
+// and exactly the same gaps, holds and flags as frame by frame.
 struct SolveJob {
   const Skeleton* skeleton = nullptr;
   Quat world_to_hanim{1.0f, 0.0f, 0.0f, 0.0f};  // q_HW

@@ -85,8 +85,14 @@ def cmd_record(args) -> int:
             if not everything or not len(packets["arrival_ns"]):
                 break
 
+    assignment = parse_assignments(args.assign or [])
     with TakeWriter(args.out, {"source": args.source}) as take:
         source_id = take.add_source(args.source, source.protocol)
+        for key, segment in assignment.items():
+            if not key.isdigit():
+                raise ValueError(f"--assign {key}={segment}: while recording, name a sensor by its "
+                                 f"protocol id (e.g. 0=pelvis); rename later with microcap assign")
+            take.label_sensor(source_id, int(key), segment=segment)
         try:
             while args.duration is None or time.monotonic() - started < args.duration:
                 save(take, source_id)
@@ -119,6 +125,70 @@ def cmd_record(args) -> int:
     return 1 if status["state"] == "failed" or missed or missed_packets else 0
 
 
+def parse_assignments(items) -> dict:
+    """NAME=SEGMENT arguments as {name: segment}; an empty SEGMENT clears it."""
+    out = {}
+    for item in items:
+        name, sep, segment = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"'{item}': expected SENSOR=SEGMENT (SENSOR: its name or id)")
+        out[name] = segment
+    return out
+
+
+def cmd_assign(args) -> int:
+    """Sets which segment each sensor of a take is on, from arguments or a simulator's truth."""
+    import json
+
+    from . import load_skeleton
+    from .take import assign_segments, read_take
+
+    assignment = {}
+    if args.truth:
+        import numpy as np
+        with np.load(args.truth) as truth:
+            assignment.update(json.loads(str(truth["sensor_to_segment"])))
+    assignment.update(parse_assignments(args.pairs))
+    if not assignment:
+        for s in read_take(args.take)["sensors"].values():
+            print(f"{s['name']} (id {s['sensor_key']}): {s['segment'] or 'not assigned'}")
+        return 0
+    segments = list(load_skeleton(args.rig).segment_names)
+    for name, old, new in assign_segments(args.take, assignment, segments):
+        print(f"{name}: {old or 'not assigned'} -> {new or 'not assigned'}", file=sys.stderr)
+    return 0
+
+
+def cmd_convert(args) -> int:
+    from .convert import ConvertError, ConvertOptions, convert
+
+    if args.amount is not None and not 0.0 <= args.amount <= 1.0:
+        print("microcap convert: --amount must lie in [0, 1]", file=sys.stderr)
+        return 2
+    options = ConvertOptions(rig=args.rig, calibrate=args.calibrate, root_motion=args.root_motion,
+                             filter_mode=args.filter,
+                             amount=0.5 if args.amount is None else args.amount,
+                             source=args.from_ or "auto", rate_hz=args.rate,
+                             restrict=not args.no_limits, heading_deg=args.heading,
+                             height=args.height, assignment=parse_assignments(args.assign or []))
+    interactive = sys.stderr.isatty()
+    try:
+        result = convert(args.input, args.out, options,
+                         progress=(lambda m: print(m, file=sys.stderr, flush=True)) if interactive or args.verbose else None)
+    except ConvertError as exc:
+        print(f"microcap convert: {exc}", file=sys.stderr)
+        return 1
+    for warning in result.warnings:
+        print(f"microcap convert: warning: {warning}", file=sys.stderr)
+    m = result.motion
+    print(f"{args.out}: {m.frame_count} frames of {m.joint_count} joints"
+          + (f"; {result.frames_with_missing_sensors} frames held a missing sensor's segment"
+             if result.frames_with_missing_sensors else "")
+          + (f"; in {result.frames_limited} frames a joint was held at its limits by more than "
+             f"10 deg (docs/calibration.md)" if result.frames_limited else ""), file=sys.stderr)
+    return 0
+
+
 def cmd_simulate(args) -> int:
     from .simulate import (DEFAULT_SENSORS, BvhError, SimulationError, SimulationOptions,
                            check_options, run)
@@ -142,6 +212,7 @@ def cmd_simulate(args) -> int:
                                 drift_deg_per_min=args.drift, heading_deg=args.heading,
                                 loss=args.loss, reorder=args.reorder, duplicate=args.duplicate,
                                 prelude=args.prelude, seed=args.seed, sensors=sensors,
+                                prelude_rig=None if args.prelude_rig == "none" else args.prelude_rig,
                                 protocol=args.protocol, precision=args.precision or "float32",
                                 bundle=args.bundle)
     try:
@@ -298,6 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("source")
     r.add_argument("--out", required=True, metavar="TAKE", help="the take file to create")
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    r.add_argument("--assign", action="append", metavar="ID=SEGMENT",
+                   help="the H-Anim segment the sensor with this protocol id is on (repeatable; "
+                        "change it later with microcap assign)")
     r.set_defaults(run=cmd_record)
     i = verbs.add_parser("import", help="turn a recording of another program into a take",
                          description="Imports Xsens DOT CSV, OpenSense/Xsens MTw text (a folder "
@@ -310,6 +384,51 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("take")
     e.add_argument("--csv", required=True, metavar="OUT")
     e.set_defaults(run=cmd_export)
+    a = verbs.add_parser("assign", help="show or set which segment each sensor of a take is on",
+                         description="Without pairs, lists the take's sensors and their segments. "
+                                     "SENSOR=SEGMENT sets one (SENSOR: its name, its protocol id, "
+                                     "or SOURCE:ID; an empty SEGMENT clears it); --truth takes the "
+                                     "assignment a simulator wrote. Segments are the rig's (H-Anim "
+                                     "names: pelvis, l_thigh, l_calf, ...).")
+    a.add_argument("take")
+    a.add_argument("pairs", nargs="*", metavar="SENSOR=SEGMENT")
+    a.add_argument("--truth", metavar="FILE.truth.npz", help="a simulator's ground truth")
+    a.add_argument("--rig", default="hanim/loa1", help="the rig whose segments are allowed")
+    a.set_defaults(run=cmd_assign)
+    c = verbs.add_parser("convert", help="solve a recording into an H-Anim motion (BVH or CSV)",
+                         description="Calibrates and solves INPUT (a take, a raw capture "
+                                     "file://PATH?protocol=NAME, MVNX, Xsens DOT CSV or an OpenSense "
+                                     "folder/mapping .xml) into the H-Anim skeleton and writes "
+                                     "OUTPUT: .bvh (Blender's BVH importer reads it) or .csv (one "
+                                     "row per frame and joint: frame,time_s,joint,qw,qx,qy,qz,"
+                                     "px,py,pz, H-Anim frame, metres). docs/calibration.md explains "
+                                     "each step.")
+    c.add_argument("input")
+    c.add_argument("--out", required=True, metavar="OUTPUT", help="a .bvh or .csv file to write")
+    c.add_argument("--rig", default="hanim/loa1", help="rig file or bundled rig name (default hanim/loa1)")
+    c.add_argument("--calibrate", default="tpose", metavar="tpose|npose|none",
+                   help="the static pose at the start of the take (a pose of the rig), or none to "
+                        "take the straps as aligned with their segments (default tpose)")
+    c.add_argument("--root-motion", default="none", choices=["foot-contact", "none"],
+                   help="move the root so the planted foot stays put (default none; keep it off "
+                        "for upper-body setups)")
+    c.add_argument("--filter", default="off", choices=["off", "smooth", "predict"],
+                   help="smooth (lags by amount x 100 ms) or predict (no lag on steady motion, "
+                        "overshoots when it stops); default off")
+    c.add_argument("--amount", type=float, metavar="A", help="filter amount in [0, 1] (default 0.5)")
+    c.add_argument("--from", dest="from_", choices=["segments", "sensors"],
+                   help="MVNX: the file's own solved segments (default) or its raw sensors")
+    c.add_argument("--rate", type=float, metavar="HZ", help="output frame rate (default: the fastest sensor's)")
+    c.add_argument("--heading", type=float, metavar="DEG",
+                   help="the performer's heading in the sensors' world at calibration, if known "
+                        "(default: estimated from the knees' motion)")
+    c.add_argument("--height", type=float, metavar="M", help="the subject's height: scale the rig to it")
+    c.add_argument("--assign", action="append", metavar="SENSOR=SEGMENT",
+                   help="override the take's sensor-to-segment assignment (repeatable)")
+    c.add_argument("--no-limits", action="store_true",
+                   help="do not restrict joints to the dynamics model's degrees of freedom")
+    c.add_argument("--verbose", action="store_true", help="progress messages even when not on a terminal")
+    c.set_defaults(run=cmd_convert)
     n = verbs.add_parser("info", help="what a take or a raw capture holds")
     n.add_argument("file")
     n.set_defaults(run=cmd_info)
@@ -351,9 +470,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--reorder", type=float, default=0.0, help="fraction of frames swapped with the next")
     s.add_argument("--duplicate", type=float, default=0.0, help="fraction of frames sent twice")
     s.add_argument("--prelude", metavar="tpose:S|npose:S",
-                   help="hold a calibration pose for S seconds first: npose (arms straight "
-                        "down), tpose (arms straight out to the sides) or rest (the BVH's rest "
-                        "pose); legs, spine and head as at rest")
+                   help="hold a calibration pose for S seconds first: tpose or npose as the "
+                        "--prelude-rig defines them, or rest (the BVH's rest pose)")
+    s.add_argument("--prelude-rig", default="hanim/loa1", metavar="RIG",
+                   help="the rig whose tpose/npose the performer holds, segment by segment "
+                        "(default hanim/loa1, what microcap convert calibrates against); 'none' "
+                        "makes the poses from the BVH's rest pose, arms turned, legs as at rest")
     s.add_argument("--fast", action="store_true", help="as fast as possible instead of real time")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(run=cmd_simulate)

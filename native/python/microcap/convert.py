@@ -23,7 +23,7 @@ import numpy as np
 
 from . import load_skeleton
 from . import solver
-from .motion import Motion, MotionError, motion_from_mvnx, write_bvh, write_csv
+from .motion import Motion, motion_from_mvnx, write_bvh, write_csv
 from .take import TakeError, read_take
 
 CALIBRATIONS = ("tpose", "npose", "none")
@@ -172,8 +172,11 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
             from . import _core
             missing = int(np.count_nonzero(solved["flags"] & _core.SOLVE_SENSOR_MISSING))
             limited = int(np.count_nonzero(solved["flags"] & _core.SOLVE_LIMITED))
-    except (TakeError, MotionError, KeyError) as exc:
-        raise ConvertError(f"{input_path}: {exc}") from exc
+    except ConvertError:
+        raise
+    except (TakeError, ValueError, KeyError) as exc:  # MotionError is a ValueError
+        message = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise ConvertError(message if message.startswith(input_path) else f"{input_path}: {message}") from exc
     if output_path is not None:
         total = motion.frame_count
 

@@ -58,6 +58,14 @@ Calibration preludes (SimulationOptions.prelude = "KIND:SECONDS", SECONDS > 0, d
            down and legs spread, not in a T-pose, so there npose is the rest pose.
     The upper-arm joints are those `sensors` maps to l_upperarm and r_upperarm, else "LeftArm"
     and "RightArm" where the BVH has them, else "LeftShoulder" and "RightShoulder" (CMU naming).
+  With prelude_rig (the command line's default: the rig microcap convert uses), tpose and npose
+    are that rig's own poses (rig file "poses", docs/calibration.md) held by this performer:
+    each sensed segment gets the smallest world rotation that turns its BVH bone direction
+    (segment_rest_direction) onto the direction the rig's pose gives that segment's bone (its
+    joint frame's X turned by the pose); segments without a bone direction in the BVH or the rig
+    stay at rest. Then the calibration pose the solver assumes is exactly the pose the simulated
+    performer holds, bone for bone, and the BVH's own rest proportions (CMU's legs spread 20°
+    outward at rest, for instance) do not enter the comparison.
 
 The ground truth (run() writes it as .npz; simulate() returns it as a dict)
     time_s (N,)                   each sample's time, from 0 (the prelude's start)
@@ -98,7 +106,7 @@ from . import quat
 
 # BVH joint (CMU naming) -> H-Anim segment the sensor on it stands for.
 DEFAULT_SENSORS: Dict[str, str] = {
-    "Hips": "pelvis", "Chest": "l5", "Head": "skull",
+    "Hips": "pelvis", "Chest": "l5", "lowerneck": "c4", "Head": "skull",
     "LeftShoulder": "l_upperarm", "LeftElbow": "l_forearm", "LeftWrist": "l_carpal",
     "RightShoulder": "r_upperarm", "RightElbow": "r_forearm", "RightWrist": "r_carpal",
     "LeftHip": "l_thigh", "LeftKnee": "l_calf", "LeftAnkle": "l_talus",
@@ -290,6 +298,9 @@ class SimulationOptions:
     reorder: float = 0.0          # probability one is swapped with the next
     duplicate: float = 0.0        # probability one is sent twice
     prelude: Optional[str] = None  # "npose:2", "tpose:2" or "rest:2" (see the module docstring)
+    # Hold the tpose/npose of this rig (a rig name or file) instead of the BVH-made one: every
+    # sensed segment points its bone the way the rig's pose does (module docstring).
+    prelude_rig: Optional[str] = None
     seed: int = 0
     protocol: str = "microcap"    # microcap, xbus or slimevr (see the module docstring)
     precision: str = "float32"    # xbus quaternion: float32, fp1220, fp1632 or float64
@@ -412,6 +423,35 @@ def prelude_pose(bvh: Bvh, kind: str, sensors: Dict[str, str]) -> np.ndarray:
     return world.astype(np.float32)
 
 
+def rig_prelude_pose(bvh: Bvh, kind: str, sensors: Dict[str, str], rig: str) -> np.ndarray:
+    """(S, 4) float32 world rotations of the sensed segments holding the rig's pose `kind`: for
+    each, the smallest rotation turning its BVH bone direction onto the rig pose's direction of
+    that segment's bone (module docstring)."""
+    from . import load_skeleton
+
+    skeleton = load_skeleton(rig)
+    if kind not in skeleton.pose_names:
+        raise SimulationError(f"rig '{skeleton.name}' has no pose '{kind}' "
+                              f"(poses: {', '.join(skeleton.pose_names) or 'none'})")
+    pose_world = skeleton.pose_world_rotations(kind)
+    x_axes = quat.rotate(skeleton.joint_frames, np.float32([1, 0, 0]))
+    segments = list(skeleton.segment_names)
+    out = []
+    for joint, segment in sensors.items():
+        if segment not in segments:
+            raise SimulationError(f"segment '{segment}' (sensor on {joint}) is not in rig "
+                                  f"'{skeleton.name}'")
+        k = segments.index(segment)
+        d = bvh.bone_vector(bvh.joints.index(joint))
+        has_axis = np.any(np.abs(skeleton.joint_frames[k] - np.float32([0, 0, 0, 1])) > 1e-6)
+        if not np.linalg.norm(d) > 0 or not has_axis:
+            out.append(np.float64([0, 0, 0, 1]))  # no bone to point (pelvis, sacrum): at rest
+            continue
+        target = quat.rotate(pose_world[k], x_axes[k])
+        out.append(swing_between(d, target))
+    return np.array(out, np.float32)
+
+
 def _resample(segment_q: np.ndarray, frame: np.ndarray) -> np.ndarray:
     """Normalised lerp between neighbouring motion frames at fractional frame indexes."""
     frames_in = segment_q.shape[0]
@@ -447,7 +487,10 @@ def simulate(motion_path: str, options: SimulationOptions):
     truth_q[~in_prelude] = _resample(motion_q, (times[~in_prelude] - prelude_s) / bvh.frame_time)
     pose = None
     if kind != "none":
-        pose = prelude_pose(bvh, kind, options.sensors)[cols]
+        if options.prelude_rig and kind != "rest":
+            pose = rig_prelude_pose(bvh, kind, options.sensors, options.prelude_rig)
+        else:
+            pose = prelude_pose(bvh, kind, options.sensors)[cols]
         truth_q[in_prelude] = pose
 
     n_sensors = len(cols)
@@ -503,7 +546,10 @@ def simulate(motion_path: str, options: SimulationOptions):
         "drift_deg_per_min": options.drift_deg_per_min, "noise_deg": options.noise_deg,
         "prelude_kind": kind, "prelude_seconds": prelude_s,
         "prelude_samples": int(np.count_nonzero(in_prelude)),
-        "prelude_definition": PRELUDE_DEFINITIONS[kind],
+        "prelude_definition": PRELUDE_DEFINITIONS[kind] + (
+            f" (held as rig {options.prelude_rig}'s pose: each sensed segment's bone turned onto "
+            f"the rig pose's bone direction)" if options.prelude_rig and kind in ("tpose", "npose") else ""),
+        "prelude_rig": options.prelude_rig or "",
     }
     if pose is not None:
         truth["prelude_orientation"] = pose
@@ -694,3 +740,28 @@ def _slimevr_handshake(s: socket.socket, address: Tuple[str, int], timeout_s: fl
                 f"within {timeout_s:g} s" + (" (the port refused: nothing listens there)" if refused else "")
                 + f"; start a SlimeVR server or a MicroCap source (udp://{address[0]}:{address[1]}"
                 f"?protocol=slimevr) there first")
+
+
+def simulate_to_take(motion_path: str, options: SimulationOptions, take_path: str) -> dict:
+    """Simulates, decodes what went on the wire as a receiver would (so the wire's rounding, the
+    losses and the reordering all apply) and records it into a new take, with each sensor's
+    segment assigned from the ground truth, as a recording from this suit would be assigned.
+    Returns the ground truth. The sample clock is the device's time (arrival_ns = device time)."""
+    from .take import TakeWriter
+
+    if options.protocol == "slimevr":
+        raise SimulationError("simulate_to_take decodes a byte stream; slimevr is a UDP "
+                              "datagram protocol (use microcap or xbus)")
+    units, truth = simulate(motion_path, options)
+    decoder = _core.Decoder(options.protocol)
+    samples = decoder.feed(b"".join(unit[2] for unit in units))
+    # The receiver's clock: the device's own time of each sample (no network delay here).
+    samples["arrival_ns"] = np.round(samples["device_time_s"] * 1e9).astype(np.int64)
+    with TakeWriter(take_path, {"source": f"simulated from {os.path.basename(motion_path)}",
+                                "simulation": truth["prelude_definition"]}) as take:
+        source_id = take.add_source(f"simulate://{os.path.basename(motion_path)}", options.protocol)
+        for sensor_id, segment in zip(truth["sensor_ids"], truth["segments"]):
+            take.label_sensor(source_id, int(sensor_id), name=f"sensor {int(sensor_id)}",
+                              segment=str(segment))
+        take.append(source_id, samples)
+    return truth

@@ -33,6 +33,10 @@ STILL_DEG = 2.0
 # is most likely upside down or turned round on its strap.
 FAR_FROM_EXPECTED_DEG = 60.0
 UPSIDE_DOWN_DEG = 135.0
+# Two sensors look swapped when their joints lose more than SWAP_MIN_DEG on average to the
+# dynamics model and less than SWAP_RATIO of that with the sensors exchanged.
+SWAP_MIN_DEG = 8.0
+SWAP_RATIO = 0.3
 
 
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -206,23 +210,35 @@ class Calibration:
 
 def find_still_window(frames: Frames, seconds: float = 1.0, search_s: float = 10.0) -> tuple:
     """The stillest window of `seconds` in the first `search_s` of the take: where the sensors'
-    orientations change least (every sensor must read throughout). Returns (first, end)."""
+    orientations change least per frame, among windows in which every assigned sensor reads at
+    least half the time (real recordings have dropouts). Returns (first, end)."""
     dt = frames.frame_time
     n = max(2, int(round(seconds / dt)))
     limit = min(len(frames.times), max(n, int(round(search_s / dt))))
-    q = frames.readings[:limit]
     if limit < n:
         raise ValueError(f"the take is {len(frames.times) * dt:.2f} s long; calibration needs a "
                          f"still window of {seconds} s")
-    step = np.abs(np.sum(q[1:] * q[:-1], axis=-1))
-    motion = np.arccos(np.clip(step, 0, 1)).sum(axis=1)       # per frame step, all sensors
-    motion = np.where(np.isfinite(motion), motion, np.inf)
-    csum = np.concatenate([[0], np.cumsum(motion)])
-    costs = csum[n - 1:] - csum[:len(csum) - n + 1]
-    first = int(np.argmin(costs))
-    if not np.isfinite(costs[first]):
-        raise ValueError("no window of the first seconds has every assigned sensor reading; "
-                         "cannot calibrate")
+    q = frames.readings[:limit]
+    valid = np.isfinite(q[..., 0])                                     # (F, S)
+    pair = valid[1:] & valid[:-1]
+    step = np.abs(np.sum(np.where(pair[..., None], q[1:] * q[:-1], 1.0), axis=-1))
+    angle = 2 * np.arccos(np.clip(step, 0, 1))                        # per frame and sensor
+    # Mean motion per valid step in each window, summed over sensors.
+    csum_angle = np.concatenate([np.zeros((1, q.shape[1])), np.cumsum(angle, axis=0)])
+    csum_pairs = np.concatenate([np.zeros((1, q.shape[1])), np.cumsum(pair, axis=0)])
+    csum_valid = np.concatenate([np.zeros((1, q.shape[1])), np.cumsum(valid, axis=0)])
+    starts = np.arange(0, limit - n + 1)
+    moved = csum_angle[starts + n - 1] - csum_angle[starts]
+    pairs = csum_pairs[starts + n - 1] - csum_pairs[starts]
+    reading = csum_valid[starts + n] - csum_valid[starts]
+    enough = np.all(reading >= 0.5 * n, axis=1) & np.all(pairs > 0, axis=1)
+    if not enough.any():
+        worst = frames.names[int(np.argmin(reading.max(axis=0)))]
+        raise ValueError(f"no {seconds} s window of the first {search_s:.0f} s has every assigned "
+                         f"sensor reading at least half the time (sensor '{worst}' is missing most); "
+                         f"cannot calibrate")
+    cost = np.where(enough, np.sum(moved / np.maximum(pairs, 1), axis=1), np.inf)
+    first = int(np.argmin(cost))
     return first, first + n
 
 
@@ -237,8 +253,10 @@ def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tu
       show it (a heading turns every mounting alike), so by default it is estimated from the
       motion that follows: the heading at which the knees and elbows move most like the hinges
       the dynamics model says they are (estimate_heading).
-    - expected_mountings: (S, 4) how the straps are meant to sit (default: sensor axes along the
-      segment's), for the quality figures and warnings.
+    - expected_mountings: (S, 4) how the straps are meant to sit (a suit's documented mountings),
+      for the deviation figures and the upside-down and swapped warnings; without it those figures
+      are NaN, since calibration absorbs any mounting. Sensors swapped between left and right are
+      also found from the motion (_swapped_by_motion), expected mountings or not.
     - refine_twists: a held pose fixes each segment's direction well but its twist about its own
       long axis only as well as the performer matched the pose (palms, feet). With motion after
       the pose, each twist is refined so the joint above the segment moves within its degrees of
@@ -267,9 +285,16 @@ def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tu
     window_readings = np.ascontiguousarray(frames.readings[first:end])
     mountings, stillness, used = _core.calibrate(skeleton, pose_world, q_hw, frames.segments,
                                                  window_readings)
-    expected = (np.tile(np.float32([0, 0, 0, 1]), (len(frames.segments), 1))
-                if expected_mountings is None else np.asarray(expected_mountings, np.float32))
-    deviation = np.degrees(angle_between(mountings, expected))
+    # How far each strap sits from how it was meant to: only meaningful against a known intent
+    # (a suit's documented mountings), since calibration absorbs any mounting.
+    expected = (None if expected_mountings is None
+                else np.asarray(expected_mountings, np.float32).reshape(-1, 4))
+    if expected is not None and expected.shape[0] != len(frames.segments):
+        raise ValueError(f"expected_mountings: expected {len(frames.segments)} quaternions, got "
+                         f"{expected.shape[0]}")
+    deviation = (np.degrees(angle_between(mountings, expected)) if expected is not None
+                 else np.full(len(frames.segments), np.nan))
+    static_mountings = mountings
     twists = np.zeros(len(frames.segments))
     if refine_twists:
         mountings, twists = refine_mounting_twists(skeleton, frames, q_hw, mountings, window)
@@ -284,14 +309,18 @@ def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tu
             s.warnings.append(f"sensor '{name}' ({segment}): moved {s.stillness_deg:.1f} deg RMS "
                               f"during the calibration pose (more than {STILL_DEG}); calibrate again "
                               f"holding still")
-        if used[i] and s.deviation_deg > UPSIDE_DOWN_DEG:
+        if expected is None:
+            pass
+        elif used[i] and s.deviation_deg > UPSIDE_DOWN_DEG:
             s.warnings.append(f"sensor '{name}' ({segment}): sits {s.deviation_deg:.0f} deg from its "
                               f"expected mounting: upside down or turned round on its strap?")
         elif used[i] and s.deviation_deg > FAR_FROM_EXPECTED_DEG:
             s.warnings.append(f"sensor '{name}' ({segment}): sits {s.deviation_deg:.0f} deg from "
                               f"its expected mounting")
         sensors.append(s)
-    warnings += _swapped_pairs(frames.segments, frames.names, mountings, expected, deviation)
+    if expected is not None:
+        warnings += _swapped_pairs(frames.segments, frames.names, mountings, expected, deviation)
+    warnings += _swapped_by_motion(skeleton, frames, pose_world, q_hw, static_mountings, window)
     for s in sensors:
         warnings += s.warnings
     return Calibration(pose, float(heading_deg), observable, q_hw, (int(first), int(end)), sensors,
@@ -314,6 +343,43 @@ def _swapped_pairs(segments, names, mountings, expected, deviation) -> List[str]
                 and crossed.max() < 0.5 * min(deviation[i], deviation[j])):
             out.append(f"sensors '{names[i]}' ({s}) and '{names[j]}' ({segments[j]}) look swapped: "
                        f"each matches the other side's expected mounting")
+    return out
+
+
+def _swapped_by_motion(skeleton, frames: Frames, pose_world, q_hw, mountings, window,
+                       max_frames=1500) -> List[str]:
+    """Left/right pairs of sensors whose joints move far more like the dynamics model allows with
+    the two sensors' readings exchanged (calibrated again that way): strapped on the wrong limbs,
+    or assigned the wrong way round."""
+    sample = _motion_sample(frames, window, max_frames)
+    if sample is None:
+        return []
+    out = []
+    names = list(skeleton.joint_names)
+    segs = list(skeleton.segment_names)
+    joint_of = [names.index(s) if s in names else segs.index(s) for s in frames.segments]
+    base = _core.solve(skeleton, q_hw, frames.segments, mountings, sample)["removed_angles"]
+    window_readings = np.ascontiguousarray(frames.readings[window[0]:window[1]])
+    for i, seg in enumerate(frames.segments):
+        if not seg.startswith("l_") or ("r_" + seg[2:]) not in frames.segments:
+            continue
+        j = frames.segments.index("r_" + seg[2:])
+        joints = sorted({joint_of[i], joint_of[j]} |
+                        {k for k in range(len(names)) if skeleton.parents[k] in (joint_of[i], joint_of[j])})
+        before = float(np.mean(np.degrees(base[:, joints])))
+        if before < SWAP_MIN_DEG:
+            continue
+        order = list(range(len(frames.segments)))
+        order[i], order[j] = j, i
+        swapped_window = np.ascontiguousarray(window_readings[:, order])
+        m, _, _ = _core.calibrate(skeleton, pose_world, q_hw, frames.segments, swapped_window)
+        after = float(np.mean(np.degrees(_core.solve(
+            skeleton, q_hw, frames.segments, m, np.ascontiguousarray(sample[:, order]))["removed_angles"][:, joints])))
+        if after < SWAP_RATIO * before:
+            out.append(f"sensors '{frames.names[i]}' ({seg}) and '{frames.names[j]}' "
+                       f"({frames.segments[j]}) look swapped: exchanged, their joints lose "
+                       f"{after:.1f} deg to the joint limits instead of {before:.1f} deg (if the "
+                       f"pair above or below them is swapped too, exchange that one instead)")
     return out
 
 
@@ -519,13 +585,14 @@ def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = T
 # ----------------------------------------------------------------------------------------------
 # Root motion from foot contact
 
-# Per foot: the joint and the sites that touch the floor (rigs/hanim/loa1.json).
-FEET = (("l_talocrural", ("l_calcaneus_posterior_pt", "l_forefoot_tip")),
-        ("r_talocrural", ("r_calcaneus_posterior_pt", "r_forefoot_tip")))
+# Per foot: the joint and the sites that touch the floor (rigs/hanim/loa1.json): the ankle and
+# the toe tip. (LOA-1's heel site lies 5 cm behind and below the ankle; as a pivot it made the
+# root lag on the CMU walk, where the ankle alone overshot sideways.)
+FEET = (("l_talocrural", ("l_forefoot_tip",)), ("r_talocrural", ("r_forefoot_tip",)))
 
 
 def _foot_points(skeleton, world_rotations, world_positions):
-    """(F, feet, points, 3) floor-contact points of each foot (heel, toe and the ankle itself)."""
+    """(F, feet, points, 3) floor-contact points of each foot (FEET's sites and the joint itself)."""
     names, sites = list(skeleton.joint_names), list(skeleton.site_names)
     rest, site_pos = skeleton.rest_positions, skeleton.site_positions
     feet = []
@@ -543,33 +610,31 @@ def _foot_points(skeleton, world_rotations, world_positions):
 
 
 def foot_contact_root_motion(skeleton, world_rotations: np.ndarray, world_positions: np.ndarray,
-                             switch_margin: float = 0.02) -> tuple:
+                             contact_sigma: float = 0.01) -> tuple:
     """Root translations (F, 3) that keep the planted foot where it is, so a walking performer
     walks instead of sliding on the spot. world_* are a solve with the root at rest.
 
-    The planted foot is the lower one; it changes only when the other foot's lowest point is
-    `switch_margin` metres lower (hysteresis, so a foot rolling from heel to toe does not flicker).
-    While a foot is planted, the root moves by the opposite of that foot's lowest point's
-    horizontal motion relative to the root (the same point on both frames), and vertically so the
-    lower foot's lowest point stays on the floor (y = 0). Returns (translations, planted foot
-    index per frame: 0 left, 1 right)."""
+    Each foot touches the floor with its lowest point (FEET: its ankle or its toe tip). A foot's share of the
+    contact falls off with how much higher its lowest point is than the other foot's, as
+    exp(-height difference / contact_sigma): one foot planted while the other swings, both during
+    double support and shuffles, with no switch to flicker. Frame to frame, the root moves by the
+    opposite of the contact-weighted horizontal motion of those points relative to the root (the
+    same point of each foot on both frames), and vertically so the lower foot touches the floor
+    (y = 0). Returns (translations, the left foot's contact share per frame)."""
     points = _foot_points(skeleton, world_rotations, world_positions)  # (F, 2, P, 3)
     frames = points.shape[0]
-    lowest_y = points[..., 1].min(axis=2)                                 # (F, 2)
-    planted = np.zeros(frames, np.int64)
-    current = int(np.argmin(lowest_y[0])) if frames else 0
-    for f in range(frames):
-        other = 1 - current
-        if lowest_y[f, other] < lowest_y[f, current] - switch_margin:
-            current = other
-        planted[f] = current
+    lowest = np.argmin(points[..., 1], axis=2)                            # (F, 2)
+    rows = np.arange(frames)[:, None]
+    feet = np.arange(2)[None, :]
+    height = points[rows, feet, lowest, 1]                                # (F, 2)
+    share = np.exp(-(height - height.min(axis=1, keepdims=True)) / contact_sigma)
+    share /= share.sum(axis=1, keepdims=True)
+    # Motion of each foot's current lowest point since the previous frame, relative to the root.
+    now = points[rows[1:], feet, lowest[1:]]                              # (F-1, 2, 3)
+    before = points[rows[:-1], feet, lowest[1:]]
+    step = np.sum(share[1:, :, None] * (now - before), axis=1)            # (F-1, 3)
     translations = np.zeros((frames, 3), np.float32)
-    for f in range(1, frames):
-        foot = planted[f]
-        k = int(np.argmin(points[f, foot, :, 1]))  # its lowest point now
-        step = points[f, foot, k] - points[f - 1, foot, k]
-        translations[f, 0] = translations[f - 1, 0] - step[0]
-        translations[f, 2] = translations[f - 1, 2] - step[2]
-    # Whichever foot is lower touches the floor: continuous, unlike the planted foot's height.
-    translations[:, 1] = -lowest_y.min(axis=1)
-    return translations, planted
+    translations[1:, 0] = -np.cumsum(step[:, 0])
+    translations[1:, 2] = -np.cumsum(step[:, 2])
+    translations[:, 1] = -height.min(axis=1)
+    return translations, share[:, 0]

@@ -85,6 +85,16 @@ class TakeWriter:
             sid = self._sensor_ids[(source_id, key)] = int(cur.lastrowid)
         return sid
 
+    def label_sensor(self, source_id: int, key: int, name: Optional[str] = None,
+                     segment: Optional[str] = None) -> None:
+        """Names a sensor and sets the H-Anim segment it is strapped to (its row is made if no
+        sample has come yet). None leaves a field as it is."""
+        sid = self._sensor(source_id, int(key))
+        if name is not None:
+            self._db.execute("UPDATE sensors SET name = ? WHERE id = ?", (name, sid))
+        if segment is not None:
+            self._db.execute("UPDATE sensors SET segment = ? WHERE id = ?", (segment or None, sid))
+
     def append(self, source_id: int, samples: Mapping[str, np.ndarray]) -> None:
         """Appends the arrays of Source.drain() / Decoder.feed()."""
         n = len(samples["sensor_id"])
@@ -175,3 +185,56 @@ def packet_bytes(packets: Mapping[str, np.ndarray], i: int) -> bytes:
     """Packet i of read_take(..., packets=True)["packets"] (or Source.drain_packets()) as bytes."""
     offsets = packets["offsets"]
     return packets["bytes"][int(offsets[i]):int(offsets[i + 1])].tobytes()
+
+
+def _match_sensor(sensors: list, key: str) -> list:
+    """The sensor rows (id, source_id, sensor_key, name, segment) a user's name for a sensor
+    means: its name, its protocol id ("3"), or SOURCE:ID ("2:3") when several sources share ids."""
+    source, _, sensor_key = key.rpartition(":")
+    hits = [r for r in sensors if r[3] == key]
+    if not hits and sensor_key.isdigit():
+        hits = [r for r in sensors if r[2] == int(sensor_key) and (not source or str(r[1]) == source)]
+    return hits
+
+
+def assign_segments(path: str, assignment: Mapping[str, str], segments=None) -> list:
+    """Sets which H-Anim segment each sensor of a finished take is strapped to: {sensor: segment},
+    the sensor by name, protocol id or SOURCE:ID, the segment "" to clear it. `segments`, when
+    given, are the names allowed (a rig's). Everything is checked first, so a bad entry changes
+    nothing; returns [(sensor name, old segment, new segment)]."""
+    if not os.path.isfile(path):
+        raise TakeError(f"{path}: no such take file")
+    db = sqlite3.connect(path, isolation_level=None)
+    try:
+        rows = db.execute("SELECT id, source_id, sensor_key, name, segment FROM sensors").fetchall()
+        changes = []
+        for key, segment in assignment.items():
+            hits = _match_sensor(rows, str(key))
+            if not hits:
+                known = ", ".join(f"{r[3]} (id {r[2]})" for r in rows) or "none"
+                raise TakeError(f"{path}: no sensor '{key}' (sensors: {known})")
+            if len(hits) > 1:
+                raise TakeError(f"{path}: '{key}' names {len(hits)} sensors of different sources; "
+                                f"write SOURCE:ID ({', '.join(f'{r[1]}:{r[2]}' for r in hits)})")
+            if segment and segments is not None and segment not in segments:
+                raise TakeError(f"{path}: segment '{segment}' for sensor '{key}' is not one of the "
+                                f"rig's: {', '.join(segments)}")
+            changes.append((hits[0], segment or None))
+        taken = {r[4]: r[3] for r in rows if r[4]}
+        for row, segment in changes:
+            taken.pop(row[4], None)
+        for row, segment in changes:
+            if segment and segment in taken:
+                raise TakeError(f"{path}: segment '{segment}' would carry two sensors ('{taken[segment]}' "
+                                f"and '{row[3]}'); one sensor per segment")
+            if segment:
+                taken[segment] = row[3]
+        db.execute("BEGIN")
+        for row, segment in changes:
+            db.execute("UPDATE sensors SET segment = ? WHERE id = ?", (segment, row[0]))
+        db.execute("COMMIT")
+        return [(row[3], row[4], segment) for row, segment in changes]
+    except sqlite3.Error as exc:
+        raise TakeError(f"{path}: cannot change the take ({exc})") from exc
+    finally:
+        db.close()

@@ -1,0 +1,68 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Accuracy of a solve against the simulator's ground truth (docs/calibration.md): the directions
+of the solved bones against the recorded motion's own, after one best-fit global rotation, so
+neither the two skeletons' proportions nor the world frame's choice enter.
+
+    truth = simulate_to_take("131_01.bvh", options, "sim.mctake")
+    ... calibrate and solve the take ...
+    errors = bone_direction_errors(skeleton, solved["world_rotations"], truth)
+"""
+from __future__ import annotations
+
+from typing import Dict, Sequence
+
+import numpy as np
+
+from . import quat
+
+# The bones the accuracy figures are about: hip->knee, knee->ankle, shoulder->elbow,
+# elbow->wrist, the spine and the neck, named by the H-Anim segment each is.
+COMPARED_BONES = ("l_thigh", "r_thigh", "l_calf", "r_calf", "l_upperarm", "r_upperarm",
+                  "l_forearm", "r_forearm", "l5", "c4")
+
+
+def best_fit_rotation(solved: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """The rotation matrix R minimising sum |R solved_i - true_i|^2 over unit vectors (N, 3)
+    (Kabsch, without reflection)."""
+    u, _, vt = np.linalg.svd(solved.T.astype(np.float64) @ true.astype(np.float64))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+
+
+def bone_direction_errors(skeleton, world_rotations: np.ndarray, truth: dict,
+                          bones: Sequence[str] = COMPARED_BONES,
+                          skip_prelude: bool = True) -> Dict[str, np.ndarray]:
+    """{segment: (N,) angle in degrees} between each solved bone (the segment's joint-frame X,
+    turned by its solved world rotation) and the motion's bone (the truth's rest direction turned
+    by the truth's segment orientation), per sample after the prelude. The solve's frames must be
+    the truth's samples (a simulated take resampled at the simulation's rate is)."""
+    segments = [str(s) for s in truth["segments"]]
+    names = list(skeleton.segment_names)
+    first = int(truth["prelude_samples"]) if skip_prelude else 0
+    count = min(world_rotations.shape[0], truth["segment_orientation"].shape[0])
+    x_axes = quat.rotate(skeleton.joint_frames, np.float32([1, 0, 0]))
+    pairs = {}
+    for bone in bones:
+        if bone not in segments or bone not in names:
+            continue
+        i, k = segments.index(bone), names.index(bone)
+        true = quat.rotate(truth["segment_orientation"][first:count, i],
+                           np.float32(truth["segment_rest_direction"][i]))
+        solved = quat.rotate(np.ascontiguousarray(world_rotations[first:count, k]), x_axes[k])
+        pairs[bone] = (true / np.linalg.norm(true, axis=1, keepdims=True),
+                       solved / np.linalg.norm(solved, axis=1, keepdims=True))
+    if not pairs:
+        raise ValueError("none of the compared bones is both simulated and in the skeleton")
+    r = best_fit_rotation(np.concatenate([p[1] for p in pairs.values()]),
+                          np.concatenate([p[0] for p in pairs.values()]))
+    return {bone: np.degrees(np.arccos(np.clip(np.sum(true * (solved @ r.T), axis=1), -1.0, 1.0)))
+            for bone, (true, solved) in pairs.items()}
+
+
+def summary(errors: Dict[str, np.ndarray]) -> dict:
+    """Mean over everything, the worst frame (the largest error of any bone in a frame) and the
+    mean per bone, in degrees."""
+    table = np.stack(list(errors.values()), axis=1)
+    return {"mean": float(table.mean()), "worst": float(table.max()),
+            "worst_frame_mean": float(table.mean(axis=1).max()),
+            "per_bone": {b: float(e.mean()) for b, e in errors.items()}}
