@@ -92,8 +92,16 @@ def test_record_assign_and_convert_on_the_command_line(tmp_path, shared_data, ca
     assert cli.main(["assign", take, "sensor 3=pelvis"]) == 1
     assert "would carry two sensors" in capsys.readouterr().err
     out = str(tmp_path / "walk.bvh")
-    assert cli.main(["convert", take, "--out", out, "--calibrate", "npose"]) == 0
+    assert cli.main(["convert", take, "--out", out, "--calibrate", "npose", "--save-calibration",
+                     "--nudge", "sensor 5=0,1,0:5", "--segment-length", "l_thigh=0.45",
+                     "--height", "1.8"]) == 0
     assert os.path.getsize(out) > 100_000
+    import sqlite3
+    from microcap.solver import Calibration
+    with sqlite3.connect(take) as db:
+        (method, data), = db.execute("SELECT method, data FROM calibrations").fetchall()
+    assert method == "npose" and len(Calibration.from_json(data).sensors) == 16
+    assert cli.main(["convert", take, "--out", out, "--nudge", "sensor 5=0,0,0:5"]) == 2
 
 
 def test_opensense_mtw_solves_to_a_plausible_lower_body(shared_data, loa1):

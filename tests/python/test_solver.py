@@ -89,19 +89,22 @@ def test_noise_mounting_and_heading(tmp_path_factory, shared_data, loa1):
 
 
 def test_drift_over_the_take(tmp_path_factory, shared_data, loa1):
-    frames, truth = _simulated(tmp_path_factory, shared_data, drift_deg_per_min=1.0, heading_deg=-30.0)
+    """Each sensor's world drifting on its own at up to 1 deg/min, over the walk played back and
+    forth 12 times (100 s): the error grows with the drift the calibration cannot see."""
+    frames, truth = _simulated(tmp_path_factory, shared_data, drift_deg_per_min=1.0,
+                               drift_per_sensor=True, loop=12, heading_deg=-30.0)
     cal, solved = _solve(loa1, frames, restrict=False)
     errors = evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth)
-    table = np.stack(list(errors.values()), axis=1).mean(axis=1)
-    seconds = np.arange(len(table)) / 100.0
-    windows = [(a, a + 2.0) for a in np.arange(0.0, seconds[-1], 2.0)]
-    growth = [float(table[(seconds >= a) & (seconds < b)].mean()) for a, b in windows]
-    print("\n1 deg/min drift, mean bone error per 2 s: " +
-          ", ".join(f"{a:.0f}-{b:.0f} s {g:.3f}" for (a, b), g in zip(windows, growth)))
-    # The drift is a turn of the sensors' world about the vertical: by the end of this 10 s take
-    # 0.17 deg, which the error follows.
-    assert growth[-1] - growth[0] < 0.3
-    assert max(growth) < 0.5
+    per_frame = np.stack(list(errors.values()), axis=1).mean(axis=1)
+    seconds = np.arange(len(per_frame)) / 100.0
+    windows = [(a, a + 20.0) for a in np.arange(0.0, seconds[-1] - 1.0, 20.0)]
+    growth = [float(per_frame[(seconds >= a) & (seconds < b)].mean()) for a, b in windows]
+    rates = truth["drift_rates_deg_per_min"]
+    print(f"\ndrift up to 1 deg/min per sensor (|rate| mean {np.abs(rates).mean():.2f} deg/min), "
+          "mean bone error per 20 s: " +
+          ", ".join(f"{a:.0f}-{b:.0f} s {g:.2f}" for (a, b), g in zip(windows, growth)))
+    assert growth[-1] > growth[0]                       # it does grow...
+    assert growth[-1] < np.abs(rates).max() * seconds[-1] / 60 + 0.3  # ...by no more than the drift
 
 
 def test_heading_is_not_observable_without_motion(loa1, tmp_path):

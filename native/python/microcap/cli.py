@@ -165,12 +165,35 @@ def cmd_convert(args) -> int:
     if args.amount is not None and not 0.0 <= args.amount <= 1.0:
         print("microcap convert: --amount must lie in [0, 1]", file=sys.stderr)
         return 2
+    lengths, nudges = {}, []
+    for item in args.segment_length or []:
+        segment, sep, metres = item.partition("=")
+        try:
+            lengths[segment] = float(metres)
+        except ValueError:
+            sep = ""
+        if not sep or not segment:
+            print(f"microcap convert: --segment-length {item}: expected SEGMENT=METRES", file=sys.stderr)
+            return 2
+    for item in args.nudge or []:
+        try:
+            sensor, rest = item.split("=", 1)
+            axis, degrees = rest.split(":", 1)
+            nudges.append((sensor, [float(v) for v in axis.split(",")], float(degrees)))
+            if len(nudges[-1][1]) != 3 or not any(nudges[-1][1]):
+                raise ValueError
+        except ValueError:
+            print(f"microcap convert: --nudge {item}: expected SENSOR=X,Y,Z:DEGREES (a non-zero "
+                  f"axis in the segment's frame)", file=sys.stderr)
+            return 2
     options = ConvertOptions(rig=args.rig, calibrate=args.calibrate, root_motion=args.root_motion,
                              filter_mode=args.filter,
                              amount=0.5 if args.amount is None else args.amount,
                              source=args.from_ or "auto", rate_hz=args.rate,
                              restrict=not args.no_limits, heading_deg=args.heading,
-                             height=args.height, assignment=parse_assignments(args.assign or []))
+                             height=args.height, assignment=parse_assignments(args.assign or []),
+                             segment_lengths=lengths, nudges=nudges,
+                             save_calibration=args.save_calibration)
     interactive = sys.stderr.isatty()
     try:
         result = convert(args.input, args.out, options,
@@ -423,6 +446,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the performer's heading in the sensors' world at calibration, if known "
                         "(default: estimated from the knees' motion)")
     c.add_argument("--height", type=float, metavar="M", help="the subject's height: scale the rig to it")
+    c.add_argument("--segment-length", action="append", metavar="SEGMENT=METRES",
+                   help="a measured segment length (l_thigh=0.43; repeatable), after --height")
+    c.add_argument("--nudge", action="append", metavar="SENSOR=X,Y,Z:DEG",
+                   help="turn one sensor's mounting by hand, about an axis of its segment's frame "
+                        "(repeatable)")
+    c.add_argument("--save-calibration", action="store_true",
+                   help="store the calibration in the input take (its calibrations table)")
     c.add_argument("--assign", action="append", metavar="SENSOR=SEGMENT",
                    help="override the take's sensor-to-segment assignment (repeatable)")
     c.add_argument("--no-limits", action="store_true",

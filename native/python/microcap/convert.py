@@ -49,6 +49,9 @@ class ConvertOptions:
     height: Optional[float] = None    # subject height, metres (rig scaled to it)
     segment_lengths: Dict[str, float] = field(default_factory=dict)
     assignment: Dict[str, str] = field(default_factory=dict)  # sensor name or id -> segment
+    # Hand corrections of single mountings: (sensor name or segment, axis (3,), degrees).
+    nudges: List[tuple] = field(default_factory=list)
+    save_calibration: bool = False    # a take as input: store the calibration in it
 
 
 @dataclass
@@ -160,6 +163,14 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
                                                heading_deg=options.heading_deg)
                 say(f"calibrated in the {options.calibrate} pose over frames {calibration.window[0]}-"
                     f"{calibration.window[1]}, heading {calibration.heading_deg:.1f} deg")
+            for sensor, axis, degrees in options.nudges:
+                calibration.nudge(sensor, axis, degrees)
+            if options.save_calibration:
+                if kind != "take":
+                    raise ConvertError(f"{input_path}: only a take keeps a calibration (import "
+                                       f"or record it into one first)")
+                from .take import add_calibration
+                add_calibration(input_path, calibration.pose, calibration.to_json())
             warnings += calibration.warnings
             solved = solver.solve(skeleton, calibration, frames, restrict=options.restrict,
                                   filter_mode=options.filter_mode, amount=options.amount)

@@ -80,6 +80,7 @@ The ground truth (run() writes it as .npz; simulate() returns it as a dict)
     device_time_s (N,)            the device time on the wire (NaN where there is none: slimevr)
     lost_counters                 the counters of what was lost on purpose
     mounting_offset (S, 4), world_to_hanim (4,), drift_deg_per_min, noise_deg, protocol
+    drift_rates_deg_per_min (S,)  each sensor's drift (all equal unless drift_per_sensor)
     prelude_kind ("none", "tpose", "npose", "rest"), prelude_seconds, prelude_samples,
     prelude_definition (text), and with a prelude prelude_orientation (S, 4): the pose's q_HB.
 """
@@ -293,6 +294,13 @@ class SimulationOptions:
     mount_deg: float = 20.0       # size of each random mounting offset
     noise_deg: float = 0.0        # RMS of the per-sample orientation noise
     drift_deg_per_min: float = 0.0
+    # False: the sensors share one world, which turns at drift_deg_per_min (a suit fusing to one
+    # heading). True: each sensor's world turns on its own, at drift_deg_per_min times a factor
+    # drawn uniformly from [-1, 1] (magnetometer-free IMUs, each integrating its own gyro bias).
+    drift_per_sensor: bool = False
+    # Play the motion this many times, forward then backward then forward..., so it stays
+    # continuous: a longer take from a short capture (for drift over minutes).
+    loop: int = 1
     heading_deg: float = 0.0      # the sensor world's heading against H-Anim's
     loss: float = 0.0             # probability a wire unit (frame, message, datagram) is lost
     reorder: float = 0.0          # probability one is swapped with the next
@@ -477,6 +485,12 @@ def simulate(motion_path: str, options: SimulationOptions):
     rng = np.random.default_rng(options.seed)
     cols = [bvh.joints.index(j) for j in options.sensors]
     motion_q = bvh.world_rotations()[:, cols]  # (F, S, 4)
+    if options.loop < 1:
+        raise SimulationError(f"loop must be at least 1, got {options.loop}")
+    if options.loop > 1:  # forward, backward, forward...: no jump where the passes meet
+        forward = np.arange(motion_q.shape[0])
+        passes = [forward] + [(forward[::-1] if k % 2 else forward)[1:] for k in range(1, options.loop)]
+        motion_q = motion_q[np.concatenate(passes)]
     kind, prelude_s = parse_prelude(options.prelude)
 
     # Sample k at k / rate, from the prelude's start to the motion's last frame.
@@ -500,10 +514,13 @@ def simulate(motion_path: str, options: SimulationOptions):
     q_wh = quat.conjugate(q_hw)
     readings = quat.multiply(quat.multiply(np.broadcast_to(q_wh, truth_q.shape).copy(), truth_q),
                              np.broadcast_to(quat.conjugate(mount), truth_q.shape).copy())
+    drift_rates = np.full(n_sensors, options.drift_deg_per_min)
     if options.drift_deg_per_min:
-        drift = quat.from_axis_angle(np.tile(np.float32([0, 0, 1]), (len(times), 1)),
-                                     np.radians(options.drift_deg_per_min * times / 60).astype(np.float32))
-        readings = quat.multiply(np.repeat(drift[:, None], n_sensors, axis=1), readings)
+        if options.drift_per_sensor:
+            drift_rates = options.drift_deg_per_min * rng.uniform(-1.0, 1.0, n_sensors)
+        angles = np.radians(times[:, None] * drift_rates[None, :] / 60).astype(np.float32)
+        drift = quat.from_axis_angle(np.tile(np.float32([0, 0, 1]), angles.shape + (1,)), angles)
+        readings = quat.multiply(drift, readings)
     if options.noise_deg:
         sigma = math.radians(options.noise_deg) / math.sqrt(3)
         rv = rng.normal(scale=sigma, size=readings.shape[:-1] + (3,)).astype(np.float32)
@@ -544,6 +561,7 @@ def simulate(motion_path: str, options: SimulationOptions):
         "mounting_offset": mount,
         "world_to_hanim": q_hw, "lost_counters": np.array(lost, dtype=np.int64),
         "drift_deg_per_min": options.drift_deg_per_min, "noise_deg": options.noise_deg,
+        "drift_rates_deg_per_min": drift_rates,
         "prelude_kind": kind, "prelude_seconds": prelude_s,
         "prelude_samples": int(np.count_nonzero(in_prelude)),
         "prelude_definition": PRELUDE_DEFINITIONS[kind] + (

@@ -238,3 +238,20 @@ def assign_segments(path: str, assignment: Mapping[str, str], segments=None) -> 
         raise TakeError(f"{path}: cannot change the take ({exc})") from exc
     finally:
         db.close()
+
+
+def add_calibration(path: str, method: str, data: str) -> int:
+    """Stores a calibration (JSON text, microcap.solver.Calibration.to_json) in a finished take's
+    `calibrations` table; returns its id. The take's samples are untouched, so it can be
+    calibrated again at any time."""
+    if not os.path.isfile(path):
+        raise TakeError(f"{path}: no such take file")
+    db = sqlite3.connect(path, isolation_level=None)
+    try:
+        cur = db.execute("INSERT INTO calibrations (created_utc, method, data) VALUES (?, ?, ?)",
+                         (_utc_now(), method, data))
+        return int(cur.lastrowid)
+    except sqlite3.Error as exc:
+        raise TakeError(f"{path}: cannot store the calibration ({exc})") from exc
+    finally:
+        db.close()
