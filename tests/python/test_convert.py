@@ -132,9 +132,11 @@ def test_mvnx_segments_by_default_and_sensors_on_request(shared_data, tmp_path):
     mvnx = os.path.join(shared_data, "mvnx_parser_fixture", "Meri-020.mvnx")
     segments = convert(mvnx, str(tmp_path / "meri.bvh"))
     assert segments.calibration is None and segments.motion.frame_count >= 4
-    with pytest.raises(ConvertError, match="Meri-020.mvnx: .*"):
-        # 4 frames: too short for a still second to calibrate from its sensors.
-        convert(mvnx, None, ConvertOptions(source="sensors"))
+    # Its raw sensors: only 4 frames, so the calibration says its window is too short.
+    sensors = convert(mvnx, str(tmp_path / "meri-sensors.csv"), ConvertOptions(source="sensors", calibrate="npose"))
+    assert sensors.calibration is not None and len(sensors.calibration.sensors) >= 15
+    assert any("calibration window: only 4 frames" in w for w in sensors.warnings)
+    assert np.all(np.isfinite(sensors.motion.world_positions))
 
 
 def test_errors_name_the_file(tmp_path):

@@ -64,9 +64,10 @@ class Frames:
     def frame_time(self) -> float:
         return float(np.median(np.diff(self.times))) if len(self.times) > 1 else 0.01
 
-    def assigned(self) -> "Frames":
-        """Only the sensors that have a segment."""
-        keep = [i for i, s in enumerate(self.segments) if s]
+    def assigned(self, skeleton=None) -> "Frames":
+        """Only the sensors that have a segment (of the skeleton's, when one is given)."""
+        known = None if skeleton is None else set(skeleton.segment_names) | set(skeleton.joint_names)
+        keep = [i for i, s in enumerate(self.segments) if s and (known is None or s in known)]
         return Frames(self.times, np.ascontiguousarray(self.readings[:, keep]),
                       [self.names[i] for i in keep], [self.segments[i] for i in keep],
                       [self.sensor_ids[i] for i in keep] if self.sensor_ids else [])
@@ -215,9 +216,8 @@ def find_still_window(frames: Frames, seconds: float = 1.0, search_s: float = 10
     dt = frames.frame_time
     n = max(2, int(round(seconds / dt)))
     limit = min(len(frames.times), max(n, int(round(search_s / dt))))
-    if limit < n:
-        raise ValueError(f"the take is {len(frames.times) * dt:.2f} s long; calibration needs a "
-                         f"still window of {seconds} s")
+    if limit < n:  # a take shorter than the window: all of it (calibrate warns)
+        n = limit
     q = frames.readings[:limit]
     valid = np.isfinite(q[..., 0])                                     # (F, S)
     pair = valid[1:] & valid[:-1]
@@ -261,9 +261,12 @@ def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tu
       long axis only as well as the performer matched the pose (palms, feet). With motion after
       the pose, each twist is refined so the joint above the segment moves within its degrees of
       freedom (refine_twists); the segment's direction, and so every bone direction, is unchanged."""
-    frames = frames.assigned()
+    off_rig = [f"sensor '{n}' is on '{g}', which rig '{skeleton.name}' does not have: ignored"
+               for n, g in zip(frames.names, frames.segments)
+               if g and g not in skeleton.segment_names and g not in skeleton.joint_names]
+    frames = frames.assigned(skeleton)
     if not frames.segments:
-        raise ValueError("no sensor is assigned to a segment; nothing to calibrate "
+        raise ValueError("no sensor is assigned to a segment of the rig; nothing to calibrate "
                          "(assign sensors with --assign SENSOR=SEGMENT)")
     if pose not in skeleton.pose_names:
         raise KeyError(f"rig '{skeleton.name}' has no pose '{pose}' (poses: "
@@ -272,7 +275,11 @@ def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tu
         window = find_still_window(frames)
     first, end = window
     pose_world = skeleton.pose_world_rotations(pose)
-    warnings: List[str] = []
+    warnings: List[str] = list(off_rig)
+    if (end - first) * frames.frame_time < 0.5:
+        warnings.append(f"calibration window: only {end - first} frames "
+                        f"({(end - first) * frames.frame_time:.3f} s); hold the pose for a second "
+                        f"or more for a reliable calibration")
     observable = True
     if heading_deg is None:
         heading_deg, observable = estimate_heading(skeleton, frames, pose, window,
@@ -420,7 +427,7 @@ def estimate_heading(skeleton, frames: Frames, pose: str, window: tuple, max_fra
     two headings 180 degrees apart that fit a hinge equally, the one whose flexion stays within
     the joint's limits wins. Returns (heading, observable): not observable when the hinges hardly
     move (a static take)."""
-    frames = frames.assigned()
+    frames = frames.assigned(skeleton)
     first, end = window
     pose_world = skeleton.pose_world_rotations(pose)
     names = list(skeleton.joint_names)
@@ -564,7 +571,7 @@ def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = T
     """Solves every frame: readings -> (filtered) -> segment orientations -> local rotations ->
     restricted -> forward kinematics. Returns the arrays of _core.solve plus "times" and
     "joint_names". Sensors are matched to the calibration by segment."""
-    frames = frames.assigned()
+    frames = frames.assigned(skeleton)
     index = {seg: i for i, seg in enumerate(frames.segments)}
     missing = [s.segment for s in calibration.sensors if s.segment not in index]
     if missing:
