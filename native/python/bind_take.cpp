@@ -44,6 +44,8 @@ py::dict take_dict(Take& take, const py::capsule& owner) {
     d["name"] = optional_text(s.name);
     d["segment"] = optional_text(s.segment);
     d["source_url"] = s.source_url;
+    d["source_id"] = s.source_id;
+    d["protocol"] = s.source_protocol;
     d["arrival_ns"] = column(s.arrival_ns, {n}, owner, "arrival_ns");
     d["device_time_s"] = column(s.device_time_s, {n}, owner, "device_time_s");
     d["counter"] = column(s.counter, {n}, owner, "counter");

@@ -233,6 +233,7 @@ class TakeReader {
       const std::string where = "source " + std::to_string(id);
       if (!text(stmt.get(), 1, where, &url) || !text(stmt.get(), 2, where, &protocol)) return false;
       if (!source_urls_.emplace(id, std::move(url)).second) return fail(where + " appears twice");
+      source_protocols_.emplace(id, std::move(protocol));
     }
     return !failed_;
   }
@@ -256,6 +257,7 @@ class TakeReader {
         return fail(where + " refers to source " + std::to_string(s.source_id) + ", which the take does not have");
       }
       s.source_url = source->second;
+      s.source_protocol = source_protocols_.at(s.source_id);
       if (!sensor_index_.emplace(s.id, take->sensors.size()).second) return fail(where + " appears twice");
       take->sensors.push_back(std::move(s));
     }
@@ -375,7 +377,7 @@ class TakeReader {
   bool has_meta_table_ = false, has_packets_table_ = false;
   std::string not_a_table_;  // a view or index where a table belongs
   bool failed_ = false;
-  std::unordered_map<std::int64_t, std::string> source_urls_;
+  std::unordered_map<std::int64_t, std::string> source_urls_, source_protocols_;
   std::unordered_map<std::int64_t, std::size_t> sensor_index_;
 };
 

@@ -58,7 +58,7 @@ def test_perfect_sensors_give_the_motions_bone_directions(perfect, loa1):
     cal, solved = _solve(loa1, frames, restrict=False)
     assert cal.heading_observable and abs(cal.heading_deg) < 0.5
     assert cal.warnings == []
-    s = _report("perfect sensors, restriction off", evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth))
+    s = _report("perfect sensors, restriction off", evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth, times=frames.start_s + frames.times))
     assert s["mean"] <= 0.5
     assert s["worst"] < 1.0
 
@@ -67,9 +67,9 @@ def test_restriction_costs_little_and_says_where(perfect, loa1):
     frames, truth = perfect
     _, free = _solve(loa1, frames, restrict=False)
     _, restricted = _solve(loa1, frames, restrict=True)
-    free_s = evaluate.summary(evaluate.bone_direction_errors(loa1, free["world_rotations"], truth))
+    free_s = evaluate.summary(evaluate.bone_direction_errors(loa1, free["world_rotations"], truth, times=frames.start_s + frames.times))
     s = _report("perfect sensors, restriction on",
-                evaluate.bone_direction_errors(loa1, restricted["world_rotations"], truth))
+                evaluate.bone_direction_errors(loa1, restricted["world_rotations"], truth, times=frames.start_s + frames.times))
     removed = np.degrees(restricted["removed_angles"]).mean(axis=0)
     print("mean angle the dynamics model removes, by joint: " + ", ".join(
         f"{n} {r:.1f}" for n, r in zip(loa1.joint_names, removed) if r > 0.5))
@@ -83,7 +83,7 @@ def test_noise_mounting_and_heading(tmp_path_factory, shared_data, loa1):
     cal, solved = _solve(loa1, frames, restrict=False)
     assert abs(cal.heading_deg - 60.0) < 1.0, cal.heading_deg
     s = _report("1 deg RMS noise, 30 deg mountings, 60 deg heading",
-                evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth))
+                evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth, times=frames.start_s + frames.times))
     assert s["mean"] <= 2.0
     assert s["worst"] <= 10.0
 
@@ -94,7 +94,7 @@ def test_drift_over_the_take(tmp_path_factory, shared_data, loa1):
     frames, truth = _simulated(tmp_path_factory, shared_data, drift_deg_per_min=1.0,
                                drift_per_sensor=True, loop=12, heading_deg=-30.0)
     cal, solved = _solve(loa1, frames, restrict=False)
-    errors = evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth)
+    errors = evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth, times=frames.start_s + frames.times)
     per_frame = np.stack(list(errors.values()), axis=1).mean(axis=1)
     seconds = np.arange(len(per_frame)) / 100.0
     windows = [(a, a + 20.0) for a in np.arange(0.0, seconds[-1] - 1.0, 20.0)]
@@ -195,7 +195,7 @@ def test_dropouts_hold_and_are_flagged(tmp_path_factory, shared_data, loa1):
     assert np.all(np.isfinite(solved["world_positions"]))
     missing = (solved["flags"] & microcap._core.SOLVE_SENSOR_MISSING) != 0
     np.testing.assert_array_equal(missing, gaps.any(axis=1))
-    s = _report("10 % loss", evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth))
+    s = _report("10 % loss", evaluate.bone_direction_errors(loa1, solved["world_rotations"], truth, times=frames.start_s + frames.times))
     assert s["mean"] < 2.0
 
 
@@ -247,3 +247,69 @@ def test_frames_from_take_bridge_short_gaps_only(loa1):
     assert f.readings.shape == (22, 1, 4)
     valid = np.isfinite(f.readings[:, 0, 0])
     assert valid[:3].all() and not valid[3:20].any() and valid[20:].all()
+
+
+def _one_sensor_take(arrival_s, device_s, angle, protocol="microcap", name="a", segment="pelvis",
+                     source_id=1, key=0):
+    q = quat.from_axis_angle(np.tile(np.float32([0, 1, 0]), (len(angle), 1)), np.float32(angle))
+    return {"name": name, "segment": segment, "sensor_key": key, "source_id": source_id,
+            "protocol": protocol, "arrival_ns": np.round(np.asarray(arrival_s) * 1e9).astype(np.int64),
+            "device_time_s": np.asarray(device_s, np.float64), "orientation": q}
+
+
+def test_a_wrapped_device_clock_is_unwrapped():
+    wrap = 2.0 ** 32 * 1e-6
+    t = np.arange(2000) / 100.0
+    jitter = np.random.default_rng(0).uniform(0, 0.008, len(t))
+    take = {"sensors": {1: _one_sensor_take(1000 + t + jitter, (wrap - 10 + t) % wrap, 0.5 * t)}}
+    f = solver.frames_from_take(take)
+    assert len(f.times) == 2000 and any("wrapped 1 time" in w for w in f.warnings)
+    true = quat.from_axis_angle(np.tile(np.float32([0, 1, 0]), (2000, 1)), np.float32(0.5 * f.times))
+    err = np.degrees(solver.angle_between(f.readings[:, 0], true))
+    assert err.max() < 0.05
+
+
+def test_two_devices_whose_clocks_run_apart_stay_together():
+    t = np.arange(0, 600, 0.01)
+    angle = np.sin(t)
+    fast = _one_sensor_take(t, t * (1 + 50e-6), angle, name="fast", segment="pelvis", source_id=1)
+    slow = _one_sensor_take(t, 3.0 + t * (1 - 50e-6), angle, name="slow", segment="l5", source_id=2)
+    f = solver.frames_from_take({"sensors": {1: fast, 2: slow}})
+    ok = np.all(np.isfinite(f.readings[..., 0]), axis=1)
+    apart = np.degrees(solver.angle_between(f.readings[ok, 0], f.readings[ok, 1]))
+    assert apart.max() < 0.1, apart.max()
+
+
+def test_a_burst_without_device_clock_is_spread_or_needs_a_rate():
+    n = 300
+    stamps = np.repeat(np.arange(n // 3) * 0.03, 3)  # three samples per read
+    take = {"sensors": {1: _one_sensor_take(stamps, np.full(n, np.nan), np.linspace(0, 1, n), protocol="bno08x-rvc")}}
+    f = solver.frames_from_take(take)
+    assert abs(f.frame_time - 0.01) < 1e-6 and np.isfinite(f.readings[:, 0, 0]).mean() > 0.95
+    assert any("without a magnetometer" in w for w in f.warnings)
+    at_once = {"sensors": {1: _one_sensor_take(np.zeros(n), np.full(n, np.nan), np.linspace(0, 1, n))}}
+    with pytest.raises(ValueError, match="all arrived at once .* --rate HZ"):
+        solver.frames_from_take(at_once)
+    assert len(solver.frames_from_take(at_once, rate_hz=100).times) == n
+    with pytest.raises(ValueError, match="rate 0 Hz: expected more than 0"):
+        solver.frames_from_take(at_once, rate_hz=0)
+
+
+def test_assignment_keys_must_name_one_sensor():
+    t = np.arange(100) / 100.0
+    take = {"sensors": {1: _one_sensor_take(t, t, t, name="sensor 0", segment=None, source_id=1),
+                        2: _one_sensor_take(t, t, t, name="sensor 0", segment=None, source_id=2)}}
+    with pytest.raises(ValueError, match=r"'senor 0=pelvis': no such sensor"):
+        solver.frames_from_take(take, assignment={"senor 0": "pelvis"})
+    with pytest.raises(ValueError, match=r"2 sensors answer to '0'; write SOURCE:ID \(1:0, 2:0\)"):
+        solver.frames_from_take(take, assignment={"0": "pelvis"})
+    f = solver.frames_from_take(take, assignment={"2:0": "pelvis"})
+    assert f.segments == [None, "pelvis"]
+
+
+def test_calibration_json_is_strict(perfect, loa1):
+    import json
+    frames, _ = perfect
+    text = solver.calibrate(loa1, frames, "tpose", heading_deg=0.0, refine_twists=False).to_json()
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    assert '"deviation_deg": null' in text

@@ -27,6 +27,7 @@ struct TakeSensor {
   std::int64_t sensor_key = 0;  // the protocol's sensor id
   std::optional<std::string> name, segment;
   std::string source_url;
+  std::string source_protocol;  // the decoder its samples came through (sources.protocol)
 
   std::vector<std::int64_t> arrival_ns;
   std::vector<double> device_time_s;

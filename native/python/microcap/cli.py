@@ -70,6 +70,18 @@ def cmd_record(args) -> int:
     from . import Source
     from .take import TakeWriter
 
+    # Checked before anything is opened or created, so a typo leaves no take behind.
+    assignment = parse_assignments(args.assign or [])
+    if assignment:
+        from . import load_skeleton
+        segments = list(load_skeleton().segment_names)
+        for key, segment in assignment.items():
+            if not key.isdigit():
+                raise ValueError(f"--assign {key}={segment}: while recording, name a sensor by its "
+                                 f"protocol id (e.g. 0=pelvis); rename later with microcap assign")
+            if segment and segment not in segments:
+                raise ValueError(f"--assign {key}={segment}: '{segment}' is not a segment of the "
+                                 f"H-Anim LOA-1 rig ({', '.join(segments)})")
     source = Source(args.source, packets=True)  # the take keeps the raw bytes as well
     interactive = sys.stderr.isatty()
     started = time.monotonic()
@@ -85,13 +97,9 @@ def cmd_record(args) -> int:
             if not everything or not len(packets["arrival_ns"]):
                 break
 
-    assignment = parse_assignments(args.assign or [])
     with TakeWriter(args.out, {"source": args.source}) as take:
         source_id = take.add_source(args.source, source.protocol)
         for key, segment in assignment.items():
-            if not key.isdigit():
-                raise ValueError(f"--assign {key}={segment}: while recording, name a sensor by its "
-                                 f"protocol id (e.g. 0=pelvis); rename later with microcap assign")
             take.label_sensor(source_id, int(key), segment=segment)
         try:
             while args.duration is None or time.monotonic() - started < args.duration:
@@ -147,6 +155,10 @@ def cmd_assign(args) -> int:
     if args.truth:
         import numpy as np
         with np.load(args.truth) as truth:
+            if "sensor_to_segment" not in truth.files:
+                print(f"microcap assign: {args.truth}: not a simulator's ground truth (it has no "
+                      f"sensor_to_segment)", file=sys.stderr)
+                return 1
             assignment.update(json.loads(str(truth["sensor_to_segment"])))
     assignment.update(parse_assignments(args.pairs))
     if not assignment:
@@ -162,9 +174,26 @@ def cmd_assign(args) -> int:
 def cmd_convert(args) -> int:
     from .convert import ConvertError, ConvertOptions, convert
 
+    import math
+
     if args.amount is not None and not 0.0 <= args.amount <= 1.0:
         print("microcap convert: --amount must lie in [0, 1]", file=sys.stderr)
         return 2
+    for option, value in (("--heading", args.heading), ("--height", args.height), ("--rate", args.rate)):
+        if value is not None and not math.isfinite(value):
+            print(f"microcap convert: {option} {value}: expected a number", file=sys.stderr)
+            return 2
+    window = None
+    if args.calibration_window:
+        try:
+            first, last = (float(v) for v in args.calibration_window.split(":"))
+            if not 0 <= first < last:
+                raise ValueError
+            window = (first, last)
+        except ValueError:
+            print(f"microcap convert: --calibration-window {args.calibration_window}: expected "
+                  f"START:END in seconds, START < END", file=sys.stderr)
+            return 2
     lengths, nudges = {}, []
     for item in args.segment_length or []:
         segment, sep, metres = item.partition("=")
@@ -193,7 +222,7 @@ def cmd_convert(args) -> int:
                              restrict=not args.no_limits, heading_deg=args.heading,
                              height=args.height, assignment=parse_assignments(args.assign or []),
                              segment_lengths=lengths, nudges=nudges,
-                             save_calibration=args.save_calibration)
+                             save_calibration=args.save_calibration, calibration_window_s=window)
     interactive = sys.stderr.isatty()
     try:
         result = convert(args.input, args.out, options,
@@ -451,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--nudge", action="append", metavar="SENSOR=X,Y,Z:DEG",
                    help="turn one sensor's mounting by hand, about an axis of its segment's frame "
                         "(repeatable)")
+    c.add_argument("--calibration-window", metavar="START:END",
+                   help="the seconds of the take in which the pose is held (default: the stillest "
+                        "second of the first ten)")
     c.add_argument("--save-calibration", action="store_true",
                    help="store the calibration in the input take (its calibrations table)")
     c.add_argument("--assign", action="append", metavar="SENSOR=SEGMENT",

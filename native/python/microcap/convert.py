@@ -52,6 +52,7 @@ class ConvertOptions:
     # Hand corrections of single mountings: (sensor name or segment, axis (3,), degrees).
     nudges: List[tuple] = field(default_factory=list)
     save_calibration: bool = False    # a take as input: store the calibration in it
+    calibration_window_s: Optional[tuple] = None  # (start, end) seconds of the held pose
 
 
 @dataclass
@@ -157,10 +158,16 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
             say(f"{input_path}: {len(frames.times)} frames at {1 / frames.frame_time:.1f} Hz from "
                 f"{sum(1 for s in frames.segments if s)} assigned sensors")
             if options.calibrate == "none":
-                calibration = _uncalibrated(skeleton, frames, options.heading_deg or 0.0)
+                calibration = _uncalibrated(skeleton, frames.assigned(skeleton), options.heading_deg or 0.0)
+                warnings += frames.warnings
             else:
+                window = None
+                if options.calibration_window_s is not None:
+                    start, end = options.calibration_window_s
+                    window = (int(round(start / frames.frame_time)),
+                              min(len(frames.times), int(round(end / frames.frame_time))))
                 calibration = solver.calibrate(skeleton, frames, options.calibrate,
-                                               heading_deg=options.heading_deg)
+                                               heading_deg=options.heading_deg, window=window)
                 say(f"calibrated in the {options.calibrate} pose over frames {calibration.window[0]}-"
                     f"{calibration.window[1]}, heading {calibration.heading_deg:.1f} deg")
             for sensor, axis, degrees in options.nudges:

@@ -9,7 +9,7 @@ neither the two skeletons' proportions nor the world frame's choice enter.
 """
 from __future__ import annotations
 
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 
@@ -30,25 +30,37 @@ def best_fit_rotation(solved: np.ndarray, true: np.ndarray) -> np.ndarray:
 
 
 def bone_direction_errors(skeleton, world_rotations: np.ndarray, truth: dict,
-                          bones: Sequence[str] = COMPARED_BONES,
-                          skip_prelude: bool = True) -> Dict[str, np.ndarray]:
+                          bones: Sequence[str] = COMPARED_BONES, skip_prelude: bool = True,
+                          times: Optional[np.ndarray] = None) -> Dict[str, np.ndarray]:
     """{segment: (N,) angle in degrees} between each solved bone (the segment's joint-frame X,
     turned by its solved world rotation) and the motion's bone (the truth's rest direction turned
-    by the truth's segment orientation), per sample after the prelude. The solve's frames must be
-    the truth's samples (a simulated take resampled at the simulation's rate is)."""
+    by the truth's segment orientation), per solved frame after the prelude. `times` are the
+    solved frames' times on the truth's clock (Frames.start_s + Frames.times for a take made by
+    simulate_to_take); each frame is compared with the truth's sample nearest in time (without
+    them, frame i with sample i)."""
     segments = [str(s) for s in truth["segments"]]
     names = list(skeleton.segment_names)
-    first = int(truth["prelude_samples"]) if skip_prelude else 0
-    count = min(world_rotations.shape[0], truth["segment_orientation"].shape[0])
+    truth_t = np.asarray(truth["time_s"], np.float64)
+    if times is None:
+        index = np.arange(min(world_rotations.shape[0], len(truth_t)))
+    else:
+        times = np.asarray(times, np.float64)[:world_rotations.shape[0]]
+        after = np.clip(np.searchsorted(truth_t, times), 1, len(truth_t) - 1)
+        index = np.where(np.abs(truth_t[after] - times) < np.abs(truth_t[after - 1] - times),
+                         after, after - 1)
+    frames = np.arange(len(index))
+    if skip_prelude:
+        keep = index >= int(truth["prelude_samples"])
+        frames, index = frames[keep], index[keep]
     x_axes = quat.rotate(skeleton.joint_frames, np.float32([1, 0, 0]))
     pairs = {}
     for bone in bones:
         if bone not in segments or bone not in names:
             continue
         i, k = segments.index(bone), names.index(bone)
-        true = quat.rotate(truth["segment_orientation"][first:count, i],
+        true = quat.rotate(np.ascontiguousarray(truth["segment_orientation"][index, i]),
                            np.float32(truth["segment_rest_direction"][i]))
-        solved = quat.rotate(np.ascontiguousarray(world_rotations[first:count, k]), x_axes[k])
+        solved = quat.rotate(np.ascontiguousarray(world_rotations[frames, k]), x_axes[k])
         pairs[bone] = (true / np.linalg.norm(true, axis=1, keepdims=True),
                        solved / np.linalg.norm(solved, axis=1, keepdims=True))
     if not pairs:

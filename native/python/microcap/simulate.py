@@ -773,8 +773,13 @@ def simulate_to_take(motion_path: str, options: SimulationOptions, take_path: st
     units, truth = simulate(motion_path, options)
     decoder = _core.Decoder(options.protocol)
     samples = decoder.feed(b"".join(unit[2] for unit in units))
-    # The receiver's clock: the device's own time of each sample (no network delay here).
-    samples["arrival_ns"] = np.round(samples["device_time_s"] * 1e9).astype(np.int64)
+    # The receiver's clock: the device's own time of each sample (no network delay here),
+    # unwrapped where the device clock comes round, since a recording clock never does.
+    device = np.asarray(samples["device_time_s"], np.float64).copy()
+    wrap = {"microcap": 2.0 ** 32 * 1e-6, "xbus": 2.0 ** 32 / 1e4}.get(options.protocol)
+    if wrap and len(device) > 1:
+        device[1:] += wrap * np.cumsum(np.diff(device) < -0.5 * wrap)
+    samples["arrival_ns"] = np.round(device * 1e9).astype(np.int64)
     with TakeWriter(take_path, {"source": f"simulated from {os.path.basename(motion_path)}",
                                 "simulation": truth["prelude_definition"]}) as take:
         source_id = take.add_source(f"simulate://{os.path.basename(motion_path)}", options.protocol)

@@ -54,33 +54,126 @@ def world_to_hanim(heading_deg: float) -> np.ndarray:
 @dataclass
 class Frames:
     """Sensor readings on one clock: readings[f, s] is sensor s at times[f] (NaN: no sample)."""
-    times: np.ndarray                 # (F,) seconds from the take's start
+    times: np.ndarray                 # (F,) seconds from the first frame
     readings: np.ndarray              # (F, S, 4) float32 q_WS, x y z w
     names: List[str]                  # per sensor
     segments: List[Optional[str]]     # per sensor: the H-Anim segment it is on (None: unassigned)
     sensor_ids: List[int] = field(default_factory=list)
+    protocols: List[str] = field(default_factory=list)  # per sensor, where known
+    start_s: float = 0.0              # times[0] on the recording clock (seconds)
+    warnings: List[str] = field(default_factory=list)   # what resampling had to work around
 
     @property
     def frame_time(self) -> float:
         return float(np.median(np.diff(self.times))) if len(self.times) > 1 else 0.01
 
+    def select(self, keep: Sequence[int]) -> "Frames":
+        """The same frames with only the sensors `keep` (indices)."""
+        return Frames(self.times, np.ascontiguousarray(self.readings[:, list(keep)]),
+                      [self.names[i] for i in keep], [self.segments[i] for i in keep],
+                      [self.sensor_ids[i] for i in keep] if self.sensor_ids else [],
+                      [self.protocols[i] for i in keep] if self.protocols else [],
+                      self.start_s, list(self.warnings))
+
     def assigned(self, skeleton=None) -> "Frames":
         """Only the sensors that have a segment (of the skeleton's, when one is given)."""
         known = None if skeleton is None else set(skeleton.segment_names) | set(skeleton.joint_names)
-        keep = [i for i, s in enumerate(self.segments) if s and (known is None or s in known)]
-        return Frames(self.times, np.ascontiguousarray(self.readings[:, keep]),
-                      [self.names[i] for i in keep], [self.segments[i] for i in keep],
-                      [self.sensor_ids[i] for i in keep] if self.sensor_ids else [])
+        return self.select([i for i, s in enumerate(self.segments)
+                            if s and (known is None or s in known)])
 
 
-def _sensor_times(s: dict) -> np.ndarray:
-    """A sensor's sample times in seconds on the recording clock (arrival), made regular by the
-    device's own clock where it has one: device time, shifted onto the arrival clock."""
+# Device clocks that wrap, by protocol: seconds until they come round (docs/protocol.md, Xbus
+# SampleTimeFine at 10 kHz).
+DEVICE_CLOCK_WRAP_S = {"microcap": 2.0 ** 32 * 1e-6, "xbus": 2.0 ** 32 / 1e4}
+MAX_RATE_HZ = 10000.0
+# Protocols whose orientation fusion has no magnetometer: each sensor's heading is its own.
+NO_SHARED_HEADING = ("slimevr", "bno08x-rvc")
+
+
+def _spread_bursts(t: np.ndarray) -> np.ndarray:
+    """Arrival stamps of samples that came in one read (equal stamps) spread evenly over the time
+    since the previous read, in order: a burst was measured before it arrived."""
+    if len(t) < 2:
+        return t
+    change = np.flatnonzero(np.diff(t) > 0) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(t)]])
+    out = t.astype(np.float64).copy()
+    gaps = np.diff(t[starts])
+    typical = float(np.median(gaps)) if len(gaps) else 0.0
+    for k, (a, b) in enumerate(zip(starts, ends)):
+        n = b - a
+        if n > 1:
+            previous_gap = gaps[k - 1] if k > 0 else typical
+            out[a:b] = t[a] - previous_gap * (n - 1 - np.arange(n)) / n
+    return out
+
+
+def _sensor_times(s: dict, label: str, warnings: List[str],
+                  rate_hz: Optional[float] = None) -> np.ndarray:
+    """A sensor's sample times in seconds on the recording (arrival) clock. Where the device has
+    its own clock, that clock is used, unwrapped (DEVICE_CLOCK_WRAP_S) and mapped onto the arrival
+    clock by a fitted offset and rate, so devices whose crystals differ stay together over long
+    takes; else the arrival stamps, with samples that came in one read spread out."""
     arrival = s["arrival_ns"].astype(np.float64) * 1e-9
-    device = s["device_time_s"]
-    if len(device) and np.all(np.isfinite(device)) and np.all(np.diff(device) >= 0):
-        return device + float(np.median(arrival - device))
-    return arrival
+    device = np.asarray(s["device_time_s"], np.float64)
+    if len(device) > 1 and np.all(np.isfinite(device)):
+        d = device.copy()
+        wrap = DEVICE_CLOCK_WRAP_S.get(s.get("protocol", ""))
+        if wrap:
+            back = np.diff(d) < -0.5 * wrap
+            if back.any():
+                d[1:] += wrap * np.cumsum(back)
+                warnings.append(f"sensor '{label}': its device clock wrapped {int(back.sum())} "
+                                f"time(s); unwrapped")
+        span = d.max() - d.min()
+        if span > 0:
+            if np.ptp(arrival) < 0.5 * span:
+                # Arrival much faster than the device's own clock: a file replayed as fast as it
+                # could be read, so the arrival times say nothing and the device clock is all.
+                return d - d[0] + arrival[0]
+            if len(d) >= 10:
+                rate, offset = np.polyfit(d - d[0], arrival, 1)
+                if 0.99 < rate < 1.01:
+                    return offset + rate * (d - d[0])
+                warnings.append(f"sensor '{label}': its device clock runs {rate:.3f} times the "
+                                f"recording clock; using the arrival times instead")
+            else:
+                return d + float(np.median(arrival - d))
+    if len(arrival) > 1 and np.ptp(arrival) == 0:
+        # No device clock, and everything came in one read (a capture file replayed as fast as it
+        # could be read): only a rate the user knows can place the samples.
+        if rate_hz is None:
+            raise ValueError(f"sensor '{label}': its samples carry no device time and all arrived "
+                             f"at once (a capture replayed from a file?); give the sensor's rate "
+                             f"with --rate HZ")
+        warnings.append(f"sensor '{label}': no device clock; its samples are placed 1/{rate_hz:g} s "
+                        f"apart in the order they came")
+        return arrival[0] + np.arange(len(arrival)) / rate_hz
+    return _spread_bursts(arrival)
+
+
+def _resolve_assignment(sensors: list, assignment: Dict[str, str]) -> Dict[int, Optional[str]]:
+    """{index into sensors: segment} from user keys: a sensor's name, its protocol id ("3"), or
+    SOURCE:ID ("2:3"). Unknown or ambiguous keys are errors."""
+    out = {}
+    for key, segment in assignment.items():
+        key = str(key)
+        source, _, ident = key.rpartition(":")
+        hits = [i for i, s in enumerate(sensors) if s["name"] == key]
+        if not hits and ident.isdigit():
+            hits = [i for i, s in enumerate(sensors) if int(s["sensor_key"]) == int(ident)
+                    and (not source or str(s.get("source_id", "")) == source)]
+        if not hits:
+            known = ", ".join(f"{s['name']} ({s.get('source_id', '?')}:{s['sensor_key']})" for s in sensors)
+            raise ValueError(f"assignment '{key}={segment}': no such sensor (sensors: {known})")
+        if len(hits) > 1:
+            raise ValueError(f"assignment '{key}={segment}': {len(hits)} sensors answer to '{key}'; "
+                             f"write SOURCE:ID (" + ", ".join(
+                                 f"{sensors[i].get('source_id', '?')}:{sensors[i]['sensor_key']}"
+                                 for i in hits) + ")")
+        out[hits[0]] = segment or None
+    return out
 
 
 def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: float = 0.1,
@@ -89,54 +182,73 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
     fastest sensor's rate). Between two samples at most max_gap_s apart the orientation is
     interpolated (normalised lerp, shortest way); in longer gaps, and outside a sensor's first and
     last sample, the reading is NaN, which the solve treats as "no sample". `assignment` maps
-    sensor names (or ids as strings) to segments, over what the take says."""
+    sensors (name, protocol id or SOURCE:ID) to segments, over what the take says."""
     sensors = list(take["sensors"].values())
     if not sensors:
         raise ValueError("the take has no sensors")
-    times = [_sensor_times(s) for s in sensors]
-    valid = [t for t in times if len(t) > 1]
+    if rate_hz is not None and not (0 < rate_hz <= MAX_RATE_HZ):
+        raise ValueError(f"rate {rate_hz} Hz: expected more than 0 and at most {MAX_RATE_HZ:.0f}")
+    warnings: List[str] = []
+    labels = [s["name"] or f"sensor {s['sensor_key']}" for s in sensors]
+    series = []
+    for s, label in zip(sensors, labels):
+        q = np.asarray(s["orientation"], np.float32)
+        t = _sensor_times(s, label, warnings, rate_hz)
+        ok = np.all(np.isfinite(q), axis=1) & np.isfinite(t)
+        t, q = t[ok], q[ok]
+        order = np.argsort(t, kind="stable")   # reordered packets: back in time order
+        t, q = t[order], q[order]
+        if len(t) > 1:
+            keep = np.concatenate([[True], np.diff(t) > 0])   # duplicates: the first one counts
+            t, q = t[keep], q[keep]
+        series.append((t, q))
+    valid = [t for t, _ in series if len(t) > 1]
     if not valid:
-        raise ValueError("no sensor of the take has two samples")
+        raise ValueError("no sensor of the take has two samples at different times")
     start = min(t[0] for t in valid)
     end = max(t[-1] for t in valid)
     if rate_hz is None:
-        rate_hz = max(1.0 / float(np.median(np.diff(t))) for t in valid if np.median(np.diff(t)) > 0)
+        rates = [1.0 / float(np.median(np.diff(t))) for t in valid if np.median(np.diff(t)) > 0]
+        if not rates:
+            raise ValueError("cannot tell the sensors' rate from their clocks; give one (--rate HZ)")
+        rate_hz = min(max(rates), MAX_RATE_HZ)
     rate_hz = float(round(rate_hz, 3))
-    grid = np.arange(0.0, end - start + 0.5 / rate_hz, 1.0 / rate_hz)
+    count = int(np.floor((end - start) * rate_hz + 0.5)) + 1
+    if count > 50_000_000:
+        raise ValueError(f"{count} frames at {rate_hz} Hz is more than this converter handles at once")
+    grid = np.arange(count) / rate_hz
     out = np.full((len(grid), len(sensors), 4), np.nan, np.float32)
-    for k, (s, t) in enumerate(zip(sensors, times)):
-        q = s["orientation"].astype(np.float32)
-        ok = np.all(np.isfinite(q), axis=1)
-        t, q = t[ok] - start, q[ok]
+    tolerance = 1e-6
+    for k, (t, q) in enumerate(series):
         if len(t) == 0:
             continue
+        t = t - start
         q = quat.make_continuous(q.copy())
-        i1 = np.searchsorted(t, grid, side="left")
-        i1c = np.clip(i1, 1, max(len(t) - 1, 1))
-        i0 = i1c - 1
         if len(t) == 1:
-            hit = np.abs(grid - t[0]) <= 0.5 / rate_hz
-            out[hit, k] = q[0]
+            out[np.abs(grid - t[0]) <= 0.5 / rate_hz, k] = q[0]
             continue
-        t0, t1 = t[i0], t[i1c]
+        i1 = np.clip(np.searchsorted(t, grid, side="left"), 1, len(t) - 1)
+        i0 = i1 - 1
+        t0, t1 = t[i0], t[i1]
         span = t1 - t0
-        a = np.where(span > 0, (grid - t0) / np.where(span > 0, span, 1), 0).astype(np.float32)
-        a = np.clip(a, 0, 1)[:, None]
-        mixed = (1 - a) * q[i0] + a * q[i1c]
+        a = np.clip((grid - t0) / np.where(span > 0, span, 1), 0, 1).astype(np.float32)[:, None]
+        mixed = (1 - a) * q[i0] + a * q[i1]
         mixed /= np.linalg.norm(mixed, axis=1, keepdims=True)
-        inside = (grid >= t[0] - 1e-9) & (grid <= t[-1] + 1e-9) & (span <= max_gap_s + 1e-9)
-        exact = np.isclose(grid, t0) | np.isclose(grid, t1)
-        out[inside | (exact & (grid >= t[0] - 1e-9) & (grid <= t[-1] + 1e-9)), k] = \
-            mixed[inside | (exact & (grid >= t[0] - 1e-9) & (grid <= t[-1] + 1e-9))]
-    names = [s["name"] or f"sensor {s['sensor_key']}" for s in sensors]
+        within = (grid >= t[0] - tolerance) & (grid <= t[-1] + tolerance)
+        bridged = span <= max_gap_s + tolerance
+        exact = (np.abs(grid - t0) <= tolerance) | (np.abs(grid - t1) <= tolerance)
+        use = within & (bridged | exact)
+        out[use, k] = mixed[use]
     segments = [s["segment"] for s in sensors]
-    ids = [int(s["sensor_key"]) for s in sensors]
-    for i, (n, sid) in enumerate(zip(names, ids)):
-        if assignment:
-            for key in (n, str(sid)):
-                if key in assignment:
-                    segments[i] = assignment[key] or None
-    return Frames(grid, out, names, segments, ids)
+    for i, segment in _resolve_assignment(sensors, assignment or {}).items():
+        segments[i] = segment
+    protocols = [s.get("protocol", "") for s in sensors]
+    shared = sorted({p for p, g in zip(protocols, segments) if g and p in NO_SHARED_HEADING})
+    if shared:
+        warnings.append(f"{', '.join(shared)} sensors fuse without a magnetometer, so each has its "
+                        f"own heading; the solve assumes they share one world (docs/calibration.md)")
+    return Frames(grid, out, labels, segments, [int(s["sensor_key"]) for s in sensors], protocols,
+                  float(start), warnings)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -186,27 +298,35 @@ class Calibration:
                        f"(sensors: {', '.join(s.name for s in self.sensors)})")
 
     def to_json(self) -> str:
-        return json.dumps({
-            "pose": self.pose, "heading_deg": self.heading_deg,
+        """Strict JSON (NaN figures are written as null)."""
+        def num(v):
+            return None if v is None or not math.isfinite(v) else float(v)
+
+        return json.dumps(allow_nan=False, obj={
+            "pose": self.pose, "heading_deg": num(self.heading_deg),
             "heading_observable": self.heading_observable,
             "world_to_hanim": [float(v) for v in self.world_to_hanim], "window": list(self.window),
             "warnings": self.warnings,
             "sensors": [{"name": s.name, "segment": s.segment,
                          "mounting_xyzw": [float(v) for v in s.mounting],
-                         "stillness_deg": s.stillness_deg, "samples": s.samples,
-                         "deviation_deg": s.deviation_deg, "twist_deg": s.twist_deg,
+                         "stillness_deg": num(s.stillness_deg), "samples": s.samples,
+                         "deviation_deg": num(s.deviation_deg), "twist_deg": num(s.twist_deg),
                          "warnings": s.warnings}
                         for s in self.sensors]}, indent=1)
 
     @classmethod
     def from_json(cls, text: str) -> "Calibration":
         d = json.loads(text)
-        return cls(d["pose"], d["heading_deg"], d["heading_observable"],
+        return cls(d["pose"], _nan(d["heading_deg"]), d["heading_observable"],
                    np.float32(d["world_to_hanim"]), tuple(d["window"]),
                    [SensorCalibration(s["name"], s["segment"], np.float32(s["mounting_xyzw"]),
-                                      s["stillness_deg"], s["samples"], s["deviation_deg"],
-                                      s["warnings"], s.get("twist_deg", 0.0))
+                                      _nan(s["stillness_deg"]), s["samples"], _nan(s["deviation_deg"]),
+                                      s["warnings"], _nan(s.get("twist_deg", 0.0)))
                     for s in d["sensors"]], d["warnings"])
+
+
+def _nan(v):
+    return float("nan") if v is None else float(v)
 
 
 def find_still_window(frames: Frames, seconds: float = 1.0, search_s: float = 10.0) -> tuple:
@@ -271,11 +391,32 @@ def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tu
     if pose not in skeleton.pose_names:
         raise KeyError(f"rig '{skeleton.name}' has no pose '{pose}' (poses: "
                        f"{', '.join(skeleton.pose_names) or 'none'})")
+    warnings: List[str] = list(frames.warnings) + off_rig
+    expected = (None if expected_mountings is None
+                else np.asarray(expected_mountings, np.float32).reshape(-1, 4))
+    if expected is not None and expected.shape[0] != len(frames.segments):
+        raise ValueError(f"expected_mountings: expected {len(frames.segments)} quaternions (one per "
+                         f"assigned sensor), got {expected.shape[0]}")
     if window is None:
+        # A sensor that hardly reads while the pose is held cannot be calibrated: it is left out
+        # (with a warning) rather than keeping every other sensor from calibrating.
+        search = frames.readings[:max(2, int(round(10.0 / frames.frame_time)))]
+        reading = np.mean(np.isfinite(search[:, :, 0]), axis=0)
+        alive = [i for i in range(len(frames.segments)) if reading[i] >= 0.1]
+        for i in range(len(frames.segments)):
+            if i not in alive:
+                warnings.append(f"sensor '{frames.names[i]}' ({frames.segments[i]}) reads in only "
+                                f"{100 * reading[i]:.0f} % of the first 10 s: left out of the "
+                                f"calibration and the solve (its segment follows its parent)")
+        if not alive:
+            raise ValueError("no assigned sensor reads during the first 10 s; cannot calibrate")
+        frames = frames.select(alive)
+        expected = None if expected is None else expected[alive]
         window = find_still_window(frames)
     first, end = window
+    if not (0 <= first < end <= len(frames.times)):
+        raise ValueError(f"calibration window frames {first}-{end}: the take has {len(frames.times)} frames")
     pose_world = skeleton.pose_world_rotations(pose)
-    warnings: List[str] = list(off_rig)
     if (end - first) * frames.frame_time < 0.5:
         warnings.append(f"calibration window: only {end - first} frames "
                         f"({(end - first) * frames.frame_time:.3f} s); hold the pose for a second "
@@ -294,11 +435,6 @@ def calibrate(skeleton, frames: Frames, pose: str = "tpose", window: Optional[tu
                                                  window_readings)
     # How far each strap sits from how it was meant to: only meaningful against a known intent
     # (a suit's documented mountings), since calibration absorbs any mounting.
-    expected = (None if expected_mountings is None
-                else np.asarray(expected_mountings, np.float32).reshape(-1, 4))
-    if expected is not None and expected.shape[0] != len(frames.segments):
-        raise ValueError(f"expected_mountings: expected {len(frames.segments)} quaternions, got "
-                         f"{expected.shape[0]}")
     deviation = (np.degrees(angle_between(mountings, expected)) if expected is not None
                  else np.full(len(frames.segments), np.nan))
     static_mountings = mountings
@@ -505,7 +641,7 @@ def _motion_sample(frames: Frames, window: tuple, max_frames: int) -> Optional[n
 
 
 def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings: np.ndarray,
-                           window: tuple, max_frames: int = 1500, max_twist_deg: float = 90.0):
+                           window: tuple, max_frames: int = 1500, max_twist_deg: float = 45.0):
     """Turns each sensor's mounting about its segment's long axis (the joint frame's X) by the
     angle that lets the joints at both ends of the segment move with the least taken away by the
     dynamics model, parents first. The segment's twist decides its own joint's twist (a knee
@@ -517,6 +653,13 @@ def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings
     twists = np.zeros(len(frames.segments))
     if sample is None:
         return mountings, twists
+    # The held pose itself is part of the cost, weighted like the motion: a twist that fits the
+    # hinges must still leave the calibration pose within the joints' limits.
+    held = frames.readings[window[0]:window[1]]
+    held = held[np.all(np.isfinite(held[:, :, 0]), axis=1)]
+    if len(held):
+        reps = max(1, len(sample) // max(len(held), 1))
+        sample = np.ascontiguousarray(np.concatenate([sample, np.tile(held, (reps, 1, 1))[:len(sample)]]))
     names, segs = list(skeleton.joint_names), list(skeleton.segment_names)
     joint_of = [names.index(s) if s in names else segs.index(s) for s in frames.segments]
     sensed = set(joint_of)
