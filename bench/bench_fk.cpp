@@ -7,24 +7,14 @@
 #include <string>
 
 #include "../native/src/kinematics_simd.h"  // run_forward_kinematics on a chosen path
+#include "bench_support.h"
 #include "microcap/kinematics.h"
 #include "microcap/skeleton.h"
 
 namespace {
 
 using namespace microcap;
-
-const Skeleton& loa1() {
-  static const Skeleton skeleton = [] {
-    std::string error;
-    auto rig = load_rig_file(std::string(MICROCAP_SOURCE_DIR) + "/rigs/hanim/loa1.json", &error);
-    if (!rig) throw std::runtime_error(error);
-    auto sk = build_skeleton(*rig, {}, &error);
-    if (!sk) throw std::runtime_error(error);
-    return *sk;
-  }();
-  return skeleton;
-}
+using bench::loa1;  // bench_support.h
 
 struct Batch {
   std::vector<Quat> local, rot;

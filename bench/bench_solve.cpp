@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "../native/src/solve_simd.h"  // run_solve on a chosen path
+#include "bench_support.h"
 #include "microcap/dynamics.h"
 #include "microcap/kinematics.h"
 #include "microcap/skeleton.h"
@@ -19,18 +20,7 @@
 namespace {
 
 using namespace microcap;
-
-const Skeleton& loa1() {
-  static const Skeleton skeleton = [] {
-    std::string error;
-    auto rig = load_rig_file(std::string(MICROCAP_SOURCE_DIR) + "/rigs/hanim/loa1.json", &error);
-    if (!rig) throw std::runtime_error(error);
-    auto sk = build_skeleton(*rig, {}, &error);
-    if (!sk) throw std::runtime_error(error);
-    return *sk;
-  }();
-  return skeleton;
-}
+using bench::loa1;  // bench_support.h
 
 // A suit of 17 sensors (one per segment) reading a moving body: random poses near the rest pose
 // (about 30 degrees per joint, so most joints are inside their limits as in real motion and some

@@ -10,84 +10,14 @@
 
 #include <immintrin.h>
 
+#include "simd_lanes.h"
+
 namespace microcap::detail {
 namespace {
 
-// __m128 and __m256 without their may_alias attribute, which GCC drops from template arguments.
-typedef float F4 __attribute__((vector_size(16)));
-typedef float F8 __attribute__((vector_size(32)));
-
-// --- Lane math, shared by both widths -------------------------------------------------------
-// F4 and F8 are GCC vector types, so plain operators work on them. These templates are
-// always inlined into the ISA-specific kernels below and compile to that kernel's instruction set
-// (products and sums contract to FMA under target("avx2,fma")). They are never called across a
-// function boundary, so GCC's note about the ABI of 32-byte vectors without AVX does not apply.
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wpsabi"
-
-template <class V>
-struct QuatLanes {
-  V x, y, z, w;
-};
-template <class V>
-struct Vec3Lanes {
-  V x, y, z;
-};
-template <class V>
-struct JointLanes {
-  QuatLanes<V> rotation;
-  Vec3Lanes<V> position;
-};
-
-// Hamilton product a * b, per lane.
-template <class V>
-[[gnu::always_inline]] inline QuatLanes<V> hamilton(const QuatLanes<V>& a, const QuatLanes<V>& b) {
-  return {a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
-          a.w * b.y + a.y * b.w + a.z * b.x - a.x * b.z,
-          a.w * b.z + a.z * b.w + a.x * b.y - a.y * b.x,
-          a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z};
-}
-
-// P(child) = P(parent) + rotate(R(parent), offset), with the same two cross products as
-// microcap::rotate: rotate(q, v) = v + 2 (w c + u x c), c = u x v, u = (x, y, z).
-template <class V>
-[[gnu::always_inline]] inline Vec3Lanes<V> child_position(const JointLanes<V>& parent,
-                                                          const Vec3& v) {
-  const QuatLanes<V>& q = parent.rotation;
-  const V cx = q.y * v.z - q.z * v.y;
-  const V cy = q.z * v.x - q.x * v.z;
-  const V cz = q.x * v.y - q.y * v.x;
-  const V rx = q.w * cx + q.y * cz - q.z * cy;
-  const V ry = q.w * cy + q.z * cx - q.x * cz;
-  const V rz = q.w * cz + q.x * cy - q.y * cx;
-  const Vec3Lanes<V>& p = parent.position;
-  return {(p.x + v.x) + rx * 2.0f, (p.y + v.y) + ry * 2.0f, (p.z + v.z) + rz * 2.0f};
-}
-
-template <class V>
-[[gnu::always_inline]] inline Vec3Lanes<V> root_position(const Vec3& rest, const float* tx,
-                                                         const float* ty, const float* tz) {
-  V x, y, z;
-  __builtin_memcpy(&x, tx, sizeof(V));
-  __builtin_memcpy(&y, ty, sizeof(V));
-  __builtin_memcpy(&z, tz, sizeof(V));
-  return {x + rest.x, y + rest.y, z + rest.z};
-}
-
-// The block's root translations, one lane per frame (zero when the job has none).
-template <std::size_t N>
-struct RootTranslations {
-  alignas(32) float x[N], y[N], z[N];
-  RootTranslations(const Vec3* t, std::size_t first) {
-    for (std::size_t i = 0; i < N; ++i) {
-      x[i] = t ? t[first + i].x : 0.0f;
-      y[i] = t ? t[first + i].y : 0.0f;
-      z[i] = t ? t[first + i].z : 0.0f;
-    }
-  }
-};
-
-#pragma GCC diagnostic pop
+// The lanes and their math (QuatLanes, hamilton, child_position...) are simd_lanes.h's, shared
+// with the solve's kernels. The loads and stores below are this file's own, with intrinsics and
+// each width's target attribute: they measure faster here than the solve's generic ones.
 
 // --- SSE2: 4 frames -------------------------------------------------------------------------
 // `stride` is the distance in floats from one frame's element to the next frame's same joint.
@@ -201,13 +131,13 @@ std::size_t fk_blocks_sse2(const FkArrays& a, std::size_t first, std::size_t las
     const float* local = reinterpret_cast<const float*>(a.local + f * joints);
     float* rot = reinterpret_cast<float*>(a.world_rotations + f * joints);
     float* pos = reinterpret_cast<float*>(a.world_positions + f * joints);
-    const RootTranslations<N> t(a.root_translations, f);
+    const RootTranslations<V> t(a.root_translations, f);
     for (std::size_t j = 0; j < joints; ++j) {
       QuatLanes<V> l;
       load_quats(local + 4 * j, q_stride, l);
       JointLanes<V>& w = world[j];
       if (j == 0) {
-        w = {l, root_position<V>(a.offsets[0], t.x, t.y, t.z)};
+        w = {l, t.root_position(a.offsets[0])};
       } else {
         const JointLanes<V>& parent = world[std::size_t(a.parents[j])];
         w = {hamilton(parent.rotation, l), child_position(parent, a.offsets[j])};
@@ -230,13 +160,13 @@ std::size_t fk_blocks_sse2(const FkArrays& a, std::size_t first, std::size_t las
     const float* local = reinterpret_cast<const float*>(a.local + f * joints);
     float* rot = reinterpret_cast<float*>(a.world_rotations + f * joints);
     float* pos = reinterpret_cast<float*>(a.world_positions + f * joints);
-    const RootTranslations<N> t(a.root_translations, f);
+    const RootTranslations<V> t(a.root_translations, f);
     for (std::size_t j = 0; j < joints; ++j) {
       QuatLanes<V> l;
       load_quats(local + 4 * j, q_stride, l);
       JointLanes<V>& w = world[j];
       if (j == 0) {
-        w = {l, root_position<V>(a.offsets[0], t.x, t.y, t.z)};
+        w = {l, t.root_position(a.offsets[0])};
       } else {
         const JointLanes<V>& parent = world[std::size_t(a.parents[j])];
         w = {hamilton(parent.rotation, l), child_position(parent, a.offsets[j])};

@@ -20,13 +20,41 @@ bool fail(std::string* why, std::string message) {
   return false;
 }
 
-std::string count_message(const char* job, const char* field, std::size_t expected,
-                          std::size_t got, const char* what) {
-  return std::string(job) + ": " + field + ": expected " + std::to_string(expected) + " " + what +
-         ", got " + std::to_string(got);
+// The message for a field of the wrong size, where `what` names its elements ("quaternions"...).
+[[gnu::cold]] bool wrong_size(const char* job, const char* field, std::size_t expected,
+                              std::size_t got, const char* what, std::string* why) {
+  return fail(why, std::string(job) + ": " + field + ": expected " + std::to_string(expected) +
+                       " " + what + ", got " + std::to_string(got));
+}
+
+// That `field` holds `expected` elements.
+template <class T>
+bool check_size(const char* job, const char* field, std::span<T> values, std::size_t expected,
+                const char* what, std::string* why) {
+  return values.size() == expected || wrong_size(job, field, expected, values.size(), what, why);
+}
+
+// The same for an optional field: empty, or `expected` elements.
+template <class T>
+bool check_size_or_none(const char* job, const char* field, std::span<T> values,
+                        std::size_t expected, const char* what, std::string* why) {
+  return values.empty() || check_size(job, field, values, expected, what, why);
 }
 
 bool is_unit(const Quat& q) { return is_finite(q) && std::abs(norm(q) - 1.0f) < 1e-3f; }
+
+// That `field` holds a unit quaternion for each joint of the skeleton.
+bool check_joint_rotations(const char* job, const char* field, const Skeleton& sk,
+                           std::span<const Quat> rotations, const char* what, std::string* why) {
+  if (!check_size(job, field, rotations, sk.joint_count(), what, why)) return false;
+  for (std::size_t j = 0; j < rotations.size(); ++j) {
+    if (!is_unit(rotations[j])) {
+      return fail(why, std::string(job) + ": " + field + "['" + sk.names()[j] +
+                           "'] is not a unit quaternion");
+    }
+  }
+  return true;
+}
 
 // Checks the sensor-to-joint table shared by calibration and solve.
 bool check_sensor_joints(const char* job, const Skeleton& sk, std::span<const JointIndex> joints,
@@ -78,34 +106,18 @@ void pose_world_rotations(const Skeleton& skeleton, const SkeletonPose& pose, st
 bool CalibrateJob::Validate(std::string* why) const {
   constexpr const char* kJob = "CalibrateJob";
   if (!skeleton) return fail(why, "CalibrateJob: no skeleton");
-  const std::size_t joints = skeleton->joint_count(), sensors = sensor_joints.size();
-  if (pose_world.size() != joints) {
-    return fail(why, count_message(kJob, "pose_world", joints, pose_world.size(), "quaternions"));
-  }
-  for (std::size_t j = 0; j < joints; ++j) {
-    if (!is_unit(pose_world[j])) {
-      return fail(why, std::string(kJob) + ": pose_world['" + skeleton->names()[j] +
-                           "'] is not a unit quaternion");
-    }
+  const std::size_t sensors = sensor_joints.size();
+  if (!check_joint_rotations(kJob, "pose_world", *skeleton, pose_world, "quaternions", why)) {
+    return false;
   }
   if (!is_unit(world_to_hanim)) return fail(why, "CalibrateJob: world_to_hanim is not a unit quaternion");
   if (!check_sensor_joints(kJob, *skeleton, sensor_joints, why)) return false;
   if (window_frames == 0) return fail(why, "CalibrateJob: the window has no frames");
-  if (readings.size() != window_frames * sensors) {
-    return fail(why, count_message(kJob, "readings", window_frames * sensors, readings.size(),
-                                   "quaternions (window frames x sensors)"));
-  }
-  if (mountings.size() != sensors) {
-    return fail(why, count_message(kJob, "mountings", sensors, mountings.size(), "quaternions"));
-  }
-  if (stillness.size() != sensors) {
-    return fail(why, count_message(kJob, "stillness", sensors, stillness.size(), "values"));
-  }
-  if (!samples_used.empty() && samples_used.size() != sensors) {
-    return fail(why, count_message(kJob, "samples_used", sensors, samples_used.size(),
-                                   "values or none"));
-  }
-  return true;
+  return check_size(kJob, "readings", readings, window_frames * sensors,
+                    "quaternions (window frames x sensors)", why) &&
+         check_size(kJob, "mountings", mountings, sensors, "quaternions", why) &&
+         check_size(kJob, "stillness", stillness, sensors, "values", why) &&
+         check_size_or_none(kJob, "samples_used", samples_used, sensors, "values or none", why);
 }
 
 bool CalibrateJob::Run(std::string* why) const {
@@ -155,9 +167,7 @@ bool SolveJob::Validate(std::string* why) const {
   const std::size_t joints = skeleton->joint_count(), sensors = sensor_joints.size();
   if (!is_unit(world_to_hanim)) return fail(why, "SolveJob: world_to_hanim is not a unit quaternion");
   if (!check_sensor_joints(kJob, *skeleton, sensor_joints, why)) return false;
-  if (mountings.size() != sensors) {
-    return fail(why, count_message(kJob, "mountings", sensors, mountings.size(), "quaternions"));
-  }
+  if (!check_size(kJob, "mountings", mountings, sensors, "quaternions", why)) return false;
   for (std::size_t s = 0; s < sensors; ++s) {
     if (!is_unit(mountings[s])) {
       return fail(why, std::string(kJob) + ": mountings[" + std::to_string(s) +
@@ -166,49 +176,25 @@ bool SolveJob::Validate(std::string* why) const {
   }
   if (!(limit_report_angle >= 0.0f)) return fail(why, "SolveJob: limit_report_angle must be >= 0");
   const std::size_t n = frame_count * joints;
-  if (readings.size() != frame_count * sensors) {
-    return fail(why, count_message(kJob, "readings", frame_count * sensors, readings.size(),
-                                   "quaternions (frames x sensors)"));
+  if (!check_size(kJob, "readings", readings, frame_count * sensors,
+                  "quaternions (frames x sensors)", why) ||
+      !check_size_or_none(kJob, "root_translations", root_translations, frame_count,
+                          "vectors or none", why)) {
+    return false;
   }
-  if (!root_translations.empty()) {
-    if (root_translations.size() != frame_count) {
-      return fail(why, count_message(kJob, "root_translations", frame_count,
-                                     root_translations.size(), "vectors or none"));
-    }
-    for (std::size_t f = 0; f < frame_count; ++f) {
-      const Vec3& t = root_translations[f];
-      if (!std::isfinite(t.x) || !std::isfinite(t.y) || !std::isfinite(t.z)) {
-        return fail(why, "SolveJob: root_translations[frame " + std::to_string(f) + "] is not finite");
-      }
+  for (std::size_t f = 0; f < root_translations.size(); ++f) {
+    const Vec3& t = root_translations[f];
+    if (!std::isfinite(t.x) || !std::isfinite(t.y) || !std::isfinite(t.z)) {
+      return fail(why, "SolveJob: root_translations[frame " + std::to_string(f) + "] is not finite");
     }
   }
-  if (local_rotations.size() != n) {
-    return fail(why, count_message(kJob, "local_rotations", n, local_rotations.size(), "quaternions"));
-  }
-  if (world_rotations.size() != n) {
-    return fail(why, count_message(kJob, "world_rotations", n, world_rotations.size(), "quaternions"));
-  }
-  if (world_positions.size() != n) {
-    return fail(why, count_message(kJob, "world_positions", n, world_positions.size(), "vectors"));
-  }
-  if (!removed_angles.empty() && removed_angles.size() != n) {
-    return fail(why, count_message(kJob, "removed_angles", n, removed_angles.size(), "values or none"));
-  }
-  if (!frame_flags.empty() && frame_flags.size() != frame_count) {
-    return fail(why, count_message(kJob, "frame_flags", frame_count, frame_flags.size(), "values or none"));
-  }
-  if (!hold.empty()) {
-    if (hold.size() != joints) {
-      return fail(why, count_message(kJob, "hold", joints, hold.size(), "quaternions or none"));
-    }
-    for (std::size_t j = 0; j < joints; ++j) {
-      if (!is_unit(hold[j])) {
-        return fail(why, std::string(kJob) + ": hold['" + skeleton->names()[j] +
-                             "'] is not a unit quaternion");
-      }
-    }
-  }
-  return true;
+  return check_size(kJob, "local_rotations", local_rotations, n, "quaternions", why) &&
+         check_size(kJob, "world_rotations", world_rotations, n, "quaternions", why) &&
+         check_size(kJob, "world_positions", world_positions, n, "vectors", why) &&
+         check_size_or_none(kJob, "removed_angles", removed_angles, n, "values or none", why) &&
+         check_size_or_none(kJob, "frame_flags", frame_flags, frame_count, "values or none", why) &&
+         (hold.empty() ||
+          check_joint_rotations(kJob, "hold", *skeleton, hold, "quaternions or none", why));
 }
 
 namespace {
@@ -236,48 +222,23 @@ JointLimits limits_of(const Quat& frame, const JointDof& dof) {
 }
 
 // atan2(y, x) for y, x >= 0, not both 0: [0, pi/2], within 1e-7 rad. Range reduction to
-// |u| <= tan(pi/8) and the Taylor series to u^15 (its first omitted term is below 3e-8).
+// |u| <= tan(pi/8) and atan_series().
 inline float atan2_positive(float y, float x) {
-  constexpr float kQuarterPi = 0.785398163f, kHalfPi = 1.570796327f;
   const bool swap = y > x;
   const float t = swap ? x / y : y / x;  // [0, 1]
-  const bool shift = t > 0.414213562f;
+  const bool shift = t > detail::kSolveTanEighthPi;
   const float u = shift ? (t - 1.0f) / (t + 1.0f) : t;
-  const float u2 = u * u;
-  float p = -1.0f / 15.0f;
-  p = p * u2 + 1.0f / 13.0f;
-  p = p * u2 - 1.0f / 11.0f;
-  p = p * u2 + 1.0f / 9.0f;
-  p = p * u2 - 1.0f / 7.0f;
-  p = p * u2 + 1.0f / 5.0f;
-  p = p * u2 - 1.0f / 3.0f;
-  float a = u + u * u2 * p;
-  if (shift) a += kQuarterPi;
-  return swap ? kHalfPi - a : a;
+  float a = detail::atan_series(u);
+  if (shift) a += detail::kSolveQuarterPi;
+  return swap ? detail::kSolveHalfPi - a : a;
 }
 
-// sin and cos of x in [0, pi], within 1e-7: Taylor series on [-pi/2, pi/2] after a shift.
+// sin and cos of x in [0, pi], within 1e-7: sincos_series() on [-pi/2, pi/2] after a shift.
 inline void sincos_0_pi(float x, float& s, float& c) {
-  constexpr float kHalfPi = 1.570796327f;
-  const bool shift = x > kHalfPi;
-  const float r = shift ? x - kHalfPi : x;
-  const float r2 = r * r;
-  // sin r to r^13, cos r to r^14.
-  float ps = 1.0f / 6227020800.0f;
-  ps = ps * r2 - 1.0f / 39916800.0f;
-  ps = ps * r2 + 1.0f / 362880.0f;
-  ps = ps * r2 - 1.0f / 5040.0f;
-  ps = ps * r2 + 1.0f / 120.0f;
-  ps = ps * r2 - 1.0f / 6.0f;
-  const float sr = r + r * r2 * ps;
-  float pc = -1.0f / 87178291200.0f;
-  pc = pc * r2 + 1.0f / 479001600.0f;
-  pc = pc * r2 - 1.0f / 3628800.0f;
-  pc = pc * r2 + 1.0f / 40320.0f;
-  pc = pc * r2 - 1.0f / 720.0f;
-  pc = pc * r2 + 1.0f / 24.0f;
-  pc = pc * r2 - 0.5f;
-  const float cr = 1.0f + r2 * pc;
+  const bool shift = x > detail::kSolveHalfPi;
+  const float r = shift ? x - detail::kSolveHalfPi : x;
+  float sr, cr;
+  detail::sincos_series(r, sr, cr);
   s = shift ? cr : sr;   // sin(r + pi/2) = cos r
   c = shift ? -sr : cr;  // cos(r + pi/2) = -sin r
 }
@@ -545,12 +506,9 @@ bool FilterJob::Validate(std::string* why) const {
     return fail(why, "FilterJob: frame_time must be a positive number of seconds");
   }
   const std::size_t n = frame_count * stream_count;
-  if (input.size() != n) return fail(why, count_message(kJob, "input", n, input.size(), "quaternions"));
-  if (output.size() != n) return fail(why, count_message(kJob, "output", n, output.size(), "quaternions"));
-  if (!state.empty() && state.size() != 2 * stream_count) {
-    return fail(why, count_message(kJob, "state", 2 * stream_count, state.size(), "quaternions or none"));
-  }
-  return true;
+  return check_size(kJob, "input", input, n, "quaternions", why) &&
+         check_size(kJob, "output", output, n, "quaternions", why) &&
+         check_size_or_none(kJob, "state", state, 2 * stream_count, "quaternions or none", why);
 }
 
 bool FilterJob::Run(std::string* why) const {

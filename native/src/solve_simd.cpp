@@ -21,12 +21,16 @@
 // written with GCC's generic vector operations and __builtin_shufflevector only (no intrinsics,
 // which each carry their own target attribute and so could not be inlined into a template without
 // one). Always inlined into the two entry points, it compiles to each one's instruction set.
+// The lane types and the math both kinds of kernel do (hamilton, child_position, the root's
+// position) are in simd_lanes.h.
 #include "solve_simd.h"
 
 #if MICROCAP_FK_SIMD
 
 #include <cstdint>
 #include <cstring>
+
+#include "simd_lanes.h"
 
 namespace microcap::detail {
 namespace {
@@ -37,8 +41,6 @@ namespace {
 // note stays off for the rest of this file.
 #pragma GCC diagnostic ignored "-Wpsabi"
 
-typedef float F4 __attribute__((vector_size(16)));
-typedef float F8 __attribute__((vector_size(32)));
 typedef std::int32_t I4 __attribute__((vector_size(16)));
 typedef std::int32_t I8 __attribute__((vector_size(32)));
 
@@ -104,20 +106,6 @@ template <class V>
 }
 
 template <class V>
-struct QuatLanes {
-  V x, y, z, w;
-};
-template <class V>
-struct Vec3Lanes {
-  V x, y, z;
-};
-template <class V>
-struct JointLanes {
-  QuatLanes<V> rotation;
-  Vec3Lanes<V> position;
-};
-
-template <class V>
 [[MICROCAP_LANES]] inline QuatLanes<V> splat(const Quat& q) {
   return {splat<V>(q.x), splat<V>(q.y), splat<V>(q.z), splat<V>(q.w)};
 }
@@ -126,15 +114,6 @@ template <class V, class M>
 [[MICROCAP_LANES]] inline QuatLanes<V> select(const M& m, const QuatLanes<V>& a,
                                              const QuatLanes<V>& b) {
   return {m ? a.x : b.x, m ? a.y : b.y, m ? a.z : b.z, m ? a.w : b.w};
-}
-
-// Hamilton product a * b, per lane.
-template <class V>
-[[MICROCAP_LANES]] inline QuatLanes<V> hamilton(const QuatLanes<V>& a, const QuatLanes<V>& b) {
-  return {a.w * b.x + a.x * b.w + a.y * b.z - a.z * b.y,
-          a.w * b.y + a.y * b.w + a.z * b.x - a.x * b.z,
-          a.w * b.z + a.z * b.w + a.x * b.y - a.y * b.x,
-          a.w * b.w - a.x * b.x - a.y * b.y - a.z * b.z};
 }
 
 // conjugate(a) * b, per lane.
@@ -150,66 +129,28 @@ template <class V>
   return {q.x * inv, q.y * inv, q.z * inv, q.w * inv};
 }
 
-// P(child) = P(parent) + rotate(R(parent), offset), as microcap::rotate and the FK kernels.
-template <class V>
-[[MICROCAP_LANES]] inline Vec3Lanes<V> child_position(const JointLanes<V>& parent, const Vec3& v) {
-  const QuatLanes<V>& q = parent.rotation;
-  const V cx = q.y * v.z - q.z * v.y;
-  const V cy = q.z * v.x - q.x * v.z;
-  const V cz = q.x * v.y - q.y * v.x;
-  const V rx = q.w * cx + q.y * cz - q.z * cy;
-  const V ry = q.w * cy + q.z * cx - q.x * cz;
-  const V rz = q.w * cz + q.x * cy - q.y * cx;
-  const Vec3Lanes<V>& p = parent.position;
-  return {(p.x + v.x) + rx * 2.0f, (p.y + v.y) + ry * 2.0f, (p.z + v.z) + rz * 2.0f};
-}
-
 // atan2_positive() of solve.cpp per lane: y, x >= 0, not both 0.
 template <class V>
 [[MICROCAP_LANES]] inline V atan2_positive(const V& y, const V& x) {
-  constexpr float kQuarterPi = 0.785398163f, kHalfPi = 1.570796327f;
   using M = MaskOf<V>;
   const M swap = y > x;
   const V num = swap ? x : y, den = swap ? y : x;
   const V t = num / (den > 0.0f ? den : splat<V>(1.0f));  // [0, 1]
-  const M shift = t > 0.414213562f;
+  const M shift = t > kSolveTanEighthPi;
   const V u = shift ? (t - 1.0f) / (t + 1.0f) : t;
-  const V u2 = u * u;
-  V p = splat<V>(-1.0f / 15.0f);
-  p = p * u2 + 1.0f / 13.0f;
-  p = p * u2 - 1.0f / 11.0f;
-  p = p * u2 + 1.0f / 9.0f;
-  p = p * u2 - 1.0f / 7.0f;
-  p = p * u2 + 1.0f / 5.0f;
-  p = p * u2 - 1.0f / 3.0f;
-  V a = u + u * u2 * p;
-  a = shift ? a + kQuarterPi : a;
-  return swap ? kHalfPi - a : a;
+  V a = atan_series(u);
+  a = shift ? a + kSolveQuarterPi : a;
+  return swap ? kSolveHalfPi - a : a;
 }
 
 // sincos_0_pi() of solve.cpp per lane: x in [0, pi].
 template <class V>
 [[MICROCAP_LANES]] inline void sincos_0_pi(const V& x, V& s, V& c) {
-  constexpr float kHalfPi = 1.570796327f;
   using M = MaskOf<V>;
-  const M shift = x > kHalfPi;
-  const V r = shift ? x - kHalfPi : x;
-  const V r2 = r * r;
-  V ps = splat<V>(1.0f / 6227020800.0f);
-  ps = ps * r2 - 1.0f / 39916800.0f;
-  ps = ps * r2 + 1.0f / 362880.0f;
-  ps = ps * r2 - 1.0f / 5040.0f;
-  ps = ps * r2 + 1.0f / 120.0f;
-  ps = ps * r2 - 1.0f / 6.0f;
-  const V sr = r + r * r2 * ps;
-  V pc = splat<V>(-1.0f / 87178291200.0f);
-  pc = pc * r2 + 1.0f / 479001600.0f;
-  pc = pc * r2 - 1.0f / 3628800.0f;
-  pc = pc * r2 + 1.0f / 40320.0f;
-  pc = pc * r2 - 1.0f / 720.0f;
-  pc = pc * r2 + 1.0f / 24.0f;
-  pc = pc * r2 - 0.5f;
-  const V cr = 1.0f + r2 * pc;
+  const M shift = x > kSolveHalfPi;
+  const V r = shift ? x - kSolveHalfPi : x;
+  V sr, cr;
+  sincos_series(r, sr, cr);
   s = shift ? cr : sr;
   c = shift ? -sr : cr;
 }
@@ -503,18 +444,9 @@ template <class V>
 
       JointLanes<V>& w = world[j];
       if (j == 0) {
-        alignas(32) float tx[N] = {}, ty[N] = {}, tz[N] = {};
-        if (!job.root_translations.empty()) {
-          for (std::size_t i = 0; i < N; ++i) {
-            const Vec3& t = job.root_translations[f + i];
-            tx[i] = t.x, ty[i] = t.y, tz[i] = t.z;
-          }
-        }
-        V vx, vy, vz;
-        std::memcpy(&vx, tx, sizeof(V));
-        std::memcpy(&vy, ty, sizeof(V));
-        std::memcpy(&vz, tz, sizeof(V));
-        w = {local, {plan.root_rest.x + vx, plan.root_rest.y + vy, plan.root_rest.z + vz}};
+        const RootTranslations<V> t(
+            job.root_translations.empty() ? nullptr : job.root_translations.data(), f);
+        w = {local, t.root_position(plan.root_rest)};
       } else {
         const JointLanes<V>& parent = world[p];
         w = {hamilton(parent.rotation, local), child_position(parent, plan.offsets[j])};

@@ -53,6 +53,54 @@ struct SolvePlan {
   const Quat& previous_local(std::size_t frame, std::size_t j) const;
 };
 
+// The polynomials behind the solve's atan2 and sincos, one piece of code for the scalar path
+// (T = float, solve.cpp) and the kernels' lanes (T = a GCC vector of floats, whose operators
+// broadcast the float constants; solve_simd.cpp). Always inlined, so each compiles to its
+// caller's instruction set; the range reductions around them stay with the callers, which
+// branch or blend by mask. (GCC notes that returning a 32-byte vector changes the ABI of a
+// function compiled without AVX; these are always inlined, so no such call exists.)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+
+constexpr float kSolveQuarterPi = 0.785398163f, kSolveHalfPi = 1.570796327f;
+constexpr float kSolveTanEighthPi = 0.414213562f;  // atan's range reduction: |u| <= tan(pi/8)
+
+// atan(u) for |u| <= tan(pi/8): the Taylor series to u^15 (its first omitted term is below 3e-8).
+template <class T>
+[[gnu::always_inline]] inline T atan_series(const T& u) {
+  const T u2 = u * u;
+  T p = T{} + -1.0f / 15.0f;  // T{} + c: c, in every lane
+  p = p * u2 + 1.0f / 13.0f;
+  p = p * u2 - 1.0f / 11.0f;
+  p = p * u2 + 1.0f / 9.0f;
+  p = p * u2 - 1.0f / 7.0f;
+  p = p * u2 + 1.0f / 5.0f;
+  p = p * u2 - 1.0f / 3.0f;
+  return u + u * u2 * p;
+}
+
+// sin r and cos r for r in [-pi/2, pi/2]: the Taylor series to r^13 and r^14.
+template <class T>
+[[gnu::always_inline]] inline void sincos_series(const T& r, T& s, T& c) {
+  const T r2 = r * r;
+  T ps = T{} + 1.0f / 6227020800.0f;
+  ps = ps * r2 - 1.0f / 39916800.0f;
+  ps = ps * r2 + 1.0f / 362880.0f;
+  ps = ps * r2 - 1.0f / 5040.0f;
+  ps = ps * r2 + 1.0f / 120.0f;
+  ps = ps * r2 - 1.0f / 6.0f;
+  s = r + r * r2 * ps;
+  T pc = T{} + -1.0f / 87178291200.0f;
+  pc = pc * r2 + 1.0f / 479001600.0f;
+  pc = pc * r2 - 1.0f / 3628800.0f;
+  pc = pc * r2 + 1.0f / 40320.0f;
+  pc = pc * r2 - 1.0f / 720.0f;
+  pc = pc * r2 + 1.0f / 24.0f;
+  pc = pc * r2 - 0.5f;
+  c = 1.0f + r2 * pc;
+}
+#pragma GCC diagnostic pop
+
 // One joint of one frame, the scalar path's arithmetic: from the segment orientations of the
 // parent and the joint to the (restricted) local rotation; for the root (j == 0), the normalised
 // orientation. `removed` receives the angle the restriction took away (0 for the root).

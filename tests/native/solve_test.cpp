@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 #include <numbers>
+#include <utility>
 #include <vector>
 
 #include "../../native/src/solve_simd.h"  // run_solve on a chosen path
@@ -36,7 +37,24 @@ struct Suit {
     }
     world_to_hanim = rng.next_float();
   }
+  // Chosen sensors, for tests that leave segments without one.
+  Suit(const Skeleton& skeleton, std::vector<JointIndex> sensor_joints,
+       std::vector<Quat> sensor_mountings, const Quat& q_hw = Quat(1, 0, 0, 0))
+      : sk(skeleton), joints(std::move(sensor_joints)), mountings(std::move(sensor_mountings)),
+        world_to_hanim(q_hw) {}
   std::size_t sensors() const { return joints.size(); }
+  // A job solving `frames` frames of `readings` from this suit; outputs unset. The job refers to
+  // the suit and the readings, which must outlive it.
+  SolveJob job(std::span<const Quat> readings, std::size_t frames) const {
+    SolveJob j;
+    j.skeleton = &sk;
+    j.world_to_hanim = world_to_hanim;
+    j.sensor_joints = joints;
+    j.mountings = mountings;
+    j.frame_count = frames;
+    j.readings = readings;
+    return j;
+  }
   // Readings for segment orientations (frames x joints).
   std::vector<Quat> readings_for(std::span<const Quat> segments, std::size_t frames) const {
     std::vector<Quat> out(frames * sensors());
@@ -92,13 +110,7 @@ TEST(Solve, PerfectSensorsReproduceTheSegmentOrientationsExactly) {
   const std::vector<Quat> truth = random_poses(sk, frames, rng, 0.6);
   const std::vector<Quat> readings = suit.readings_for(truth, frames);
   SolveOutput out(frames, joints);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = frames;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, frames);
   out.attach(job);
   std::string why;
   ASSERT_TRUE(job.Run(&why)) << why;
@@ -121,13 +133,7 @@ TEST(Solve, MatchesTheScalarReferenceWithRestrictionAndGaps) {
   std::vector<Quat> readings = suit.readings_for(truth, frames);
   for (std::size_t k = 0; k < readings.size(); k += 7) readings[k] = kNaN;  // gaps everywhere
   SolveOutput fast(frames, joints), slow(frames, joints);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = frames;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, frames);
   fast.attach(job);
   ASSERT_TRUE(job.Run());
   slow.attach(job);
@@ -156,13 +162,7 @@ TEST(Solve, AMissingSensorHoldsItsJointAndFlagsTheFrame) {
   readings[1 * suit.sensors() + knee] = kNaN;                   // frame 1: the shank sensor drops out
   readings[2 * suit.sensors() + knee] = Quat(0.5f, 0, 0, 0);    // frame 2: not unit, also a gap
   SolveOutput out(frames, joints);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = frames;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, frames);
   out.attach(job);
   ASSERT_TRUE(job.Run());
   EXPECT_EQ(out.flags[0], 0u);
@@ -189,13 +189,7 @@ TEST(Solve, HoldCarriesAcrossCallsForLiveUse) {
   std::vector<Quat> readings = suit.readings_for(truth, 1);
   std::vector<Quat> hold(joints, Quat(1, 0, 0, 0));
   SolveOutput first(1, joints), second(1, joints);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = 1;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, 1);
   job.hold = hold;
   first.attach(job);
   ASSERT_TRUE(job.Run());
@@ -221,14 +215,9 @@ TEST(Solve, AJointWithoutSensorFollowsItsParentAndTheRootFollowsThePelvis) {
   const std::vector<Quat> readings{conjugate(q_hw) * pelvis_world * conjugate(mountings[0]),
                                    conjugate(q_hw) * thigh_world * conjugate(mountings[1])};
   SolveOutput out(1, joints);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = q_hw;
-  job.sensor_joints = sensor_joints;
-  job.mountings = mountings;
+  const Suit suit(sk, sensor_joints, mountings, q_hw);
+  SolveJob job = suit.job(readings, 1);
   job.restrict_dofs = false;
-  job.frame_count = 1;
-  job.readings = readings;
   out.attach(job);
   ASSERT_TRUE(job.Run());
   EXPECT_EQ(out.flags[0], 0u);
@@ -246,19 +235,13 @@ TEST(Solve, RestrictionClampsAKneeBentSideways) {
   const std::size_t joints = sk.joint_count();
   const JointIndex thigh = JointIndex(sk.find_joint("l_hip"));
   const JointIndex shank = JointIndex(sk.find_joint("l_knee"));
-  const std::vector<JointIndex> sensor_joints{thigh, shank};
-  const std::vector<Quat> mountings(2, Quat(1, 0, 0, 0));
+  const Suit suit(sk, {thigh, shank}, std::vector<Quat>(2, Quat(1, 0, 0, 0)));
   // The shank turned 40 degrees about the knee frame's Y axis: a sideways bend no knee makes.
   const Vec3 knee_y = rotate(sk.joint_frames()[std::size_t(shank)], Vec3(0, 1, 0));
   const Quat sideways = from_axis_angle(knee_y, 40 * kDeg);
   const std::vector<Quat> readings{Quat(1, 0, 0, 0), sideways};
   SolveOutput out(1, joints);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.sensor_joints = sensor_joints;
-  job.mountings = mountings;
-  job.frame_count = 1;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, 1);
   out.attach(job);
   ASSERT_TRUE(job.Run());
   EXPECT_NEAR(out.removed[std::size_t(shank)], 40 * kDeg, 1e-3f);
@@ -277,12 +260,8 @@ TEST(Solve, ValidateNamesWhatIsWrong) {
   const std::vector<Quat> two(2, Quat(1, 0, 0, 0));
   std::vector<Quat> readings(2), local(sk.joint_count()), world(sk.joint_count());
   std::vector<Vec3> position(sk.joint_count());
-  SolveJob job;
-  job.skeleton = &sk;
-  job.sensor_joints = twice;
-  job.mountings = two;
-  job.frame_count = 1;
-  job.readings = readings;
+  const Suit suit(sk, twice, two);
+  SolveJob job = suit.job(readings, 1);
   job.local_rotations = local;
   job.world_rotations = world;
   job.world_positions = position;
@@ -310,13 +289,7 @@ TEST(Solve, RestoresTheCallersFloatingPointMode) {
   const std::vector<Quat> truth = random_poses(sk, 4, rng, 0.4);
   const std::vector<Quat> readings = suit.readings_for(truth, 4);
   SolveOutput out(4, sk.joint_count());
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = 4;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, 4);
   out.attach(job);
   const unsigned before = _mm_getcsr();
   ASSERT_TRUE(job.Run());
@@ -461,13 +434,7 @@ TEST(SolvePaths, EveryPathMatchesTheReferenceWithGapsAndLimits) {
   for (std::size_t frames : {1u, 3u, 4u, 7u, 8u, 9u, 12u, 15u, 16u, 29u, 203u}) {
     const std::vector<Quat> readings = gappy_readings(suit, frames, rng);
     for (bool with_hold : {false, true}) {
-      SolveJob job;
-      job.skeleton = &sk;
-      job.world_to_hanim = suit.world_to_hanim;
-      job.sensor_joints = suit.joints;
-      job.mountings = suit.mountings;
-      job.frame_count = frames;
-      job.readings = readings;
+      SolveJob job = suit.job(readings, frames);
       const std::vector<Quat> hold = with_hold ? random_hold(sk.joint_count(), rng) : std::vector<Quat>{};
       const Coverage c = expect_every_path_matches_reference(
           sk, job, hold, std::to_string(frames) + " frames" + (with_hold ? ", hold" : ""));
@@ -507,13 +474,8 @@ TEST(SolvePaths, TheRootFollowsTheCentreOfGravityOnEveryPath) {
         readings.push_back(all[f * full.sensors() + s]);
       }
     }
-    SolveJob job;
-    job.skeleton = &sk;
-    job.world_to_hanim = full.world_to_hanim;
-    job.sensor_joints = joints;
-    job.mountings = mountings;
-    job.frame_count = frames;
-    job.readings = readings;
+    const Suit suit(sk, std::move(joints), std::move(mountings), full.world_to_hanim);
+    const SolveJob job = suit.job(readings, frames);
     const std::vector<Quat> hold = random_hold(sk.joint_count(), rng);
     const std::string what = also_without == 0 ? "root without sensor" : "root and pelvis without sensors";
     const Coverage c = expect_every_path_matches_reference(sk, job, hold, what);
@@ -569,13 +531,7 @@ TEST(SolvePaths, EveryPathAgreesAtTheUnitThresholdAndForHalfTurnSwings) {
   }
   ASSERT_GT(inside, 50u);
   ASSERT_GT(outside, 50u);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = frames;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, frames);
   const Coverage c = expect_every_path_matches_reference(sk, job, {}, "threshold and half turns");
   if (HasFatalFailure()) return;
   EXPECT_GT(c.missing_frames, 0u);
@@ -609,13 +565,7 @@ TEST(SolvePaths, TheHoldCarriesAcrossCallsOnEveryPath) {
   for (std::size_t f = 10; f < 40; ++f) readings[f * sensors + wrist] = kNaN;  // across 3 pieces
   for (std::size_t f = 20; f < 23; ++f) readings[f * sensors + 0] = kNaN;      // the root, across 2
   const std::vector<Quat> initial = random_hold(joints, rng);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = frames;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, frames);
   GuardedOutput want(frames, joints, initial);
   want.attach(job);
   ASSERT_TRUE(solve_reference(job));
@@ -647,13 +597,7 @@ TEST(SolvePaths, RunTakesTheWidestPathAndRestoresTheFloatingPointMode) {
   const Suit suit(sk, rng);
   const std::size_t frames = 21;
   const std::vector<Quat> readings = gappy_readings(suit, frames, rng);
-  SolveJob job;
-  job.skeleton = &sk;
-  job.world_to_hanim = suit.world_to_hanim;
-  job.sensor_joints = suit.joints;
-  job.mountings = suit.mountings;
-  job.frame_count = frames;
-  job.readings = readings;
+  SolveJob job = suit.job(readings, frames);
   GuardedOutput run(frames, sk.joint_count(), {}), best(frames, sk.joint_count(), {});
   run.attach(job);
   const unsigned before = _mm_getcsr();
