@@ -527,13 +527,20 @@ bool FilterJob::Run(std::string* why) const {
     Quat rate = state.empty() ? kIdentity : state[2 * s + 1];  // rotation per frame, world side
     bool started = is_unit(level);
     if (!is_unit(rate)) rate = kIdentity;
+    std::size_t missed = 0;  // frames of the current gap
     for (std::size_t f = 0; f < frame_count; ++f) {
       const std::size_t k = f * stream_count + s;
       const Quat q = input[k];
       if (!is_unit(q)) {
         output[k] = q;  // a gap stays a gap
+        ++missed;
         continue;
       }
+      // After a gap longer than the filter's memory (tau, at least two frames) the old level and
+      // trend say nothing about where the sensor is now: start again from the new reading rather
+      // than sweeping (smooth) or overshooting (predict) across the gap.
+      if (missed > 0 && float(missed) * frame_time > std::max(tau, 2.0f * frame_time)) started = false;
+      missed = 0;
       if (!started) {
         level = q;
         rate = kIdentity;

@@ -715,6 +715,31 @@ TEST(Filter, SmoothingReducesNoiseAndGapsStayGaps) {
   EXPECT_NE(why.find("amount must lie in [0, 1]"), std::string::npos);
 }
 
+TEST(Filter, AfterALongGapTheFilterStartsAgain) {
+  // 2 s without readings while the limb turned 90 degrees: the first reading after the gap comes
+  // out as it is, in both modes, instead of sweeping or overshooting from before the gap.
+  const float dt = 0.01f;
+  const std::size_t frames = 400;
+  std::vector<Quat> in(frames), out(frames);
+  for (std::size_t f = 0; f < frames; ++f) {
+    in[f] = f < 100 ? Quat(1, 0, 0, 0) : from_axis_angle(Vec3(0, 1, 0), 90 * kDeg);
+    if (f >= 100 && f < 300) in[f] = kNaN;
+  }
+  for (FilterMode mode : {FilterMode::smooth, FilterMode::predict}) {
+    FilterJob job{mode, 0.5f, dt, frames, 1, in, out, {}};
+    ASSERT_TRUE(job.Run());
+    EXPECT_LT(angle_between(out[300], in[300]), 1e-5f) << to_string(mode);
+    EXPECT_LT(angle_between(out[320], in[320]), 1e-4f) << to_string(mode);
+  }
+  // A short gap (one frame) keeps the filter going.
+  in.assign(frames, Quat(1, 0, 0, 0));
+  in[200] = kNaN;
+  in[201] = from_axis_angle(Vec3(0, 1, 0), 10 * kDeg);
+  FilterJob job{FilterMode::smooth, 0.5f, dt, frames, 1, in, out, {}};
+  ASSERT_TRUE(job.Run());
+  EXPECT_GT(angle_between(out[201], in[201]), 5 * kDeg);
+}
+
 TEST(RigPoses, PosesAreReadCheckedAndBuilt) {
   const Skeleton sk = load_loa1();
   ASSERT_NE(sk.find_pose("npose"), nullptr);

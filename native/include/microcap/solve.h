@@ -102,7 +102,8 @@ bool solve_reference(const SolveJob& job, std::string* why = nullptr);
 // - predict: the same smoothing with a trend (angular velocity) term, Holt's method on the
 //   rotation: steady motion comes out without lag, at the cost of overshoot when a motion stops
 //   (about tau times the angular velocity) and less noise reduction than smooth.
-// Invalid readings pass through as gaps and leave the filter's state as it was.
+// Invalid readings pass through as gaps and leave the filter's state as it was; after a gap longer
+// than tau (and two frames) the filter starts again from the first reading that follows.
 enum class FilterMode : std::uint8_t { off, smooth, predict };
 const char* to_string(FilterMode mode);
 
