@@ -50,8 +50,9 @@ TEST(Dynamics, ElbowCannotTwistOrBendOutsideItsLimits) {
     EXPECT_GE(a.twist, -90 * kDeg - 1e-4f);
     EXPECT_LE(a.twist, 90 * kDeg + 1e-4f);
     EXPECT_NEAR(a.swing_y, 0.0f, 1e-4f) << "the elbow has no Y freedom";
-    EXPECT_GE(a.swing_z, -5 * kDeg - 1e-4f);
-    EXPECT_LE(a.swing_z, 150 * kDeg + 1e-4f);
+    // -5..150 from a straight arm; LOA-1's rest pose bends the elbow 7.7 degrees.
+    EXPECT_GE(a.swing_z, -13 * kDeg - 1e-4f);
+    EXPECT_LE(a.swing_z, 142 * kDeg + 1e-4f);
     EXPECT_NEAR(removed, angle_between(free, r), 1e-5f);
     clipped += removed > 1e-3f;
   }
@@ -67,12 +68,12 @@ TEST(Dynamics, ExcessTwistIsClampedAndReported) {
                                    &removed);
   EXPECT_NEAR(removed, 30 * kDeg, 1e-5f);
   EXPECT_NEAR(angle_between(r, from_axis_angle(forearm, 90 * kDeg)), 0.0f, 1e-5f);
-  // Flexion within range passes untouched; beyond it stops at 150 degrees.
+  // Flexion within range passes untouched; beyond it stops at 142 degrees from the rest pose.
   const Vec3 hinge = rotate(elbow.frame, Vec3(0, 0, 1));
   restrict_rotation(from_axis_angle(hinge, 100 * kDeg), elbow.frame, elbow.dof, &removed);
   EXPECT_NEAR(removed, 0.0f, 1e-5f);
   restrict_rotation(from_axis_angle(hinge, 170 * kDeg), elbow.frame, elbow.dof, &removed);
-  EXPECT_NEAR(removed, 20 * kDeg, 1e-4f);
+  EXPECT_NEAR(removed, 28 * kDeg, 1e-4f);
 }
 
 TEST(Dynamics, KneeIsAHinge) {
@@ -87,9 +88,14 @@ TEST(Dynamics, KneeIsAHinge) {
     if (aa.angle > 1e-3f) {
       EXPECT_NEAR(std::abs(glm::dot(aa.axis, hinge)), 1.0f, 1e-4f) << "only about the hinge";
     }
-    // Flexion sends the shank backward (-Z), never forward beyond 5 degrees of hyperextension.
-    const Vec3 shank = rotate(r, Vec3(0, -1, 0));
-    EXPECT_LE(shank.z, std::sin(5 * kDeg) + 1e-4f);
+    // Flexion sends the shank backward, never forward of the thigh's line by more than 5 degrees
+    // of hyperextension (the rest pose itself bends the knee 18 degrees).
+    const std::size_t k = std::size_t(sk.find_joint("r_knee"));
+    const Vec3 thigh = glm::normalize(sk.rest_positions()[k] - sk.rest_positions()[std::size_t(sk.parents()[k])]);
+    const Vec3 shank = rotate(r, glm::normalize(sk.rest_positions()[std::size_t(sk.find_joint("r_talocrural"))] -
+                                                sk.rest_positions()[k]));
+    const float bend = std::atan2(glm::dot(glm::cross(thigh, shank), hinge), glm::dot(thigh, shank));
+    EXPECT_GE(bend, -5.2f * kDeg);
   }
 }
 

@@ -43,8 +43,8 @@ TEST(Skeleton, Loa1DegreesOfFreedom) {
   const std::map<std::string, int> expected = {
       {"l_shoulder", 3}, {"l_elbow", 2}, {"l_radiocarpal", 2},  // the paper's arm
       {"r_shoulder", 3}, {"r_elbow", 2}, {"r_radiocarpal", 2},
-      {"l_hip", 3},      {"l_knee", 1},  {"l_talocrural", 2},
-      {"r_hip", 3},      {"r_knee", 1},  {"r_talocrural", 2},
+      {"l_hip", 3},      {"l_knee", 1},  {"l_talocrural", 3},
+      {"r_hip", 3},      {"r_knee", 1},  {"r_talocrural", 3},
       {"vl5", 3},        {"vc4", 3},     {"skullbase", 3},
       {"sacroiliac", 3}, {"humanoid_root", 3}};
   for (const auto& [name, count] : expected) {

@@ -743,7 +743,29 @@ TEST(Filter, AfterALongGapTheFilterStartsAgain) {
 TEST(RigPoses, PosesAreReadCheckedAndBuilt) {
   const Skeleton sk = load_loa1();
   ASSERT_NE(sk.find_pose("npose"), nullptr);
-  for (const Quat& q : sk.find_pose("npose")->local_rotations) EXPECT_EQ(q, Quat(1, 0, 0, 0));
+  // The N-pose straightens LOA-1's knees and elbows (bent at rest by its joint centres) and
+  // leaves every other joint at rest.
+  const SkeletonPose& npose = *sk.find_pose("npose");
+  std::vector<Quat> world(sk.joint_count());
+  pose_world_rotations(sk, npose, world);
+  for (const char* side : {"l_", "r_"}) {
+    const std::string s(side);
+    const auto at = [&](const std::string& name) { return std::size_t(sk.find_joint(name)); };
+    const std::size_t hip = at(s + "hip"), knee = at(s + "knee"), ankle = at(s + "talocrural");
+    const Vec3 thigh = rotate(world[hip], sk.rest_positions()[knee] - sk.rest_positions()[hip]);
+    const Vec3 shank = rotate(world[knee], sk.rest_positions()[ankle] - sk.rest_positions()[knee]);
+    EXPECT_LT(std::acos(std::min(1.0f, glm::dot(glm::normalize(thigh), glm::normalize(shank)))), 1.5f * kDeg) << side;
+    const std::size_t shoulder = at(s + "shoulder"), elbow = at(s + "elbow"), wrist = at(s + "radiocarpal");
+    const Vec3 upper = rotate(world[shoulder], sk.rest_positions()[elbow] - sk.rest_positions()[shoulder]);
+    const Vec3 fore = rotate(world[elbow], sk.rest_positions()[wrist] - sk.rest_positions()[elbow]);
+    EXPECT_LT(std::acos(std::min(1.0f, glm::dot(glm::normalize(upper), glm::normalize(fore)))), 1.5f * kDeg) << side;
+  }
+  for (std::size_t j = 0; j < sk.joint_count(); ++j) {
+    const std::string& name = sk.names()[j];
+    if (name.find("knee") == std::string::npos && name.find("elbow") == std::string::npos) {
+      EXPECT_EQ(npose.local_rotations[j], Quat(1, 0, 0, 0)) << name;
+    }
+  }
   std::string error;
   const std::string bad = R"({"format": "microcap-rig", "version": 1, "name": "t", "height": 1,
     "joints": [{"name": "root", "parent": null, "segment": "s", "center": [0, 1, 0], "dof": {}}],

@@ -214,7 +214,7 @@ def test_foot_contact_walks_the_root(tmp_path_factory, shared_data, loa1):
         tip = bvh.offsets[toe] + (bvh.end_sites[toe] if toe in bvh.end_sites else bvh.offsets[bvh.children(toe)[0]])
         lengths[segment] = float(np.linalg.norm(tip)) * CMU_UNIT_M
     skeleton = microcap.load_skeleton(segment_lengths=lengths)
-    cal, solved = _solve(skeleton, frames, restrict=False)
+    cal, solved = _solve(skeleton, frames, restrict=True)
     first = int(truth["prelude_samples"])
     root, left_share = solver.foot_contact_root_motion(skeleton, solved["world_rotations"][first:],
                                                        solved["world_positions"][first:])
