@@ -31,13 +31,20 @@ debian_mirror() {
   echo "$uri"
 }
 
-in_root() {  # command... : run inside the root with the project bind-mounted at /src
+in_root() {  # command... : run inside the root with the project at /src and ../shared at /shared
   # A private mount namespace needs / to be a mount; inside a plain chroot it is only a folder.
   mountpoint -q / || die "/ is not a mount point (a plain chroot?): bind-mount the chroot onto itself first (mount --bind DIR DIR; mount --make-private DIR)"
   unshare --mount --propagation private -- bash -euc '
     root=$1; project=$2; shift 2
     mkdir -p "$root/src"
     mount --bind "$project" "$root/src"
+    # The real test data beside the project (../shared), read-only at /shared, so tests find it
+    # where they look on the host: beside /src.
+    if [ -d "$project/../shared" ]; then
+      mkdir -p "$root/shared"
+      mount --bind "$project/../shared" "$root/shared"
+      mount -o remount,bind,ro "$root/shared"
+    fi
     mount -t proc proc "$root/proc"
     if [ -f /etc/resolv.conf ]; then  # name lookups for apt inside, through the host resolver
       if [ -L "$root/etc/resolv.conf" ] || [ ! -f "$root/etc/resolv.conf" ]; then

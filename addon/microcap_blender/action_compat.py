@@ -1,0 +1,180 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""THE ONE PLACE that knows how Blender stores an Action's F-curves, from 3.4 to 5.x.
+
+  Blender < 4.4  legacy actions: Action.fcurves / Action.groups, fcurves.new(..., action_group=).
+  Blender >= 4.4 layered, slotted actions: Action.slots, Action.layers[..].strips[..]
+                 .channelbag(slot) with its own fcurves and groups; the legacy Action.fcurves is
+                 a deprecated proxy in 4.4/4.5 and gone in 5.0, so it is never used there.
+                 An ID uses an action through a slot: AnimData.action_slot, NlaStrip.action_slot.
+Legacy Action.fcurves access is confined to this module, and only for versions < 4.4. Nothing
+here touches bone layers (removed in 4.0) or other removed APIs.
+
+  new_action(name, obj)                 a Channels writer (action, slot, channelbag)
+  Channels.fcurve(data_path, index, group)   a new F-curve in the group (one group per bone)
+  write_keys(fcurve, frames, values)    bulk keys: keyframe_points.add(n) + foreach_set
+  action_fcurves(action, obj=None)      every F-curve of an action (for the object's slot)
+  push_to_nla(obj, channels, name, start)   a new NLA track on top with one strip of the action
+  push_down_active(obj)                 the active action moved into an NLA track of its own
+  remove_action(action)                 removes an action (cleanup after a failure)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import List, Optional
+
+import bpy
+import numpy as np
+
+LAYERED = bpy.app.version >= (4, 4, 0)
+_LINEAR = 1  # KeyframeInterpolation enum value of 'LINEAR' (CONSTANT 0, LINEAR 1, BEZIER 2)
+
+
+@dataclass
+class Channels:
+    action: object
+    slot: object = None        # ActionSlot (4.4+)
+    channelbag: object = None  # ActionChannelbag (4.4+)
+
+    def fcurve(self, data_path: str, index: int, group: str):
+        if LAYERED:
+            bag = self.channelbag
+            try:
+                return bag.fcurves.new(data_path, index=index, group_name=group)
+            except TypeError:  # a 4.4 without group_name: make the group and assign it
+                fc = bag.fcurves.new(data_path, index=index)
+                grp = bag.groups.get(group) if hasattr(bag.groups, "get") else None
+                if grp is None:
+                    grp = next((g for g in bag.groups if g.name == group), None) or bag.groups.new(group)
+                fc.group = grp
+                return fc
+        return self.action.fcurves.new(data_path, index=index, action_group=group)
+
+
+def new_action(name: str, obj) -> Channels:
+    """A new, empty action meant for object `obj` (4.4+: with a slot for it, one layer, one
+    keyframe strip and the slot's channelbag)."""
+    action = bpy.data.actions.new(name)
+    if not LAYERED:
+        action.id_root = "OBJECT"
+        return Channels(action)
+    try:
+        slot = action.slots.new(id_type="OBJECT", name=obj.name)
+        layer = action.layers.new("MicroCap")
+        strip = layer.strips.new(type="KEYFRAME")
+        bag = strip.channelbag(slot, ensure=True)
+    except Exception:
+        bpy.data.actions.remove(action)
+        raise
+    return Channels(action, slot, bag)
+
+
+def write_keys(fcurve, frames, values, interpolation_linear: bool = True) -> int:
+    """Writes len(frames) keys at once: keyframe_points.add(n), foreach_set of co and of LINEAR
+    interpolation, then FCurve.update() (handles). frames must be increasing."""
+    frames = np.asarray(frames, np.float64)
+    values = np.asarray(values, np.float64)
+    n = len(frames)
+    co = np.empty((n, 2), np.float32)
+    co[:, 0] = frames
+    co[:, 1] = values
+    flat = co.ravel()
+    points = fcurve.keyframe_points
+    points.add(n)
+    points.foreach_set("co", flat)
+    if interpolation_linear:
+        points.foreach_set("interpolation", [_LINEAR] * n)  # (a list is faster than an int array here)
+    fcurve.update()
+    return n
+
+
+def _object_channelbag(action, obj=None):
+    slot = None
+    if obj is not None and obj.animation_data is not None:
+        slot = getattr(obj.animation_data, "action_slot", None)
+    slots = [slot] if slot is not None else list(action.slots)
+    for layer in action.layers:
+        for strip in layer.strips:
+            for s in slots:
+                bag = strip.channelbag(s)
+                if bag is not None:
+                    yield bag
+
+
+def action_fcurves(action, obj=None) -> List[object]:
+    """Every F-curve of `action` (4.4+: of obj's slot when given, else of every slot)."""
+    if LAYERED:
+        return [fc for bag in _object_channelbag(action, obj) for fc in bag.fcurves]
+    return list(action.fcurves)
+
+
+def action_groups(action, obj=None) -> List[object]:
+    if LAYERED:
+        return [g for bag in _object_channelbag(action, obj) for g in bag.groups]
+    return list(action.groups)
+
+
+def action_slot_of(strip_or_animdata):
+    return getattr(strip_or_animdata, "action_slot", None)
+
+
+def push_to_nla(obj, channels: Channels, name: str, start: int):
+    """A new NLA track named `name` on top of obj's tracks holding one strip `name` that plays
+    the action from frame `start`. Returns (track, strip)."""
+    created_animdata = obj.animation_data is None
+    anim = obj.animation_data_create()
+    track = anim.nla_tracks.new()
+    try:
+        track.name = name
+        strip = track.strips.new(name, int(start), channels.action)
+        strip.name = name
+        if LAYERED and channels.slot is not None and hasattr(strip, "action_slot"):
+            strip.action_slot = channels.slot
+    except Exception:
+        anim.nla_tracks.remove(track)
+        if created_animdata:
+            obj.animation_data_clear()
+        raise
+    return track, strip
+
+
+def push_down_active(obj):
+    """Moves obj's active action (if any) into an NLA track of its own, as Blender's "Push Down"
+    does, so a new strip on top is not hidden by it. Returns the new track or None."""
+    anim = obj.animation_data
+    if anim is None or anim.action is None:
+        return None
+    action = anim.action
+    slot = getattr(anim, "action_slot", None) if LAYERED else None
+    track = anim.nla_tracks.new()
+    track.name = action.name
+    start = int(action.frame_range[0])
+    strip = track.strips.new(action.name, start, action)
+    if slot is not None and hasattr(strip, "action_slot"):
+        strip.action_slot = slot
+    anim.action = None
+    return track
+
+
+def undo_push_down(obj, track) -> None:
+    """Reverts push_down_active (cleanup after a failure)."""
+    if track is None:
+        return
+    anim = obj.animation_data
+    strip = track.strips[0]
+    action = strip.action
+    slot = getattr(strip, "action_slot", None) if LAYERED else None
+    anim.nla_tracks.remove(track)
+    anim.action = action
+    if slot is not None:
+        anim.action_slot = slot
+
+
+def remove_nla_track(obj, track) -> None:
+    anim = obj.animation_data
+    if anim is not None and track is not None:
+        anim.nla_tracks.remove(track)
+
+
+def remove_action(action) -> None:
+    if action is not None and action.name in bpy.data.actions:
+        bpy.data.actions.remove(action)

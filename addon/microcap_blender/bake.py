@@ -1,0 +1,344 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Baking a solved motion onto an armature as an Action in its own NLA strip.
+
+    result = bake_motion(armature_obj, motion, "auto")                   # a microcap Motion
+    result = bake_take(armature_obj, "walk.mctake", "mixamo", calibrate="tpose")
+
+What is written (only to the object given: its pose bones' rotation_mode, its animation data;
+plus the new Action datablock):
+  - one Action, F-curves grouped per bone: pose.bones["B"].rotation_quaternion (array_index 0..3
+    = w x y z, blender_frames), and location for the bone taking the root motion (the others get
+    one key at their rest location), keys written in bulk (keyframe_points.add + foreach_set),
+    LINEAR interpolation; a channel that stays constant (within 1e-6) is one key. Keyed bones: the mapped bones and the unmapped bones between them (at
+    identity: rest relative to their parent), retarget.py.
+  - the motion resampled to the scene frame rate (or `fps`): frame frame_start + k is time
+    times[0] + k / fps, rotations by slerp, the root translation linearly.
+  - optional keyframe reduction: reduce_error_deg keeps, per bone, the fewest keys (recursive
+    subdivision at the worst frame) such that the F-curves' linear interpolation, normalised as
+    Blender does for a pose, is within reduce_error_deg of every frame's local rotation (and
+    within reduce_error_location of its location, armature units). The bound is per bone's
+    local rotation; down a chain the world error can add up.
+  - a new NLA track on top of the object's tracks, named as the action, holding one strip of the
+    same name from frame_start: takes stack, track above track. An active action the object had
+    is pushed down into a track of its own first (as Blender's Push Down), since an active action
+    is evaluated over the NLA and would hide the take.
+  - pose bones that get keys are set to rotation_mode QUATERNION.
+
+Linked and overridden armatures: the object must be local or a library override (Object >
+Library Override > Make); a linked object (obj.library set) cannot be animated and raises
+LinkedDataError. Its armature data may stay linked: only the bones' rest data are read, and
+only the object's pose and animation data are written, never the armature data.
+
+Errors raise before anything is created (NotAnArmatureError, LinkedDataError,
+MissingBonesError, MappingError, BakeError, TakeNotFoundError: ValueErrors naming the object,
+bone or file), and a failure while writing removes what was made, so the scene is unchanged.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+from . import action_compat, blender_frames, mapping as mapping_mod, qmath, retarget
+from .core import require
+from .errors import BakeError, LinkedDataError, MicroCapBlenderError, NotAnArmatureError, TakeNotFoundError
+
+
+@dataclass
+class BakeResult:
+    action: object
+    track: object
+    strip: object
+    mapping: mapping_mod.Mapping
+    frame_start: int
+    frame_count: int              # frames the take spans at the scene rate
+    fps: float
+    keys: int                     # keys written over all F-curves
+    keys_per_bone: Dict[str, int]
+    scale: float                  # root motion scale (retarget.py)
+    scale_from: str
+    unmapped_joints: List[str]
+    warnings: List[str] = field(default_factory=list)
+
+
+def check_armature(obj):
+    """The object if it can be baked onto; NotAnArmatureError / LinkedDataError otherwise."""
+    if obj is None:
+        raise NotAnArmatureError("no object given: expected an armature object")
+    kind = getattr(obj, "type", None)
+    if kind != "ARMATURE":
+        label = getattr(obj, "name", repr(obj))
+        what = kind.lower() if isinstance(kind, str) else type(obj).__name__
+        raise NotAnArmatureError(f"object '{label}' is a {what}, not an armature: bake onto an armature object")
+    if obj.library is not None and getattr(obj, "override_library", None) is None:
+        raise LinkedDataError(f"armature '{obj.name}' is linked from {obj.library.filepath}: make a "
+                              f"library override of it (Object > Library Override > Make) and bake onto that")
+    return obj
+
+
+def frame_times(times, fps: float):
+    """Times of the scene frames spanning `times`: times[0] + k / fps, k = 0..K-1."""
+    t0, t1 = float(times[0]), float(times[-1])
+    K = int(math.floor((t1 - t0) * fps + 1e-6)) + 1
+    return t0 + np.arange(K) / fps
+
+
+def reduce_keys(rotations, locations=None, max_error_deg: float = 0.5,
+                max_error_location: float = 1e-3) -> np.ndarray:
+    """Indices (sorted, first and last included) of the keys to keep so that linear
+    interpolation of the kept quaternion components, normalised, stays within max_error_deg of
+    every rotation (K, 4), and linear interpolation of locations (K, 3) within
+    max_error_location. Quaternions must be hemisphere-continuous (qmath.continuous)."""
+    q = np.asarray(rotations, np.float64)
+    K = len(q)
+    if K <= 2:
+        return np.arange(K)
+    tol = math.radians(max_error_deg)
+    p = None if locations is None else np.asarray(locations, np.float64)
+    keep = np.zeros(K, bool)
+    keep[0] = keep[-1] = True
+    seg_i, seg_j = np.array([0]), np.array([K - 1])
+    # Recursive subdivision, one level of every segment at a time (vectorised): each segment
+    # whose worst interior frame is beyond the bound is split there.
+    while len(seg_i):
+        long_enough = seg_j - seg_i >= 2
+        seg_i, seg_j = seg_i[long_enough], seg_j[long_enough]
+        if not len(seg_i):
+            break
+        counts = seg_j - seg_i - 1
+        starts = np.cumsum(counts) - counts
+        sid = np.repeat(np.arange(len(seg_i)), counts)
+        k = seg_i[sid] + 1 + (np.arange(counts.sum()) - starts[sid])
+        u = ((k - seg_i[sid]) / (seg_j[sid] - seg_i[sid]))[:, None]
+        lerp = q[seg_i[sid]] * (1 - u) + q[seg_j[sid]] * u
+        err = qmath.angle(lerp, q[k]) / tol
+        if p is not None:
+            lp = p[seg_i[sid]] * (1 - u) + p[seg_j[sid]] * u
+            err = np.maximum(err, np.linalg.norm(lp - p[k], axis=1) / max(max_error_location, 1e-12))
+        worst = np.maximum.reduceat(err, starts)
+        at_worst = np.flatnonzero(err == worst[sid])
+        _, first = np.unique(sid[at_worst], return_index=True)
+        split_at = k[at_worst[first]]          # one per segment, in segment order
+        split = worst > 1.0
+        m = split_at[split]
+        keep[m] = True
+        seg_i, seg_j = np.concatenate([seg_i[split], m]), np.concatenate([m, seg_j[split]])
+    return np.flatnonzero(keep)
+
+
+def _fps(scene, fps):
+    if fps is not None:
+        if not (isinstance(fps, (int, float)) and fps > 0 and math.isfinite(fps)):
+            raise BakeError(f"fps must be a positive number, got {fps!r}")
+        return float(fps)
+    return float(scene.render.fps) / float(scene.render.fps_base)
+
+
+def _default_skeleton(motion, skeleton):
+    microcap = require()
+    sk = skeleton if skeleton is not None else microcap.load_skeleton("hanim/loa1")
+    if list(sk.joint_names) != list(motion.joint_names):
+        raise BakeError(f"the motion's joints ({', '.join(motion.joint_names)}) are not the "
+                        f"skeleton's ({', '.join(sk.joint_names)}): pass the motion's skeleton")
+    return sk
+
+
+def bake_motion(armature_obj, motion, mapping="auto", action_name: str = "MicroCap take",
+                fps: Optional[float] = None, reduce_error_deg: Optional[float] = None,
+                progress: Optional[Callable[[int, int], None]] = None, *, frame_start: Optional[int] = None,
+                skeleton=None, reduce_error_location: float = 1e-3, scene=None) -> BakeResult:
+    """Bakes `motion` (microcap.motion.Motion) onto `armature_obj` (module docstring).
+
+    mapping: a mapping.Mapping, a preset name or file, a {joint: bone} dict, or "auto"
+    (mapping.auto_detect). fps: the rate keys are resampled to (default: the scene's).
+    frame_start: the first frame (default: the scene's frame_start). skeleton: the motion's
+    microcap.Skeleton (its joint frames give the segment directions; default hanim/loa1, whose
+    directions a subject-fitted LOA-1 shares). progress(done, total) is called as it works."""
+    import bpy
+
+    say = progress or (lambda done, total: None)
+    obj = check_armature(armature_obj)
+    scene = scene or bpy.context.scene
+    if mapping is None or (isinstance(mapping, str) and mapping == "auto"):
+        resolved = mapping_mod.auto_detect(obj).mapping
+    else:
+        resolved = mapping_mod.check(mapping, obj)
+    _check_motion(motion, obj.name)
+    if reduce_error_deg is not None and not (reduce_error_deg > 0 and math.isfinite(reduce_error_deg)):
+        raise BakeError(f"reduce_error_deg must be a positive number of degrees, got {reduce_error_deg!r}")
+    if not isinstance(action_name, str) or not action_name:
+        raise BakeError(f"action_name must be a non-empty string, got {action_name!r}")
+    rate = _fps(scene, fps)
+    start = int(scene.frame_start if frame_start is None else frame_start)
+    sk = _default_skeleton(motion, skeleton)
+    plan = retarget.plan(obj, resolved, sk, motion.joint_names, motion.rest_positions)
+    steps = len(plan.keyed) + 3
+    say(0, steps)
+
+    # Resample, retarget, reduce: numpy only, nothing in the scene yet.
+    times = np.asarray(motion.times, np.float64)
+    new_times = frame_times(times, rate) if len(times) > 1 else times[:1]
+    world = qmath.resample(times, motion.world_rotations, new_times)  # (slerp takes the short way)
+    root = qmath.resample_linear(times, motion.root_translations, new_times)
+    say(1, steps)
+    values = retarget.solve(plan, world, root)
+    say(2, steps)
+    K = len(new_times)
+    frames = start + np.arange(K, dtype=np.float64)
+    keep: Dict[str, np.ndarray] = {}
+    for b in plan.keyed:
+        v = values[b.name]
+        if b.joint is None:
+            keep[b.name] = np.arange(1)  # identity: one key
+        elif reduce_error_deg is not None:
+            keep[b.name] = reduce_keys(v["rotation"], v["location"], reduce_error_deg, reduce_error_location)
+        else:
+            keep[b.name] = np.arange(K)
+
+    # Write: a failure here removes what was made.
+    channels = track = strip = pushed = None
+    old_modes = {}
+    keys = 0
+    keys_per_bone: Dict[str, int] = {}
+    try:
+        channels = action_compat.new_action(action_name, obj)
+        action = channels.action
+        for n, b in enumerate(plan.keyed, start=3):
+            v = values[b.name]
+            idx = keep[b.name]
+            every = len(idx) == K
+            path = f'pose.bones["{_escape(b.name)}"]'
+            wxyz = blender_frames.xyzw_to_wxyz(v["rotation"] if every else v["rotation"][idx])
+            key_frames = frames if every else frames[idx]
+            for i in range(4):
+                fc = channels.fcurve(path + ".rotation_quaternion", i, b.name)
+                keys += _write_channel(fc, key_frames, wxyz[:, i])
+            if v["location"] is not None:
+                loc, loc_idx = (v["location"], np.arange(K)) if every else (v["location"][idx], idx)
+            else:
+                loc, loc_idx = np.zeros((1, 3)), idx[:1]
+            for i in range(3):
+                fc = channels.fcurve(path + ".location", i, b.name)
+                keys += _write_channel(fc, frames[loc_idx], loc[:, i])
+            keys_per_bone[b.name] = len(idx)
+            say(n, steps)
+        pushed = action_compat.push_down_active(obj)
+        track, strip = action_compat.push_to_nla(obj, channels, action.name, start)
+        for b in plan.keyed:
+            pb = obj.pose.bones[b.name]
+            old_modes[b.name] = pb.rotation_mode
+            pb.rotation_mode = "QUATERNION"
+    except Exception as exc:
+        for name, mode in old_modes.items():
+            obj.pose.bones[name].rotation_mode = mode
+        if track is not None:
+            action_compat.remove_nla_track(obj, track)
+        if pushed is not None:
+            action_compat.undo_push_down(obj, pushed)
+        if channels is not None:
+            action_compat.remove_action(channels.action)
+        if isinstance(exc, MicroCapBlenderError):
+            raise
+        raise BakeError(f"baking onto '{obj.name}' failed: {type(exc).__name__}: {exc}") from exc
+    say(steps, steps)
+    unmapped = [j for j in resolved.bones if not resolved.bones[j]]
+    return BakeResult(action=action, track=track, strip=strip, mapping=resolved, frame_start=start,
+                      frame_count=K, fps=rate, keys=keys, keys_per_bone=keys_per_bone,
+                      scale=plan.scale, scale_from=plan.scale_from, unmapped_joints=unmapped,
+                      warnings=list(plan.warnings))
+
+
+CONSTANT_CHANNEL = 1e-6  # a channel varying less than this (0.0001 deg of rotation) is one key
+
+
+def _write_channel(fcurve, frames, values) -> int:
+    """Writes one F-curve's keys; a channel that stays within CONSTANT_CHANNEL of its first
+    value (a locked degree of freedom, a still bone) is written as its first key only."""
+    values = np.asarray(values, np.float64)
+    if len(values) > 1 and np.abs(values - values[0]).max() <= CONSTANT_CHANNEL:
+        frames, values = frames[:1], values[:1]
+    return action_compat.write_keys(fcurve, frames, values)
+
+
+def _check_motion(motion, label):
+    """What the bake reads of a Motion, checked (a cheaper subset of Motion.validate(), which
+    every Motion built by from_local has passed): BakeError naming the field."""
+    def fail(message):
+        raise BakeError(f"cannot bake onto '{label}': Motion.{message}")
+
+    try:
+        times = np.asarray(motion.times, np.float64)
+        world = np.asarray(motion.world_rotations)
+        root = np.asarray(motion.root_translations)
+        rest = np.asarray(motion.rest_positions)
+        J = len(motion.joint_names)
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise BakeError(f"cannot bake onto '{label}': not a microcap Motion ({exc})") from None
+    F = times.shape[0] if times.ndim == 1 else -1
+    if F < 1:
+        fail(f"times: expected a non-empty 1-D array, got shape {times.shape}")
+    if world.shape != (F, J, 4):
+        fail(f"world_rotations: expected shape {(F, J, 4)}, got {world.shape}")
+    if root.shape != (F, 3):
+        fail(f"root_translations: expected shape {(F, 3)}, got {root.shape}")
+    if rest.shape != (J, 3):
+        fail(f"rest_positions: expected shape {(J, 3)}, got {rest.shape}")
+    for name, arr in (("times", times), ("world_rotations", world), ("root_translations", root)):
+        if not np.isfinite(arr).all():
+            fail(f"{name}: NaN or infinite values")
+    if F > 1 and not np.all(np.diff(times) > 0):
+        fail("times: expected strictly increasing times")
+    norms = np.einsum("fjk,fjk->fj", world, world, dtype=np.float64)
+    bad = np.argwhere(np.abs(norms - 1.0) > 2e-3)
+    if len(bad):
+        f, j = (int(v) for v in bad[0])
+        fail(f"world_rotations: not a unit quaternion at frame {f}, joint {j} ({motion.joint_names[j]})")
+
+
+def _escape(name: str) -> str:
+    return name.replace("\\", "\\\\").replace('"', '\\"')
+
+
+def solve_take(take_path: str, calibrate: str = "tpose", options=None, progress=None):
+    """microcap.convert's pipeline on a take (calibrate + solve, no file written): the
+    ConvertResult. TakeNotFoundError when the file does not exist, BakeError when it cannot be
+    solved."""
+    convert_mod = importlib.import_module(require().__name__ + ".convert")
+    path = os.fspath(take_path)
+    if not path.startswith("file://") and not os.path.exists(path):
+        raise TakeNotFoundError(f"take '{path}' does not exist")
+    opts = dataclasses.replace(options) if options is not None else convert_mod.ConvertOptions()
+    opts.calibrate = calibrate
+    say = progress or (lambda message: None)
+    try:
+        return convert_mod.convert(path, None, opts, progress=say)
+    except convert_mod.ConvertError as exc:
+        raise BakeError(str(exc)) from None
+
+
+def bake_take(armature_obj, take_path: str, mapping="auto", calibrate: str = "tpose",
+              options=None, action_name: Optional[str] = None, **bake_options) -> BakeResult:
+    """Calibrates and solves a take with microcap.convert's pipeline (ConvertOptions `options`,
+    calibrate as there: "tpose", "npose" or "none") and bakes the motion (bake_motion's
+    options). The armature and mapping are checked before the take is solved."""
+    obj = check_armature(armature_obj)
+    if not (isinstance(mapping, str) and mapping == "auto") and mapping is not None:
+        mapping_mod.check(mapping, obj)
+    path = os.fspath(take_path)
+    if not os.path.exists(path):
+        raise TakeNotFoundError(f"take '{path}' does not exist")
+    result = solve_take(path, calibrate, options)
+    microcap = require()
+    opts = options
+    skeleton = microcap.load_skeleton(opts.rig if opts else "hanim/loa1",
+                                      opts.height if opts else None,
+                                      opts.segment_lengths if opts else None)
+    name = action_name or os.path.splitext(os.path.basename(path))[0]
+    baked = bake_motion(obj, result.motion, mapping, action_name=name, skeleton=skeleton, **bake_options)
+    baked.warnings = list(result.warnings) + baked.warnings
+    return baked

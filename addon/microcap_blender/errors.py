@@ -1,0 +1,35 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The add-on's exceptions. Every one is a ValueError whose message names the object, bone,
+joint or file concerned; functions that raise them leave the scene as it was."""
+
+
+class MicroCapBlenderError(ValueError):
+    """Base class of the add-on's errors."""
+
+
+class NotAnArmatureError(MicroCapBlenderError):
+    """The object given is not an armature (a mesh, an empty, None...)."""
+
+
+class LinkedDataError(MicroCapBlenderError):
+    """The armature object is linked from a library and cannot be animated in this file."""
+
+
+class MappingError(MicroCapBlenderError):
+    """A mapping or preset that is malformed, unknown, or does not fit the armature."""
+
+
+class MissingBonesError(MappingError):
+    """Bones the mapping names are not in the armature. .missing: {joint: bone name}."""
+
+    def __init__(self, message, missing=None):
+        super().__init__(message)
+        self.missing = dict(missing or {})
+
+
+class TakeNotFoundError(MicroCapBlenderError, FileNotFoundError):
+    """The take file does not exist."""
+
+
+class BakeError(MicroCapBlenderError):
+    """The motion cannot be baked (bad motion, the solve failed, nothing mapped...)."""

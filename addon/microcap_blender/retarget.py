@@ -1,0 +1,224 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Retargeting a solved H-Anim motion onto any armature through rest frames.
+
+Notation (all rotations unit quaternions x y z w; "armature space" = the armature object's own
+frame, Blender's axes, which the motion is placed in; the object's transform then places the
+whole performance in the scene):
+
+  Q_j(t)   the solved world rotation of H-Anim joint j (Motion.world_rotations: rotation from
+           H-Anim's rest pose, where every joint's rest orientation is the identity), turned into
+           Blender's frame: Q_j = C Q_H,j C* (blender_frames, C = +90 deg about X)
+  d_j      the H-Anim segment's rest direction (joint frame X, toward x_toward), C applied
+  R_b      bone b's rest orientation in armature space (Bone.matrix_local's rotation)
+  y_b      bone b's rest direction (head -> tail) = R_b (0, 1, 0)
+
+Rest alignment (the per-bone correction, computed once): a_b = the smallest rotation taking
+y_b onto d_j (identity for joints without a segment direction: the root and pelvis, whose rest
+orientation in every rig is "upright, facing -Y", as H-Anim's). So a_b turns the bone from the
+armature's rest pose (T-pose, A-pose, N-pose, any roll) into H-Anim's rest pose about the axis
+perpendicular to both directions, as calibration poses are defined (docs/calibration.md).
+
+Bone world orientation at time t (armature space):
+
+    P_b(t) = Q_j(t) a_b R_b          (mapped bones)
+
+so the bone points along Q_j(t) d_j, the solved segment's direction, whatever its rest pose
+and roll, and turns about it with the segment. Unmapped bones keep their rest relative to
+their parent: P_b = P_parent R_parent* R_b. Bones above the topmost mapped bone are taken at
+rest (not keyed). Blender composes a pose bone as P_b = P_parent R_parent* R_b q_b (with
+"inherit rotation"; P_b = R_b q_b without), so the pose-bone local rotation written to
+rotation_quaternion is
+
+    q_b(t) = R_b* R_parent P_parent(t)* P_b(t)      (R_b* P_b(t) without a parent or inheritance)
+
+Root position: the bone mapped to the motion's root joint moves by the root's displacement
+from rest, turned into Blender's frame and scaled to the armature: head(t) = head_rest +
+s C T(t), T = Motion.root_translations, s = the armature's leg length over the H-Anim
+skeleton's: (|hip->knee| + |knee->ankle|) of the mapped bones' heads in armature space over the
+same of the motion's rest joint centres, averaged over the sides mapped; without mapped legs
+the root->skullbase height ratio; without that 1. Written as the bone's location:
+loc = R_b* (head(t) - head_rest) (local location, the default; armature-space delta otherwise).
+
+Only the armature's rest data (bones) are read; nothing is written here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from . import blender_frames, qmath
+from .armature import segment_axes
+from .errors import BakeError
+
+
+@dataclass
+class BonePlan:
+    name: str
+    joint: Optional[int]          # motion joint index, None for an unmapped bone
+    parent: int                   # index into RetargetPlan.bones, -1 when no parent in the plan
+    rest: np.ndarray              # R_b (4,)
+    rest_head: np.ndarray         # (3,) armature space
+    inherit_rotation: bool
+    local_location: bool
+    connected: bool
+    correction: np.ndarray        # a_b (4,)
+    keyed: bool                   # written to the action
+    root: bool = False            # takes the root translation
+
+
+@dataclass
+class RetargetPlan:
+    bones: List[BonePlan]
+    scale: float
+    scale_from: str
+    joint_names: List[str]
+    warnings: List[str] = field(default_factory=list)
+
+    def index(self, name: str) -> int:
+        return [b.name for b in self.bones].index(name)
+
+    @property
+    def keyed(self) -> List[BonePlan]:
+        return [b for b in self.bones if b.keyed]
+
+
+def _leg_scale(bones_by_joint, rest_heads, motion_rest, joint_names):
+    def length(points):
+        return sum(float(np.linalg.norm(points[k + 1] - points[k])) for k in range(len(points) - 1))
+
+    ratios = []
+    for side in "lr":
+        chain = [f"{side}_hip", f"{side}_knee", f"{side}_talocrural"]
+        if all(j in bones_by_joint and j in joint_names for j in chain):
+            arm = length([rest_heads[bones_by_joint[j]] for j in chain])
+            ref = length([motion_rest[joint_names.index(j)] for j in chain])
+            if arm > 1e-9 and ref > 1e-9:
+                ratios.append(arm / ref)
+    if ratios:
+        return float(np.mean(ratios)), "leg length (hip-knee-ankle) ratio"
+    chain = ["humanoid_root", "skullbase"]
+    if all(j in bones_by_joint and j in joint_names for j in chain):
+        arm = float(np.linalg.norm(rest_heads[bones_by_joint[chain[1]]] - rest_heads[bones_by_joint[chain[0]]]))
+        ref = float(np.linalg.norm(motion_rest[joint_names.index(chain[1])] - motion_rest[joint_names.index(chain[0])]))
+        if arm > 1e-9 and ref > 1e-9:
+            return arm / ref, "root-to-skullbase height ratio (no legs mapped)"
+    return 1.0, "1 (neither legs nor root and skullbase mapped)"
+
+
+def plan(armature_obj, mapping, skeleton, motion_joint_names, motion_rest_positions) -> RetargetPlan:
+    """The retargeting plan for `armature_obj` (rest bones read from its data) and a resolved
+    mapping (mapping.check), for a motion on `skeleton` (its joint frames give the segment
+    directions)."""
+    joint_names = list(motion_joint_names)
+    axes = segment_axes(skeleton)
+    sk_names = list(skeleton.joint_names)
+    bones_data = armature_obj.data.bones
+    bones_by_joint = {j: b for j, b in mapping.mapped.items()}
+    missing_joints = [j for j in bones_by_joint if j not in joint_names]
+    if missing_joints:
+        raise BakeError(f"the motion has no joint {', '.join(missing_joints)} that mapping "
+                        f"'{mapping.name}' maps (motion joints: {', '.join(joint_names)})")
+    joint_of_bone = {b: joint_names.index(j) for j, b in bones_by_joint.items()}
+    # The bones in the plan: mapped bones and all their ancestors, parents first.
+    wanted = set()
+    for b in joint_of_bone:
+        bone = bones_data[b]
+        while bone is not None and bone.name not in wanted:
+            wanted.add(bone.name)
+            bone = bone.parent
+    order = [b.name for b in bones_data if b.name in wanted]  # Blender lists parents first...
+    depth = {n: 0 for n in order}
+    for n in order:
+        p, d = bones_data[n].parent, 0
+        while p is not None:
+            d += 1
+            p = p.parent
+        depth[n] = d
+    order.sort(key=lambda n: depth[n])  # ...but sort by depth to be sure
+    index = {n: i for i, n in enumerate(order)}
+    rest_heads = {n: np.array(bones_data[n].head_local, np.float64) for n in order}
+
+    def has_mapped_ancestor(bone):
+        p = bone.parent
+        while p is not None:
+            if p.name in joint_of_bone:
+                return True
+            p = p.parent
+        return False
+
+    plans: List[BonePlan] = []
+    root_joint = 0  # Motion: the root is index 0
+    for n in order:
+        bone = bones_data[n]
+        rest = blender_frames.matrix_rotation(bone.matrix_local)
+        j = joint_of_bone.get(n)
+        correction = qmath.IDENTITY.copy()
+        if j is not None:
+            name = joint_names[j]
+            if name in sk_names:
+                direction = axes[sk_names.index(name)][0]
+                if direction is not None:
+                    d = blender_frames.vectors_to_blender(direction)
+                    y = qmath.rotate(rest, [0.0, 1.0, 0.0])
+                    correction = qmath.swing(y, d)
+        parent = index[bone.parent.name] if bone.parent is not None and bone.parent.name in index else -1
+        keyed = j is not None or has_mapped_ancestor(bone)
+        plans.append(BonePlan(name=n, joint=j, parent=parent, rest=rest, rest_head=rest_heads[n],
+                              inherit_rotation=bool(bone.use_inherit_rotation),
+                              local_location=bool(bone.use_local_location),
+                              connected=bool(bone.use_connect), correction=correction, keyed=keyed,
+                              root=(j == root_joint)))
+    scale, scale_from = _leg_scale({j: b for j, b in bones_by_joint.items()}, rest_heads,
+                                   np.asarray(motion_rest_positions, np.float64), joint_names)
+    warnings = []
+    for b in plans:
+        if b.root and b.connected:
+            warnings.append(f"bone '{b.name}' takes the root motion but is connected to its parent: "
+                            f"its location is ignored by Blender")
+    return RetargetPlan(bones=plans, scale=scale, scale_from=scale_from, joint_names=joint_names,
+                        warnings=warnings)
+
+
+def solve(plan_: RetargetPlan, world_rotations_hanim, root_translations_hanim) -> Dict[str, dict]:
+    """Pose-bone values for K frames: {bone: {"rotation": (K, 4) x y z w local rotation,
+    "location": (K, 3) or None}} for every keyed bone. world_rotations_hanim (K, J, 4) in the
+    H-Anim frame, root_translations_hanim (K, 3) metres."""
+    q_h = np.asarray(world_rotations_hanim)
+    K = q_h.shape[0]
+    q_b = {}  # joint -> (K, 4) world rotation in Blender's frame, made when needed
+    pose: List[np.ndarray] = []
+    out: Dict[str, dict] = {}
+    for b in plan_.bones:
+        parent = plan_.bones[b.parent] if b.parent >= 0 else None
+        if b.joint is not None:
+            if b.joint not in q_b:
+                q_b[b.joint] = blender_frames.rotations_to_blender(q_h[:, b.joint].astype(np.float64))
+            p = qmath.mul(q_b[b.joint], qmath.mul(b.correction, b.rest))
+        elif parent is not None and b.inherit_rotation:
+            p = qmath.mul(pose[b.parent], qmath.mul(qmath.conj(parent.rest), b.rest))
+        else:
+            p = np.broadcast_to(b.rest, (K, 4)).copy()
+        pose.append(p)
+        if not b.keyed:
+            continue
+        if b.joint is None:
+            local = np.broadcast_to(qmath.IDENTITY, (K, 4)).copy()
+        elif parent is not None and b.inherit_rotation:
+            rel = qmath.mul(qmath.conj(b.rest), parent.rest)
+            local = qmath.mul(rel, qmath.mul(qmath.conj(pose[b.parent]), p))
+        else:
+            local = qmath.mul(qmath.conj(b.rest), p)
+        local = qmath.continuous(local)  # products of unit quaternions: unit to rounding
+        if local[0, 3] < 0:
+            local = -local
+        location = None
+        if b.root:
+            delta = plan_.scale * blender_frames.vectors_to_blender(np.asarray(root_translations_hanim, np.float64))
+            if b.local_location:
+                location = qmath.rotate(np.broadcast_to(qmath.conj(b.rest), (K, 4)), delta)
+            else:
+                location = delta
+        out[b.name] = {"rotation": local, "location": location}
+    return out
