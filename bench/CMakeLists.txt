@@ -12,3 +12,7 @@ target_link_libraries(bench_udp PRIVATE microcap_core)
 add_executable(bench_solve bench_solve.cpp)
 target_link_libraries(bench_solve PRIVATE microcap_core benchmark::benchmark)
 target_compile_definitions(bench_solve PRIVATE MICROCAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+add_executable(bench_skinning bench_skinning.cpp)
+target_link_libraries(bench_skinning PRIVATE microcap_core benchmark::benchmark)
+target_compile_definitions(bench_skinning PRIVATE MICROCAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

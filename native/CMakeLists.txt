@@ -6,6 +6,8 @@ add_library(microcap_core STATIC
   src/dynamics.cpp
   src/kinematics.cpp
   src/kinematics_simd.cpp
+  src/skinning.cpp
+  src/skinning_simd.cpp
   src/solve_simd.cpp
   src/jacobian.cpp
   src/solve.cpp
@@ -38,7 +40,8 @@ if(MICROCAP_PYTHON)
   find_package(Python 3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
   find_package(pybind11 CONFIG REQUIRED)
   set(MICROCAP_PYTHON_DIR ${PROJECT_BINARY_DIR}/python CACHE PATH "Where the importable microcap package is assembled")
-  pybind11_add_module(_core MODULE python/bindings.cpp python/bind_devices.cpp python/bind_take.cpp)
+  pybind11_add_module(_core MODULE python/bindings.cpp python/bind_devices.cpp python/bind_take.cpp
+                    python/bind_skinning.cpp)
   target_link_libraries(_core PRIVATE microcap_core)
   target_compile_options(_core PRIVATE -Wall -Wextra)
   set_target_properties(_core PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${MICROCAP_PYTHON_DIR}/microcap)

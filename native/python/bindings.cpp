@@ -1094,6 +1094,7 @@ void bind_decoders(py::module_& m) {
 
 void bind_devices(py::module_& m);  // bind_devices.cpp
 void bind_take(py::module_& m);     // bind_take.cpp
+void bind_skinning(py::module_& m); // bind_skinning.cpp
 
 PYBIND11_MODULE(_core, m) {
   m.doc() = "MicroCap native core: quaternions, H-Anim skeleton, dynamics model, kinematics.";
@@ -1105,4 +1106,5 @@ PYBIND11_MODULE(_core, m) {
   bind_decoders(m);
   bind_devices(m);
   bind_take(m);
+  bind_skinning(m);
 }

@@ -5,6 +5,7 @@ add_executable(microcap_tests
   skeleton_test.cpp
   dynamics_test.cpp
   kinematics_test.cpp
+  skinning_test.cpp
   jacobian_test.cpp
   solve_test.cpp
   source_test.cpp
@@ -16,6 +17,9 @@ add_executable(microcap_tests
   usb_hid_test.cpp
 )
 target_link_libraries(microcap_tests PRIVATE microcap_core GTest::gtest_main PkgConfig::SQLITE3)
+# skinning_test.cpp counts calls to malloc (every operator new ends there) to show that
+# SkinningJob::Run() allocates nothing; the wrapper only counts and forwards.
+target_link_options(microcap_tests PRIVATE -Wl,--wrap=malloc)
 target_compile_definitions(microcap_tests PRIVATE
   MICROCAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 include(GoogleTest)

@@ -39,6 +39,8 @@ __all__ = [
     "load_skeleton",
     "quat",
     "restrict_rotations",
+    "Skin",
+    "skin",
     "rig_path",
     "RIGS_DIR",
 ]
@@ -71,6 +73,8 @@ def load_skeleton(name: str = DEFAULT_RIG, height: Optional[float] = None,
 
 from .take import TakeError, TakeWriter, read_take  # noqa: E402  (needs _core first)
 from . import importers  # noqa: E402
+from . import skin  # noqa: E402
+from .skin import Skin  # noqa: E402
 
 
 def decode(protocol: str, data) -> dict:
