@@ -10,7 +10,18 @@ mode uses the same ones):
   action_compat the Action API across Blender 3.4 .. 5.x (legacy vs slotted actions)
   bake          bake_motion(), bake_take(): a Motion or a take as an Action in an NLA strip
 
-The UI, live driving and packaging come on top of these.
+On top of them (need bpy, imported by register()):
+
+  live          start_live() / stop_live() / live_status(): a source driving an armature from a
+                bpy.app.timers callback; calibration (countdown, heading reset, nudge); recording
+  properties    Scene.microcap, the panel's settings
+  preferences   the add-on's preferences: whether the native module loaded, and if not why
+  operators     thin operators calling the functions above
+  ui            the 3D view sidebar's "MicroCap" tab
+
+register() registers each of properties, preferences, operators, ui and live in turn (each its
+own classes, properties, handlers); unregister() undoes them in reverse order, stopping a live
+session first.
 """
 
 bl_info = {
@@ -18,19 +29,36 @@ bl_info = {
     "author": "MicroCap contributors",
     "version": (0, 1, 0),
     "blender": (3, 4, 0),
-    "location": "(UI to come)",
-    "description": "Inertial motion capture: bake solved MicroCap takes onto any armature",
+    "location": "3D Viewport > Sidebar > MicroCap",
+    "description": "Inertial motion capture: drive any armature live from body-worn sensors, record takes, bake them",
     "category": "Animation",
 }
 
 from . import errors  # noqa: E402,F401  (bpy-free)
 from .errors import (BakeError, LinkedDataError, MappingError, MicroCapBlenderError,  # noqa: E402,F401
-                     MissingBonesError, NotAnArmatureError, TakeNotFoundError)
+                     LiveError, MissingBonesError, NotAnArmatureError, SourceError, TakeNotFoundError)
+
+
+_MODULES = ("properties", "preferences", "operators", "ui", "live")
+
+
+def _modules():
+    import importlib
+    return [importlib.import_module(f"{__name__}.{name}") for name in _MODULES]
 
 
 def register():
-    """Nothing to register yet: the UI (operators, panels, preferences) is added later."""
+    done = []
+    try:
+        for module in _modules():
+            module.register()
+            done.append(module)
+    except Exception:
+        for module in reversed(done):  # leave nothing half-registered
+            module.unregister()
+        raise
 
 
 def unregister():
-    pass
+    for module in reversed(_modules()):
+        module.unregister()

@@ -33,3 +33,12 @@ class TakeNotFoundError(MicroCapBlenderError, FileNotFoundError):
 
 class BakeError(MicroCapBlenderError):
     """The motion cannot be baked (bad motion, the solve failed, nothing mapped...)."""
+
+
+class LiveError(MicroCapBlenderError):
+    """A live session cannot do what was asked (none running, not calibrated, no place to record
+    a take...)."""
+
+
+class SourceError(LiveError):
+    """The sensor source (udp://, serial://, file://, usb://, hid://) cannot be opened."""

@@ -222,3 +222,78 @@ def solve(plan_: RetargetPlan, world_rotations_hanim, root_translations_hanim) -
                 location = delta
         out[b.name] = {"rotation": local, "location": location}
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# One frame at a time (live): the same pose-bone rotations as solve() for K = 1, without the
+# per-bone numpy overhead (mapped bones in one batch; only unmapped bones between them go one by
+# one). Root location is not computed here.
+
+
+@dataclass
+class FramePlan:
+    plan: RetargetPlan
+    names: List[str]              # keyed bones, in plan order (the rows solve_frame returns)
+    mapped: np.ndarray            # plan indices of mapped bones
+    mapped_joints: np.ndarray     # their motion joints
+    mapped_constant: np.ndarray   # (M, 4) a_b R_b
+    chained: List[tuple]          # (plan index, parent plan index or -1, constant (4,)) unmapped
+    keyed: np.ndarray             # plan indices of keyed bones
+    keyed_parent: np.ndarray      # their parent plan index (-1: none or no inheritance)
+    keyed_left: np.ndarray        # (N, 4) R_b* R_parent (or R_b* without a parent)
+    keyed_unmapped: np.ndarray    # (N,) bool: unmapped keyed bones (identity)
+
+
+def frame_plan(plan_: RetargetPlan) -> FramePlan:
+    """Precomputes what solve_frame needs from a plan (once per armature and mapping)."""
+    bones = plan_.bones
+    mapped = np.array([i for i, b in enumerate(bones) if b.joint is not None], np.int64)
+    constant = np.array([qmath.mul(bones[i].correction, bones[i].rest) for i in mapped]).reshape(-1, 4)
+    chained = []
+    for i, b in enumerate(bones):
+        if b.joint is not None:
+            continue
+        parent = bones[b.parent] if b.parent >= 0 else None
+        if parent is not None and b.inherit_rotation:
+            chained.append((i, b.parent, qmath.mul(qmath.conj(parent.rest), b.rest)))
+        else:
+            chained.append((i, -1, np.asarray(b.rest, np.float64)))
+    keyed = np.array([i for i, b in enumerate(bones) if b.keyed], np.int64)
+    kp, left, unmapped = [], [], []
+    for i in keyed:
+        b = bones[i]
+        parent = bones[b.parent] if b.parent >= 0 else None
+        if parent is not None and b.inherit_rotation:
+            kp.append(b.parent)
+            left.append(qmath.mul(qmath.conj(b.rest), parent.rest))
+        else:
+            kp.append(-1)
+            left.append(qmath.conj(b.rest))
+        unmapped.append(b.joint is None)
+    return FramePlan(plan=plan_, names=[bones[i].name for i in keyed], mapped=mapped,
+                     mapped_joints=np.array([bones[i].joint for i in mapped], np.int64),
+                     mapped_constant=constant, chained=chained, keyed=keyed,
+                     keyed_parent=np.array(kp, np.int64), keyed_left=np.array(left).reshape(-1, 4),
+                     keyed_unmapped=np.array(unmapped, bool))
+
+
+def solve_frame(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
+    """(N, 4) x y z w local rotations of the keyed bones (fp.names order) for one frame of world
+    rotations (J, 4) in the H-Anim frame: solve()'s rotations for that frame (up to sign; here
+    w >= 0)."""
+    q_b = blender_frames.rotations_to_blender(np.asarray(world_rotations_hanim, np.float64))
+    pose = np.empty((len(fp.plan.bones), 4))
+    if len(fp.mapped):
+        pose[fp.mapped] = qmath.mul(q_b[fp.mapped_joints], fp.mapped_constant)
+    for i, parent, constant in fp.chained:
+        pose[i] = qmath.mul(pose[parent], constant) if parent >= 0 else constant
+    p = pose[fp.keyed]
+    has_parent = fp.keyed_parent >= 0
+    rel = p.copy()
+    if has_parent.any():
+        rel[has_parent] = qmath.mul(qmath.conj(pose[fp.keyed_parent[has_parent]]), p[has_parent])
+    local = qmath.mul(fp.keyed_left, rel)
+    local[fp.keyed_unmapped] = qmath.IDENTITY
+    local /= np.linalg.norm(local, axis=1, keepdims=True)
+    local[local[:, 3] < 0] *= -1
+    return local

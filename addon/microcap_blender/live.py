@@ -1,0 +1,644 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Live capture: a sensor source posing a mapped armature at the scene's frame rate.
+
+    start_live(armature_obj, "udp://127.0.0.1:6970?protocol=microcap", "auto")
+    start_calibration("tpose", countdown_s=3)   # or calibrate_now("tpose")
+    live_status()                               # per sensor: rate, missing, age, latency, quality
+    start_recording(); stop_recording()         # a take beside the .blend (raw samples + packets)
+    stop_live()
+
+One session at a time (module state `_session`). The source reads on its own native thread
+(microcap.Source); this module starts no Python thread. The pose is set from a bpy.app.timers
+callback, tick(), which never waits: it takes the source's snapshot (Source.latest()), drains
+what came since the last tick into a short ring (for calibration and recording), runs the native
+solve for that one frame with the solver's `hold` carried from tick to tick (a missing or stale
+sensor holds its joint, docs/calibration.md), retargets it with retarget.py's plan and sets the
+pose bones' rotation_quaternion. Before calibration nothing is posed.
+
+Undo, redo and loading files: the armature is looked up by name on every tick (Python
+references to Blender data do not survive an undo step), so an undo never leaves a dangling
+reference; if the armature is gone the session stops and says why. A load_pre handler (see
+register()) stops the session before another file is loaded.
+
+Calibration (built on microcap.solver.calibrate): the last `seconds` of the ring are put on one
+clock (solver.frames_from_take) and the pose (a rig pose: "tpose", "npose") is calibrated on
+them with the session's heading. A countdown is checked by the timer (no sleep). Heading reset
+turns the sensors' world about the vertical so that the performer's current facing (the root's
+forward axis) becomes the character's forward; nudge() turns one sensor's mounting by hand
+(Calibration.nudge). Root translation is not driven live (the root bone keeps its rest
+location); bake a recorded take for root motion.
+
+Latency figures: for every sample that is new at a tick, (time the bones were set) - (the
+sample's arrival stamp, the steady clock = time.monotonic_ns()); work per tick is the tick's own
+duration. Both kept in bounded rings (live_status()["latency_ms"], ["work_ms"]).
+"""
+from __future__ import annotations
+
+import collections
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from . import blender_frames, mapping as mapping_mod, qmath, retarget
+from .core import require
+from .errors import LiveError, MicroCapBlenderError, NotAnArmatureError, SourceError
+
+RING_S = 5.0               # seconds of drained samples kept for calibration
+STALE_S = 0.2              # a sensor whose latest sample is older than this counts as missing
+STATS_KEPT = 200_000       # latency samples kept (about 60 s of 17 sensors at 100 Hz, plus)
+TICKS_KEPT = 20_000
+REDRAW_EVERY_S = 0.25      # how often the sidebar is asked to redraw while live
+MAX_SENSORS = 256          # microcap.Source's kMaxSensors
+DRAIN_MAX = 4096           # samples taken per tick (the rest waits for the next)
+
+
+def default_assignment() -> Dict[int, str]:
+    """Sensor id -> H-Anim segment in the order MicroCap's simulator (and the frame protocol's
+    reference suit) numbers its sensors: microcap.simulate.DEFAULT_SENSORS' segments, ids 0..15."""
+    import importlib
+    sim = importlib.import_module(require().__name__ + ".simulate")
+    return {i: seg for i, seg in enumerate(sim.DEFAULT_SENSORS.values())}
+
+
+def parse_assignment(assignment) -> Dict[int, str]:
+    """An assignment {sensor id: segment} from a dict, a JSON object text, "ID=SEGMENT, ..."
+    text, or None / "" / "default" (default_assignment()). LiveError naming what is wrong."""
+    if assignment is None or (isinstance(assignment, str) and assignment.strip() in ("", "default")):
+        return default_assignment()
+    if isinstance(assignment, str):
+        text = assignment.strip()
+        if text.startswith("{"):
+            try:
+                assignment = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise LiveError(f"sensor assignment: not valid JSON ({exc})") from None
+        else:
+            pairs = {}
+            for item in text.replace(";", ",").split(","):
+                if not item.strip():
+                    continue
+                key, sep, seg = item.partition("=")
+                if not sep:
+                    raise LiveError(f"sensor assignment: '{item.strip()}' is not ID=SEGMENT")
+                pairs[key.strip()] = seg.strip()
+            assignment = pairs
+    if not isinstance(assignment, dict):
+        raise LiveError(f"sensor assignment: expected {{sensor id: segment}}, got {type(assignment).__name__}")
+    segments = set(require().load_skeleton().segment_names)
+    out: Dict[int, str] = {}
+    for key, seg in assignment.items():
+        try:
+            sid = int(key)
+        except (TypeError, ValueError):
+            raise LiveError(f"sensor assignment: sensor id '{key}' is not a number") from None
+        if not 0 <= sid < MAX_SENSORS:
+            raise LiveError(f"sensor assignment: sensor id {sid} is not in 0..{MAX_SENSORS - 1}")
+        if seg not in segments:
+            raise LiveError(f"sensor assignment: '{seg}' (sensor {sid}) is not a segment of H-Anim "
+                            f"LOA-1 ({', '.join(sorted(segments))})")
+        out[sid] = str(seg)
+    if len(set(out.values())) != len(out):
+        raise LiveError("sensor assignment: two sensors on one segment")
+    return out
+
+
+@dataclass
+class _Session:
+    url: str
+    source: object
+    scene_name: str
+    armature_name: str
+    mapping: mapping_mod.Mapping
+    skeleton: object
+    plan: retarget.RetargetPlan
+    frame_plan: retarget.FramePlan
+    assignment: Dict[int, str]
+    fps: float
+    bones: List[str]                                   # plan's keyed bones, in plan order
+    old_pose: Dict[str, tuple]                         # bone -> (rotation_mode, quaternion)
+    ring: collections.deque = field(default_factory=collections.deque)
+    calibration: object = None
+    heading_deg: float = 0.0
+    world_to_hanim: Optional[np.ndarray] = None
+    segments: List[str] = field(default_factory=list)
+    mountings: Optional[np.ndarray] = None
+    column_of: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
+    readings: Optional[np.ndarray] = None              # (1, S, 4) reused buffer
+    hold: Optional[np.ndarray] = None                  # (J, 4) carried across ticks
+    last_world: Optional[np.ndarray] = None            # (J, 4) the last solved world rotations
+    last_arrival: np.ndarray = field(default_factory=lambda: np.zeros(MAX_SENSORS, np.int64))
+    latency_sensor_ns: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
+    pending: Optional[dict] = None                     # countdown: {"pose", "due_ns", "seconds"}
+    writer: object = None
+    writer_source_id: int = 0
+    take_path: Optional[str] = None
+    message: str = ""
+    warnings: List[str] = field(default_factory=list)
+    latencies_ns: collections.deque = field(default_factory=lambda: collections.deque(maxlen=STATS_KEPT))
+    work_ns: collections.deque = field(default_factory=lambda: collections.deque(maxlen=TICKS_KEPT))
+    ticks: int = 0
+    posed_ticks: int = 0
+    last_redraw: float = 0.0
+    trace: Optional[list] = None                       # tests: per posed tick (readings, world)
+
+
+_session: Optional[_Session] = None
+_last_message = ""          # why the last session ended (for the panel), kept after it ended
+
+
+# ----------------------------------------------------------------------------------------------
+# Starting and stopping
+
+
+def is_running() -> bool:
+    return _session is not None
+
+
+def _scene_fps(scene) -> float:
+    return float(scene.render.fps) / float(scene.render.fps_base or 1.0)
+
+
+def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene=None,
+               packets: bool = True, register_timer: bool = True, trace: bool = False) -> dict:
+    """Opens `url` (anything microcap.Source takes) and drives `armature_obj` through `mapping`
+    (a mapping.Mapping, preset name or file, {joint: bone} dict, or "auto"). `assignment`: which
+    segment each sensor id is on (parse_assignment). packets=True keeps raw packets so a take can
+    be recorded. The timer runs at the scene's frame rate. Raises NotAnArmatureError,
+    MissingBonesError / MappingError, SourceError or LiveError before anything is changed.
+    Returns live_status()."""
+    global _session, _last_message
+    import bpy
+
+    from .bake import check_armature
+    if _session is not None:
+        raise LiveError(f"a live session is already running ({_session.url} on "
+                        f"'{_session.armature_name}'): stop it first")
+    obj = check_armature(armature_obj)
+    scene = scene or bpy.context.scene
+    if isinstance(mapping, str) and mapping == "auto" or mapping is None:
+        resolved = mapping_mod.auto_detect(obj).mapping
+    else:
+        resolved = mapping_mod.check(mapping, obj)
+    sensors = parse_assignment(assignment)
+    if not isinstance(url, str) or not url.strip():
+        raise SourceError("no source URL given (udp://HOST:PORT, serial:///dev/tty..., file://PATH, "
+                          "usb://VID:PID, hid://VID:PID)")
+    microcap = require()
+    skeleton = microcap.load_skeleton("hanim/loa1")
+    plan = retarget.plan(obj, resolved, skeleton, list(skeleton.joint_names), skeleton.rest_positions)
+    fps = _scene_fps(scene)
+    try:
+        source = microcap.Source(url.strip(), packets=bool(packets))
+    except (ValueError, OSError, RuntimeError) as exc:
+        raise SourceError(f"cannot open source '{url}': {exc}") from None
+    bones = retarget.frame_plan(plan).names
+    old_pose = {}
+    for n in bones:
+        pb = obj.pose.bones[n]
+        old_pose[n] = (pb.rotation_mode, tuple(pb.rotation_quaternion))
+    _session = _Session(url=url.strip(), source=source, scene_name=scene.name, armature_name=obj.name,
+                        mapping=resolved, skeleton=skeleton, plan=plan,
+                        frame_plan=retarget.frame_plan(plan), assignment=sensors, fps=fps,
+                        bones=bones, old_pose=old_pose, trace=[] if trace else None)
+    _last_message = ""
+    for n in bones:
+        obj.pose.bones[n].rotation_mode = "QUATERNION"
+    if register_timer and not bpy.app.timers.is_registered(tick):
+        bpy.app.timers.register(tick, first_interval=0.0)
+    return live_status()
+
+
+def stop_live(reason: str = "stopped", restore_pose: bool = False) -> Optional[dict]:
+    """Stops the session (closes the source and its thread, finishes a take being recorded,
+    unregisters the timer). Safe to call when none runs. Returns the final live_status() (None
+    when nothing ran). restore_pose puts the bones back as they were at start."""
+    global _session, _last_message
+    import bpy
+
+    s = _session
+    if bpy.app.timers.is_registered(tick):
+        bpy.app.timers.unregister(tick)
+    if s is None:
+        return None
+    final = live_status()
+    _session = None
+    _last_message = reason
+    try:
+        if s.writer is not None:
+            _finish_take(s)
+    finally:
+        try:
+            s.source.close()
+        finally:
+            if restore_pose:
+                obj = bpy.data.objects.get(s.armature_name)
+                if obj is not None and obj.type == "ARMATURE":
+                    for n, (mode, q) in s.old_pose.items():
+                        pb = obj.pose.bones.get(n)
+                        if pb is not None:
+                            pb.rotation_quaternion = q
+                            pb.rotation_mode = mode
+    final["running"] = False
+    final["message"] = reason
+    return final
+
+
+# ----------------------------------------------------------------------------------------------
+# The timer
+
+
+def tick() -> Optional[float]:
+    """The bpy.app.timers callback: one frame from the source onto the armature. Returns the
+    interval to the next call (1 / scene fps), or None (unregisters) when no session runs."""
+    s = _session
+    if s is None:
+        return None
+    t0 = time.perf_counter_ns()
+    try:
+        _tick(s)
+    except Exception as exc:  # never let an exception escape into Blender's timer loop
+        stop_live(f"live stopped: {type(exc).__name__}: {exc}")
+        return None
+    if _session is None:
+        return None
+    s.work_ns.append(time.perf_counter_ns() - t0)
+    s.ticks += 1
+    return 1.0 / s.fps
+
+
+def _tick(s: _Session) -> None:
+    import bpy
+
+    obj = bpy.data.objects.get(s.armature_name)
+    if obj is None or obj.type != "ARMATURE":
+        stop_live(f"live stopped: armature '{s.armature_name}' is no longer in the file")
+        return
+    src = s.source
+    fresh = src.drain(DRAIN_MAX)
+    if len(fresh["sensor_id"]):
+        s.ring.append(fresh)
+        _trim_ring(s, fresh["arrival_ns"][-1])
+    if src.keeps_packets:
+        packets = src.drain_packets()
+        if s.writer is not None:
+            s.writer.append_packets(s.writer_source_id, packets)
+    if s.writer is not None and len(fresh["sensor_id"]):
+        s.writer.append(s.writer_source_id, fresh)
+    if s.pending is not None and time.monotonic_ns() >= s.pending["due_ns"]:
+        pending, s.pending = s.pending, None
+        try:
+            calibrate_now(pending["pose"], pending["seconds"])
+        except MicroCapBlenderError as exc:
+            s.message = f"calibration failed: {exc}"
+    if s.mountings is not None:
+        latest = src.latest()
+        ids = latest["sensor_id"].astype(np.int64)
+        arrival = latest["arrival_ns"]
+        now = time.monotonic_ns()
+        cols = s.column_of[ids] if len(ids) else ids
+        use = (cols >= 0) & (now - arrival <= int(STALE_S * 1e9))
+        readings = s.readings
+        readings.fill(np.nan)
+        readings[0, cols[use]] = latest["orientation"][use]
+        microcap = require()
+        out = microcap._core.solve(s.skeleton, s.world_to_hanim, s.segments, s.mountings, readings,
+                                   hold=s.hold)
+        s.hold = out["hold"]
+        world = out["world_rotations"]
+        s.last_world = world[0]
+        wxyz = blender_frames.xyzw_to_wxyz(retarget.solve_frame(s.frame_plan, world[0])).tolist()
+        bones = obj.pose.bones
+        for n, q in zip(s.bones, wxyz):
+            pb = bones.get(n)
+            if pb is not None:
+                pb.rotation_quaternion = q
+        done = time.monotonic_ns()
+        new = use & (arrival > s.last_arrival[ids])
+        if new.any():
+            lat = done - arrival[new]
+            s.latencies_ns.extend(lat.tolist())
+            s.latency_sensor_ns[ids[new]] = lat
+        s.last_arrival[ids] = np.maximum(s.last_arrival[ids], arrival)
+        s.posed_ticks += 1
+        if s.trace is not None:
+            s.trace.append({"readings": readings.copy(), "world": world[0].copy(), "set_ns": done,
+                            "sensor_id": ids[use].copy(), "counter": latest["counter"][use].copy()})
+    now_s = time.monotonic()
+    if now_s - s.last_redraw >= REDRAW_EVERY_S:
+        s.last_redraw = now_s
+        _redraw_sidebars()
+
+
+def _trim_ring(s: _Session, newest_ns: int) -> None:
+    limit = newest_ns - int(RING_S * 1e9)
+    while s.ring and s.ring[0]["arrival_ns"][-1] < limit:
+        s.ring.popleft()
+
+
+def _redraw_sidebars() -> None:
+    import bpy
+    wm = getattr(bpy.context, "window_manager", None)
+    if wm is None:
+        return
+    for window in wm.windows:
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+
+
+# ----------------------------------------------------------------------------------------------
+# Calibration
+
+
+def _need_session() -> _Session:
+    if _session is None:
+        raise LiveError("no live session is running: start one first")
+    return _session
+
+
+def _ring_frames(s: _Session, seconds: float):
+    """The last `seconds` of the ring as solver Frames (assigned sensors only)."""
+    import importlib
+    solver = importlib.import_module(require().__name__ + ".solver")
+    if not s.ring:
+        raise LiveError("no samples have arrived from the source yet: nothing to calibrate on")
+    keys = ("sensor_id", "arrival_ns", "device_time_s", "counter", "orientation")
+    cat = {k: np.concatenate([c[k] for c in s.ring]) for k in keys}
+    start = cat["arrival_ns"][-1] - int(seconds * 1e9)
+    keep = cat["arrival_ns"] >= start
+    sensors = {}
+    for sid, seg in s.assignment.items():
+        m = keep & (cat["sensor_id"] == sid)
+        if m.sum() < 2:
+            continue
+        device = cat["device_time_s"][m]
+        sensors[sid] = {"name": f"sensor {sid}", "segment": seg, "sensor_key": sid,
+                        "arrival_ns": cat["arrival_ns"][m], "device_time_s": device,
+                        "counter": cat["counter"][m].astype(np.int64),
+                        "orientation": cat["orientation"][m], "protocol": s.source.protocol}
+    if not sensors:
+        raise LiveError(f"no assigned sensor sent samples in the last {seconds:g} s "
+                        f"(assigned ids: {', '.join(str(i) for i in sorted(s.assignment))})")
+    try:
+        return solver.frames_from_take({"sensors": sensors})
+    except ValueError as exc:
+        raise LiveError(f"cannot put the last {seconds:g} s of samples on one clock: {exc}") from None
+
+
+def calibrate_now(pose: str = "tpose", seconds: float = 1.0) -> dict:
+    """Calibrates on the last `seconds` of live samples, the performer holding `pose` (a rig
+    pose: "tpose" or "npose"). Replaces the session's calibration; the heading stays the
+    session's (heading_reset() changes it). Returns live_status()."""
+    import importlib
+    s = _need_session()
+    solver = importlib.import_module(require().__name__ + ".solver")
+    pose = pose.lower()
+    frames = _ring_frames(s, seconds)
+    try:
+        cal = solver.calibrate(s.skeleton, frames, pose, window=(0, len(frames.times)),
+                               heading_deg=s.heading_deg, refine_twists=False)
+    except (ValueError, KeyError) as exc:
+        raise LiveError(f"calibration ({pose}) failed: {exc}") from None
+    _use_calibration(s, cal)
+    s.message = f"calibrated ({pose}) on {len(frames.times)} frames of {len(cal.sensors)} sensors"
+    return live_status()
+
+
+def _use_calibration(s: _Session, cal) -> None:
+    s.calibration = cal
+    s.world_to_hanim = np.ascontiguousarray(cal.world_to_hanim, np.float32)
+    s.segments = list(cal.segments)
+    s.mountings = np.ascontiguousarray(cal.mountings, np.float32)
+    s.column_of = np.full(MAX_SENSORS, -1, np.int64)
+    for col, sc in enumerate(cal.sensors):
+        s.column_of[int(sc.name.split()[-1])] = col
+    s.readings = np.full((1, len(s.segments), 4), np.nan, np.float32)
+    s.hold = None
+    s.warnings = list(cal.warnings)
+
+
+def start_calibration(pose: str = "tpose", countdown_s: float = 3.0, seconds: float = 1.0) -> dict:
+    """Calibrates after a countdown, checked by the timer (never sleeps): at countdown end the
+    last `seconds` are used. countdown_s 0 calibrates now."""
+    s = _need_session()
+    if pose.lower() not in s.skeleton.pose_names:
+        raise LiveError(f"no calibration pose '{pose}' (poses: {', '.join(s.skeleton.pose_names)})")
+    if countdown_s <= 0:
+        return calibrate_now(pose, seconds)
+    s.pending = {"pose": pose.lower(), "seconds": float(seconds),
+                 "due_ns": time.monotonic_ns() + int(countdown_s * 1e9)}
+    s.message = f"hold the {pose} pose"
+    return live_status()
+
+
+def cancel_calibration() -> None:
+    if _session is not None:
+        _session.pending = None
+
+
+def heading_reset() -> float:
+    """Turns the sensors' world about the vertical so that the performer's current facing (the
+    solved root's forward axis, H-Anim +Z) becomes forward. Returns the turn in degrees."""
+    s = _need_session()
+    if s.calibration is None or s.last_world is None:
+        raise LiveError("heading reset needs a calibrated, posed session (calibrate first)")
+    forward = qmath.rotate(s.last_world[0].astype(np.float64), [0.0, 0.0, 1.0])
+    if math.hypot(forward[0], forward[2]) < 1e-3:
+        raise LiveError("heading reset: the root is lying flat; its facing is undefined")
+    yaw = math.atan2(forward[0], forward[2])    # about H-Anim +Y, from +Z toward +X
+    turn = np.array([0.0, math.sin(-yaw / 2), 0.0, math.cos(-yaw / 2)])
+    q_hw = qmath.mul(turn, s.calibration.world_to_hanim.astype(np.float64))
+    s.calibration.world_to_hanim = q_hw.astype(np.float32)
+    s.calibration.heading_deg = float(s.calibration.heading_deg) - math.degrees(yaw)
+    s.heading_deg = s.calibration.heading_deg
+    s.world_to_hanim = np.ascontiguousarray(s.calibration.world_to_hanim, np.float32)
+    s.message = f"heading reset: turned {-math.degrees(yaw):.1f} deg"
+    return -math.degrees(yaw)
+
+
+def nudge(sensor: str, axis, degrees: float) -> None:
+    """Turns one sensor's mounting (by segment or sensor name) by `degrees` about `axis` in its
+    segment's frame (Calibration.nudge)."""
+    s = _need_session()
+    if s.calibration is None:
+        raise LiveError("nudge needs a calibration (calibrate first)")
+    if not np.isfinite(degrees) or np.linalg.norm(np.asarray(axis, float)) < 1e-9:
+        raise LiveError("nudge: give a non-zero axis and a finite angle")
+    try:
+        s.calibration.nudge(sensor, axis, degrees)
+    except KeyError as exc:
+        raise LiveError(str(exc.args[0])) from None
+    s.mountings = np.ascontiguousarray(s.calibration.mountings, np.float32)
+
+
+# ----------------------------------------------------------------------------------------------
+# Recording
+
+
+def default_take_path() -> str:
+    """A new take file beside the saved .blend: <blend stem>-YYYYmmdd-HHMMSS.mctake."""
+    import bpy
+    if not bpy.data.filepath:
+        raise LiveError("save the .blend file first: takes are recorded beside it (or give a path)")
+    folder = os.path.dirname(bpy.data.filepath)
+    stem = os.path.splitext(os.path.basename(bpy.data.filepath))[0]
+    path = os.path.join(folder, f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}.mctake")
+    n = 1
+    while os.path.exists(path):
+        path = os.path.join(folder, f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}-{n}.mctake")
+        n += 1
+    return path
+
+
+def start_recording(path: Optional[str] = None) -> str:
+    """Starts writing every sample (and raw packet, when the source keeps them) to a new take
+    (microcap.TakeWriter), sensors labelled with their segments. Returns the path."""
+    s = _need_session()
+    if s.writer is not None:
+        raise LiveError(f"already recording to {s.take_path}")
+    microcap = require()
+    path = os.path.abspath(path or default_take_path())
+    if os.path.exists(path):
+        raise LiveError(f"{path} already exists; a take is never overwritten")
+    try:
+        writer = microcap.TakeWriter(path, {"recorded_by": "microcap_blender live", "url": s.url})
+    except microcap.TakeError as exc:
+        raise LiveError(str(exc)) from None
+    sid = writer.add_source(s.url, s.source.protocol)
+    for key, seg in s.assignment.items():
+        writer.label_sensor(sid, key, name=f"sensor {key}", segment=seg)
+    s.writer, s.writer_source_id, s.take_path = writer, sid, path
+    s.message = f"recording to {path}"
+    return path
+
+
+def _finish_take(s: _Session) -> str:
+    writer, s.writer = s.writer, None
+    try:
+        rest = s.source.drain()
+        if len(rest["sensor_id"]):
+            writer.append(s.writer_source_id, rest)
+        if s.source.keeps_packets:
+            writer.append_packets(s.writer_source_id, s.source.drain_packets())
+    finally:
+        writer.close()
+    if s.calibration is not None:
+        from importlib import import_module
+        take = import_module(require().__name__ + ".take")
+        take.add_calibration(writer.path, f"live {s.calibration.pose}", s.calibration.to_json())
+    return writer.path
+
+
+def stop_recording() -> str:
+    """Finishes the take being recorded; returns its path."""
+    s = _need_session()
+    if s.writer is None:
+        raise LiveError("not recording")
+    path = _finish_take(s)
+    s.message = f"take saved: {path}"
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# Status
+
+
+def _percentiles(values, scale):
+    if not values:
+        return {"median": None, "p99": None, "max": None, "count": 0}
+    a = np.fromiter(values, np.float64, len(values)) * scale
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max()),
+            "count": int(len(a))}
+
+
+def live_status() -> dict:
+    """The session's state for the panel and tests: url, armature, calibration, recording,
+    countdown, and per sensor {sensor_id, segment, rate_hz, missing, age_s, latency_ms (now -
+    arrival of the sample last used), stillness_deg, quality}; latency_ms / work_ms statistics."""
+    s = _session
+    if s is None:
+        return {"running": False, "message": _last_message, "sensors": []}
+    st = s.source.status()
+    cal = {}
+    if s.calibration is not None:
+        for sc in s.calibration.sensors:
+            cal[int(sc.name.split()[-1])] = sc
+    sensors = []
+    seen = set()
+    for x in st["sensors"]:
+        sid = int(x["sensor_id"])
+        seen.add(sid)
+        sc = cal.get(sid)
+        lat = int(s.latency_sensor_ns[sid]) if sid < MAX_SENSORS else -1
+        sensors.append({
+            "sensor_id": sid, "segment": s.assignment.get(sid), "rate_hz": float(x["rate_hz"]),
+            "missing": int(x["missing"]), "samples": int(x["samples"]), "age_s": float(x["age_s"]),
+            "latency_ms": lat * 1e-6 if lat >= 0 else None,
+            "stillness_deg": float(sc.stillness_deg) if sc is not None else None,
+            "quality": _quality(sc) if sc is not None else ("not calibrated" if s.assignment.get(sid)
+                                                             else "not assigned"),
+        })
+    for sid, seg in sorted(s.assignment.items()):
+        if sid not in seen:
+            sensors.append({"sensor_id": sid, "segment": seg, "rate_hz": 0.0, "missing": 0, "samples": 0,
+                            "age_s": -1.0, "latency_ms": None, "stillness_deg": None,
+                            "quality": "no samples"})
+    countdown = None
+    if s.pending is not None:
+        countdown = max(0.0, (s.pending["due_ns"] - time.monotonic_ns()) * 1e-9)
+    return {
+        "running": True, "url": s.url, "local_port": int(s.source.local_port), "armature": s.armature_name, "mapping": s.mapping.name,
+        "state": st["state"], "source_message": st["message"], "fps": s.fps,
+        "calibrated": s.calibration is not None,
+        "pose": s.calibration.pose if s.calibration is not None else None,
+        "heading_deg": s.heading_deg, "countdown_s": countdown,
+        "countdown_pose": s.pending["pose"] if s.pending else None,
+        "recording": s.writer is not None, "take_path": s.take_path,
+        "message": s.message, "warnings": list(s.warnings), "ticks": s.ticks,
+        "posed_ticks": s.posed_ticks, "sensors": sorted(sensors, key=lambda d: d["sensor_id"]),
+        "latency_ms": _percentiles(s.latencies_ns, 1e-6), "work_ms": _percentiles(s.work_ns, 1e-6),
+    }
+
+
+def _quality(sc) -> str:
+    if sc.samples == 0:
+        return "no reading in the pose"
+    if sc.stillness_deg > 2.0:
+        return f"moved {sc.stillness_deg:.1f} deg"
+    return "good"
+
+
+# ----------------------------------------------------------------------------------------------
+# Registration: the handlers this module adds (the timer is added by start_live)
+
+
+def _on_load_pre(*_args):
+    stop_live("live stopped: another file is being loaded")
+
+
+def _ours(handler) -> bool:
+    return handler is _on_load_pre or (getattr(handler, "__name__", "") == "_on_load_pre"
+                                       and getattr(handler, "__module__", "") == __name__)
+
+
+def register():
+    import bpy
+    # persistent: kept across file loads, so every later load stops a session too.
+    bpy.app.handlers.persistent(_on_load_pre)
+    if not any(_ours(h) for h in bpy.app.handlers.load_pre):
+        bpy.app.handlers.load_pre.append(_on_load_pre)
+
+
+def unregister():
+    import bpy
+    stop_live("the add-on was disabled")
+    for h in list(bpy.app.handlers.load_pre):
+        if _ours(h):
+            bpy.app.handlers.load_pre.remove(h)
+    if bpy.app.timers.is_registered(tick):
+        bpy.app.timers.unregister(tick)

@@ -1,0 +1,217 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Thin operators over the plain functions (live.py, bake.py, armature.py). Each takes its
+inputs from its own properties, falling back to the panel's settings (Scene.microcap) where a
+property is left empty, calls one function, and turns the add-on's errors into
+self.report({'ERROR'}, message) + CANCELLED (the functions raise before changing anything, so
+the scene is left as it was)."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, StringProperty
+
+from . import live
+from .core import CoreUnavailable
+from .errors import MicroCapBlenderError
+from .properties import BAKE_CALIBRATION, POSES
+
+_FAILURES = (MicroCapBlenderError, CoreUnavailable)
+
+
+def _settings(context):
+    return context.scene.microcap
+
+
+def _armature(context, name: str):
+    """The object named `name`, else the panel's armature, else the active object (checked by
+    the functions: a mesh raises NotAnArmatureError there)."""
+    if name:
+        obj = bpy.data.objects.get(name)
+        if obj is None:
+            from .errors import NotAnArmatureError
+            raise NotAnArmatureError(f"there is no object '{name}' in this file")
+        return obj
+    return _settings(context).armature or context.active_object
+
+
+class _MicroCapOperator:
+    def run(self, context):
+        raise NotImplementedError
+
+    def execute(self, context):
+        try:
+            message = self.run(context)
+        except _FAILURES as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        if message:
+            self.report({"INFO"}, message)
+        return {"FINISHED"}
+
+
+class MICROCAP_OT_live_start(_MicroCapOperator, bpy.types.Operator):
+    """Connect to the sensor source and drive the armature live"""
+    bl_idname = "microcap.live_start"
+    bl_label = "Start Live"
+    bl_options = {"REGISTER"}
+
+    url: StringProperty(name="Source", default="", description="Source URL (empty: the panel's)")
+    armature: StringProperty(name="Armature", default="", description="Object name (empty: the panel's or the active object)")
+    mapping: StringProperty(name="Mapping", default="", description="Preset, file or 'auto' (empty: the panel's)")
+    assignment: StringProperty(name="Sensors", default="", description="ID=SEGMENT, ... (empty: the panel's)")
+
+    def run(self, context):
+        st = _settings(context)
+        obj = _armature(context, self.armature)
+        status = live.start_live(obj, self.url or st.url, self.mapping or st.mapping or "auto",
+                                 self.assignment or st.assignment or None, scene=context.scene)
+        return f"live: {status['url']} driving '{status['armature']}' ({status['mapping']} mapping)"
+
+
+class MICROCAP_OT_live_stop(_MicroCapOperator, bpy.types.Operator):
+    """Stop driving the armature and close the source"""
+    bl_idname = "microcap.live_stop"
+    bl_label = "Stop Live"
+    bl_options = {"REGISTER"}
+
+    def run(self, context):
+        final = live.stop_live()
+        return "live stopped" + (f"; take saved: {final['take_path']}" if final and final.get("recording") else "")
+
+
+class MICROCAP_OT_calibrate(_MicroCapOperator, bpy.types.Operator):
+    """Calibrate on the pose after a countdown"""
+    bl_idname = "microcap.calibrate"
+    bl_label = "Calibrate"
+    bl_options = {"REGISTER"}
+
+    pose: EnumProperty(name="Pose", items=POSES + (("PANEL", "Panel's", "The panel's pose"),), default="PANEL")
+    countdown: FloatProperty(name="Countdown", default=-1.0, description="Seconds (negative: the panel's)")
+
+    def run(self, context):
+        st = _settings(context)
+        pose = st.pose if self.pose == "PANEL" else self.pose
+        countdown = st.countdown if self.countdown < 0 else self.countdown
+        status = live.start_calibration(pose, countdown)
+        return status["message"]
+
+
+class MICROCAP_OT_calibrate_cancel(_MicroCapOperator, bpy.types.Operator):
+    """Cancel the calibration countdown"""
+    bl_idname = "microcap.calibrate_cancel"
+    bl_label = "Cancel Calibration"
+    bl_options = {"REGISTER"}
+
+    def run(self, context):
+        live.cancel_calibration()
+        return "calibration cancelled"
+
+
+class MICROCAP_OT_heading_reset(_MicroCapOperator, bpy.types.Operator):
+    """Make the performer's current facing the character's forward"""
+    bl_idname = "microcap.heading_reset"
+    bl_label = "Heading Reset"
+    bl_options = {"REGISTER"}
+
+    def run(self, context):
+        return f"heading turned {live.heading_reset():.1f} degrees"
+
+
+class MICROCAP_OT_nudge(_MicroCapOperator, bpy.types.Operator):
+    """Turn one sensor's mounting by a small angle in its segment's frame"""
+    bl_idname = "microcap.nudge"
+    bl_label = "Nudge Sensor"
+    bl_options = {"REGISTER"}
+
+    sensor: StringProperty(name="Segment", default="", description="Segment or sensor (empty: the panel's)")
+    axis: FloatVectorProperty(name="Axis", size=3, default=(0.0, 0.0, 0.0), description="(0, 0, 0): the panel's")
+    degrees: FloatProperty(name="Degrees", default=0.0, description="0: the panel's")
+
+    def run(self, context):
+        st = _settings(context)
+        axis = tuple(self.axis) if any(self.axis) else tuple(st.nudge_axis)
+        sensor = self.sensor or st.nudge_sensor
+        degrees = self.degrees or st.nudge_degrees
+        live.nudge(sensor, axis, degrees)
+        return f"nudged {sensor} by {degrees:g} degrees"
+
+
+class MICROCAP_OT_record_start(_MicroCapOperator, bpy.types.Operator):
+    """Record a take (raw samples and packets) beside the .blend file"""
+    bl_idname = "microcap.record_start"
+    bl_label = "Record"
+    bl_options = {"REGISTER"}
+
+    filepath: StringProperty(name="Take", subtype="FILE_PATH", default="",
+                             description="Where (empty: beside the .blend, named after it and the time)")
+
+    def run(self, context):
+        path = live.start_recording(bpy.path.abspath(self.filepath) if self.filepath else None)
+        return f"recording to {path}"
+
+
+class MICROCAP_OT_record_stop(_MicroCapOperator, bpy.types.Operator):
+    """Stop recording; the take becomes the one to bake"""
+    bl_idname = "microcap.record_stop"
+    bl_label = "Stop Recording"
+    bl_options = {"REGISTER"}
+
+    def run(self, context):
+        path = live.stop_recording()
+        _settings(context).take_path = path
+        return f"take saved: {path}"
+
+
+class MICROCAP_OT_bake(_MicroCapOperator, bpy.types.Operator):
+    """Calibrate and solve a take and bake it onto the armature as an action in an NLA strip"""
+    bl_idname = "microcap.bake"
+    bl_label = "Bake Take"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filepath: StringProperty(name="Take", subtype="FILE_PATH", default="", description="Empty: the panel's")
+    armature: StringProperty(name="Armature", default="")
+    mapping: StringProperty(name="Mapping", default="")
+    calibrate: EnumProperty(name="Calibrate", items=BAKE_CALIBRATION + (("PANEL", "Panel's", ""),), default="PANEL")
+    reduce_error_deg: FloatProperty(name="Key reduction", default=-1.0, description="Negative: the panel's")
+
+    def run(self, context):
+        from . import bake
+        from .errors import TakeNotFoundError
+        st = _settings(context)
+        path = bpy.path.abspath(self.filepath or st.take_path)
+        if not path:
+            raise TakeNotFoundError("no take given: record one or choose a take file")
+        reduce = st.reduce_error_deg if self.reduce_error_deg < 0 else self.reduce_error_deg
+        result = bake.bake_take(_armature(context, self.armature), path, self.mapping or st.mapping or "auto",
+                                calibrate=st.bake_calibration if self.calibrate == "PANEL" else self.calibrate,
+                                reduce_error_deg=reduce or None, scene=context.scene)
+        return (f"baked '{result.action.name}': {result.frame_count} frames at {result.fps:g} fps, "
+                f"{result.keys} keys")
+
+
+class MICROCAP_OT_add_hanim_armature(_MicroCapOperator, bpy.types.Operator):
+    """Add MicroCap's H-Anim LOA-1 reference armature"""
+    bl_idname = "microcap.add_hanim_armature"
+    bl_label = "H-Anim Reference Armature"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        from .armature import create_hanim_armature
+        obj = create_hanim_armature()
+        _settings(context).armature = obj
+        return f"added '{obj.name}'"
+
+
+classes = (MICROCAP_OT_live_start, MICROCAP_OT_live_stop, MICROCAP_OT_calibrate,
+           MICROCAP_OT_calibrate_cancel, MICROCAP_OT_heading_reset, MICROCAP_OT_nudge,
+           MICROCAP_OT_record_start, MICROCAP_OT_record_stop, MICROCAP_OT_bake,
+           MICROCAP_OT_add_hanim_armature)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,59 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The panel's settings: one PropertyGroup on each scene, bpy.types.Scene.microcap. Registered
+and removed by register() / unregister() (the property first removed, then the class)."""
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, PointerProperty, StringProperty
+
+POSES = (("tpose", "T-pose", "Arms straight out to the sides, palms down"),
+         ("npose", "N-pose", "Arms hanging at the sides, palms facing the thighs"))
+BAKE_CALIBRATION = POSES + (("none", "None", "Use the calibration stored in the take"),)
+
+
+def _is_armature(_self, obj):
+    return obj is not None and obj.type == "ARMATURE"
+
+
+class MicroCapSettings(bpy.types.PropertyGroup):
+    armature: PointerProperty(name="Armature", type=bpy.types.Object, poll=_is_armature,
+                              description="The armature the sensors drive (default: the active object)")
+    url: StringProperty(name="Source", default="udp://127.0.0.1:6970?protocol=microcap",
+                        description="udp://HOST:PORT, serial:///dev/ttyUSB0?baud=921600, file://PATH, "
+                                    "usb://VID:PID or hid://VID:PID, with ?protocol=microcap|xbus|"
+                                    "bno08x-rvc|slimevr")
+    mapping: StringProperty(name="Mapping", default="auto",
+                            description="A mapping preset (hanim, mixamo, rigify_deform, ...), a "
+                                        "mapping file, or 'auto' to detect it from the bone names")
+    assignment: StringProperty(name="Sensors", default="",
+                               description="Which segment each sensor id is on: ID=SEGMENT, ... "
+                                           "(empty: MicroCap's default suit order, ids 0-15)")
+    pose: EnumProperty(name="Pose", items=POSES, default="tpose")
+    countdown: FloatProperty(name="Countdown", default=3.0, min=0.0, max=30.0, unit="TIME_ABSOLUTE",
+                             description="Seconds to get into the pose before calibrating")
+    nudge_sensor: StringProperty(name="Segment", default="l_forearm",
+                                 description="The segment (or sensor name) whose mounting to turn")
+    nudge_axis: FloatVectorProperty(name="Axis", size=3, default=(1.0, 0.0, 0.0),
+                                    description="Axis in the segment's frame")
+    nudge_degrees: FloatProperty(name="Degrees", default=2.0, min=-45.0, max=45.0)
+    take_path: StringProperty(name="Take", subtype="FILE_PATH", default="",
+                              description="The take to bake (set when a recording stops)")
+    bake_calibration: EnumProperty(name="Calibrate", items=BAKE_CALIBRATION, default="tpose")
+    reduce_error_deg: FloatProperty(name="Key reduction", default=0.0, min=0.0, max=10.0,
+                                    description="Keep the fewest keys within this many degrees (0: every frame)")
+
+
+classes = (MicroCapSettings,)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.microcap = PointerProperty(type=MicroCapSettings)
+
+
+def unregister():
+    if hasattr(bpy.types.Scene, "microcap"):
+        del bpy.types.Scene.microcap
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

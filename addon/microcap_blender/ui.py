@@ -1,0 +1,137 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The 3D view sidebar (N panel), tab "MicroCap": Live (source, armature, start / stop),
+Calibrate (pose, countdown, heading reset, nudge), Sensors (per sensor: rate, missing, age,
+latency, calibration quality) and Record & Bake. Drawing only reads live.live_status() and the
+scene's settings; every button is an operator of operators.py."""
+from __future__ import annotations
+
+import bpy
+
+from . import core, live
+
+
+class _Panel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "MicroCap"
+
+
+class MICROCAP_PT_live(_Panel, bpy.types.Panel):
+    bl_label = "MicroCap Live"
+    bl_idname = "MICROCAP_PT_live"
+
+    def draw(self, context):
+        layout = self.layout
+        st = context.scene.microcap
+        if core.microcap is None:
+            layout.label(text="Native module not loaded: see the add-on's preferences", icon="ERROR")
+        status = live.live_status()
+        col = layout.column()
+        col.enabled = not status["running"]
+        col.prop(st, "url")
+        row = col.row(align=True)
+        row.prop(st, "armature")
+        row.operator("microcap.add_hanim_armature", text="", icon="ARMATURE_DATA")
+        col.prop(st, "mapping")
+        col.prop(st, "assignment")
+        if status["running"]:
+            layout.operator("microcap.live_stop", icon="PAUSE")
+            box = layout.box()
+            box.label(text=f"{status['state']}: {status['url']}")
+            box.label(text=f"'{status['armature']}' ({status['mapping']}), {status['fps']:g} fps")
+            work, lat = status["work_ms"], status["latency_ms"]
+            if work["count"]:
+                box.label(text=f"work/tick {work['median']:.2f} ms (p99 {work['p99']:.2f})")
+            if lat["count"]:
+                box.label(text=f"latency {lat['median']:.1f} ms (p99 {lat['p99']:.1f})")
+            if status["message"]:
+                box.label(text=status["message"])
+        else:
+            layout.operator("microcap.live_start", icon="PLAY")
+            if status["message"]:
+                layout.label(text=status["message"], icon="INFO")
+
+
+class MICROCAP_PT_calibrate(_Panel, bpy.types.Panel):
+    bl_label = "Calibrate"
+    bl_parent_id = "MICROCAP_PT_live"
+
+    def draw(self, context):
+        layout = self.layout
+        st = context.scene.microcap
+        status = live.live_status()
+        layout.enabled = status["running"]
+        row = layout.row(align=True)
+        row.prop(st, "pose", expand=True)
+        layout.prop(st, "countdown")
+        if status.get("countdown_s") is not None:
+            layout.label(text=f"Hold the {status['countdown_pose']}: {status['countdown_s']:.1f} s", icon="TIME")
+            layout.operator("microcap.calibrate_cancel", icon="CANCEL")
+        else:
+            layout.operator("microcap.calibrate", icon="POSE_HLT")
+        sub = layout.column()
+        sub.enabled = bool(status.get("calibrated"))
+        sub.operator("microcap.heading_reset", icon="ORIENTATION_GIMBAL")
+        box = sub.box()
+        box.prop(st, "nudge_sensor")
+        box.prop(st, "nudge_axis")
+        box.prop(st, "nudge_degrees")
+        box.operator("microcap.nudge")
+        for w in status.get("warnings", [])[:4]:
+            layout.label(text=w, icon="ERROR")
+
+
+class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
+    bl_label = "Sensors"
+    bl_parent_id = "MICROCAP_PT_live"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        status = live.live_status()
+        if not status["running"]:
+            self.layout.label(text="Not live")
+            return
+        grid = self.layout.grid_flow(columns=6, row_major=True, align=True)
+        for head in ("Sensor", "Rate", "Missing", "Age", "Latency", "Quality"):
+            grid.label(text=head)
+        for s in status["sensors"]:
+            grid.label(text=f"{s['sensor_id']} {s['segment'] or '-'}")
+            grid.label(text=f"{s['rate_hz']:.0f} Hz")
+            grid.label(text=str(s["missing"]))
+            grid.label(text=f"{s['age_s'] * 1000:.0f} ms" if s["age_s"] >= 0 else "-")
+            grid.label(text=f"{s['latency_ms']:.1f} ms" if s["latency_ms"] is not None else "-")
+            grid.label(text=s["quality"])
+
+
+class MICROCAP_PT_record(_Panel, bpy.types.Panel):
+    bl_label = "Record & Bake"
+    bl_parent_id = "MICROCAP_PT_live"
+
+    def draw(self, context):
+        layout = self.layout
+        st = context.scene.microcap
+        status = live.live_status()
+        row = layout.row()
+        row.enabled = status["running"]
+        if status.get("recording"):
+            row.operator("microcap.record_stop", icon="SNAP_FACE")
+            layout.label(text=status["take_path"])
+        else:
+            row.operator("microcap.record_start", icon="REC")
+        layout.prop(st, "take_path")
+        layout.prop(st, "bake_calibration")
+        layout.prop(st, "reduce_error_deg")
+        layout.operator("microcap.bake", icon="ACTION")
+
+
+classes = (MICROCAP_PT_live, MICROCAP_PT_calibrate, MICROCAP_PT_sensors, MICROCAP_PT_record)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

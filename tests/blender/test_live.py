@@ -1,0 +1,182 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Live: the simulator streams the CMU walk (131_01, a 2 s T-pose first) over UDP from another
+process to a live session on the H-Anim reference armature. The test drives the registered timer
+function itself (blender -b runs no timers while a script runs), calibrates with a countdown
+that the timer resolves, and checks every posed tick's bone directions against the solver's own
+output for the same readings (microcap.solver.solve over the readings each tick used, a batch
+solve independent of the live path's hold and retargeting) within 2 degrees; it prints the
+latency from a sample's arrival to its bone being set and the work per tick."""
+import os
+import threading
+import time
+import types
+
+import bpy
+import numpy as np
+import pytest
+
+import microcap
+from microcap import solver
+
+from microcap_blender import armature, live
+from microcap_blender.errors import LiveError
+
+from bake_support import SceneGuard, angles_deg, expected_directions, need_walk
+from live_support import drive, python_for_microcap, start_sender
+
+FPS = 30
+TOLERANCE_DEG = 2.0
+
+
+@pytest.fixture
+def scene():
+    guard = SceneGuard()
+    bpy.context.scene.render.fps = FPS
+    bpy.context.scene.render.fps_base = 1.0
+    yield guard
+    live.stop_live()
+    guard.cleanup()
+
+
+def bone_directions(arm, bones):
+    ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    mw = ev.matrix_world
+    out = np.empty((len(bones), 3))
+    for n, name in enumerate(bones):
+        pb = ev.pose.bones[name]
+        d = np.array(mw @ pb.tail) - np.array(mw @ pb.head)
+        out[n] = d / np.linalg.norm(d)
+    return out
+
+
+def test_live_walk_follows_the_solver(scene, tmp_path):
+    walk = need_walk()
+    if python_for_microcap() is None:
+        pytest.skip("no Python interpreter of Blender's version with numpy to run the simulator in")
+    threads_before = set(threading.enumerate())
+    arm = armature.create_hanim_armature()
+    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", trace=True)
+    assert bpy.app.timers.is_registered(live.tick)
+    port = status["local_port"]
+    assert status["running"] and not status["calibrated"] and port > 0
+    sender = start_sender(walk, port, tmp_path / "truth.npz", rate_hz=100, prelude="tpose:2",
+                          prelude_rig="hanim/loa1", seed=5, noise_deg=0.3)
+    try:
+        # Wait for the stream (ticks keep draining), then a countdown the timer resolves: due
+        # 1.4 s after the first sample, calibrating on the second before, inside the T-pose.
+        drive(live.tick, 5.0, FPS, until=lambda: live.live_status()["sensors"]
+              and live.live_status()["sensors"][0]["samples"] > 0)
+        assert live.live_status()["sensors"], "no sample arrived from the simulator"
+        live.start_calibration("tpose", countdown_s=1.4)
+        assert live.live_status()["countdown_s"] > 1.0
+        drive(live.tick, 3.0, FPS, until=lambda: live.live_status()["calibrated"])
+        st = live.live_status()
+        assert st["calibrated"], st["message"]
+        assert st["pose"] == "tpose" and st["countdown_s"] is None
+        assert all(s["quality"] == "good" for s in st["sensors"]), st["sensors"]
+
+        bones = live._session.frame_plan.names
+        live._session.trace.clear()  # from here on, one bone reading per posed tick
+        got = []
+        drive(live.tick, 4.0, FPS, after_tick=lambda k: got.append(bone_directions(arm, bones)))
+        final = live.live_status()
+        session = live._session
+        trace = session.trace
+        cal = session.calibration
+    finally:
+        sender.kill()
+        sender.wait()
+    assert len(trace) == len(got) > 3 * FPS
+
+    # The solver's own output for the readings each tick used.
+    readings = np.concatenate([t["readings"] for t in trace])
+    frames = solver.Frames(np.arange(len(readings)) / FPS, readings, [s.name for s in cal.sensors],
+                           list(cal.segments))
+    skeleton = microcap.load_skeleton()
+    solved = solver.solve(skeleton, cal, frames)
+    motion = types.SimpleNamespace(joint_names=list(skeleton.joint_names), times=frames.times,
+                                   world_rotations=solved["world_rotations"])
+    mapping = session.mapping.mapped
+    order = [bones.index(b) for b in mapping.values()]
+    want = expected_directions(motion, skeleton, arm, mapping, frames.times)
+    err = angles_deg(np.array(got)[:, order], want)
+    moved = np.degrees(np.arccos(np.clip(np.sum(want[0] * want[-1], -1), -1, 1)))
+    print(f"\nlive walk: {len(trace)} posed ticks at {FPS} fps; worst bone direction error "
+          f"{err.max():.4f} deg (median {np.median(err):.4f}); bones turned up to {moved.max():.0f} deg")
+    lat, work = final["latency_ms"], final["work_ms"]
+    print(f"live latency arrival -> bone set: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms "
+          f"over {lat['count']} samples; work per tick median {work['median']:.3f} ms, "
+          f"p99 {work['p99']:.3f} ms, max {work['max']:.1f} ms over {work['count']} ticks")
+    assert moved.max() > 20, "the walk did not move the bones: nothing was compared"
+    assert err.max() < TOLERANCE_DEG
+    # The sample used is at most one sample period plus one tick old when its bone is set.
+    assert lat["count"] > 1000 and lat["median"] < 1000 / FPS + 15 and lat["p99"] < 100
+    assert final["state"] == "streaming" and all(s["rate_hz"] > 80 for s in final["sensors"])
+
+    stopped = live.stop_live()
+    assert stopped["running"] is False and not live.is_running()
+    assert not bpy.app.timers.is_registered(live.tick)
+    assert live.tick() is None
+    assert set(threading.enumerate()) <= threads_before
+
+
+def test_live_record_then_bake(scene, tmp_path):
+    """Record a take from a live session (samples and packets), stop, bake it with the Bake
+    operator's function."""
+    walk = need_walk()
+    if python_for_microcap() is None:
+        pytest.skip("no Python interpreter of Blender's version with numpy to run the simulator in")
+    from microcap_blender import bake
+    arm = armature.create_hanim_armature()
+    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim")
+    if not bpy.data.filepath:  # an unsaved file has no "beside the .blend"
+        with pytest.raises(LiveError, match="save the .blend"):
+            live.start_recording()
+    take_path = str(tmp_path / "live.mctake")
+    assert live.start_recording(take_path) == take_path
+    sender = start_sender(walk, status["local_port"], tmp_path / "truth.npz", rate_hz=100,
+                          prelude="tpose:2", prelude_rig="hanim/loa1", seed=2)
+    try:
+        drive(live.tick, 6.0, FPS)
+    finally:
+        sender.kill()
+        sender.wait()
+    assert live.live_status()["recording"]
+    path = live.stop_recording()
+    live.stop_live()
+    take = microcap.read_take(path, packets=True)
+    sensors = take["sensors"]
+    assert len(sensors) == 16
+    assert {s["segment"] for s in sensors.values()} == set(live.default_assignment().values())
+    n = min(len(s["arrival_ns"]) for s in sensors.values())
+    assert n > 300, f"only {n} samples per sensor recorded"
+    assert len(take["packets"]["arrival_ns"]) >= n
+    result = bake.bake_take(arm, path, "hanim", calibrate="tpose")
+    assert result.frame_count > 100 and result.action.name in bpy.data.actions
+
+
+def test_armature_removed_while_live_stops_cleanly(scene):
+    arm = armature.create_hanim_armature()
+    live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim")
+    assert live.tick() is not None
+    bpy.data.objects.remove(arm)
+    assert live.tick() is None
+    st = live.live_status()
+    assert not st["running"] and "no longer in the file" in st["message"]
+    assert not bpy.app.timers.is_registered(live.tick)
+
+
+def test_calibrating_without_samples_is_an_error(scene):
+    arm = armature.create_hanim_armature()
+    live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim")
+    with pytest.raises(LiveError, match="no samples have arrived"):
+        live.calibrate_now("tpose")
+    with pytest.raises(LiveError, match="calibrate first"):
+        live.heading_reset()
+    with pytest.raises(LiveError, match="no calibration pose 'apose'"):
+        live.start_calibration("apose")
+    with pytest.raises(LiveError, match="already running"):
+        live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim")
+    live.stop_live()
+    with pytest.raises(LiveError, match="no live session"):
+        live.calibrate_now("tpose")
