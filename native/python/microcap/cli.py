@@ -246,9 +246,8 @@ def cmd_simulate(args) -> int:
                            check_options, run)
 
     if not args.motion:
-        print("microcap simulate: --motion FILE.bvh is needed (a built-in performance comes "
-              "with a later release)", file=sys.stderr)
-        return 2
+        print("microcap simulate: no --motion: playing the built-in performance (T-pose, walk, "
+              "arm raise, squat, turn; 21 s)", file=sys.stderr)
     sensors = dict(DEFAULT_SENSORS)
     if args.sensor:
         sensors = {}
@@ -273,7 +272,7 @@ def cmd_simulate(args) -> int:
         print(f"microcap simulate: {exc}", file=sys.stderr)
         return 2
     try:
-        summary = run(args.motion, args.to, options, realtime=not args.fast,
+        summary = run(args.motion or None, args.to, options, realtime=not args.fast,
                       progress=lambda m: print(m, file=sys.stderr, flush=True),
                       handshake_timeout_s=args.handshake_timeout)
     except (BvhError, SimulationError, OSError) as exc:
@@ -505,7 +504,10 @@ def build_parser() -> argparse.ArgumentParser:
                                      "sample, sensor id to segment, counters, the prelude pose) "
                                      "is written beside the output (.truth.npz). The poses are "
                                      "defined in microcap/simulate.py.")
-    s.add_argument("--motion", metavar="FILE.bvh", help="the motion (e.g. a CMU capture)")
+    s.add_argument("--motion", metavar="FILE.bvh",
+                   help="the motion (e.g. a CMU capture); default: the built-in performance "
+                        "(microcap/performance.py: a T-pose hold, a walk, an arm raise, a squat "
+                        "and a turn on the LOA-1 skeleton, 21 s, joints named as CMU's)")
     from .simulate import PROTOCOLS as SIM_PROTOCOLS
     s.add_argument("--protocol", default="microcap", choices=list(SIM_PROTOCOLS),
                    help="; ".join(f"{k}: {v}" for k, v in SIM_PROTOCOLS.items())

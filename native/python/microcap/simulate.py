@@ -472,12 +472,25 @@ def _resample(segment_q: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def simulate(motion_path: str, options: SimulationOptions):
+def _motion_bvh(motion) -> Tuple[Bvh, str]:
+    """(the Bvh, a label naming it) for a motion given as a BVH path, a Bvh, or None: the
+    built-in performance (microcap.performance: a T-pose, a walk, an arm raise, a squat and a
+    turn on the LOA-1 skeleton, made by code)."""
+    if motion is None:
+        from .performance import performance_bvh
+        motion = performance_bvh()
+    if isinstance(motion, Bvh):
+        return motion, getattr(motion, "name", None) or "motion"
+    return read_bvh(motion), os.fspath(motion)
+
+
+def simulate(motion_path, options: SimulationOptions):
     """Returns (units, truth): units are what goes on the wire in send order, each
     (counter, time_s, bytes) with counter as the decoder reports it; truth as the module
-    docstring says."""
+    docstring says. motion_path: a BVH file, a Bvh, or None for the built-in performance
+    (microcap.performance, whose joints carry the names DEFAULT_SENSORS expect)."""
     check_options(options)
-    bvh = read_bvh(motion_path)
+    bvh, motion_path = _motion_bvh(motion_path)
     missing = [j for j in options.sensors if j not in bvh.joints]
     if missing:
         raise BvhError(f"{motion_path}: no joint {', '.join(missing)} for a sensor "
@@ -607,7 +620,7 @@ def _encode(options: SimulationOptions, times, ids, readings):
     return units, counters, np.full(n, np.nan)
 
 
-def run(motion_path: str, sink: str, options: SimulationOptions, realtime: bool = True,
+def run(motion_path, sink: str, options: SimulationOptions, realtime: bool = True,
         truth_path: Optional[str] = None, progress=None, handshake_timeout_s: float = 5.0) -> dict:
     """Simulates and sends to `sink` (udp://HOST:PORT, file://PATH, or "serial", which makes a
     pseudo-terminal and reports its path through progress), in real time or as fast as possible
@@ -616,6 +629,8 @@ def run(motion_path: str, sink: str, options: SimulationOptions, realtime: bool 
     answers within handshake_timeout_s). Returns a summary; writes the ground truth to truth_path
     (default: beside a file sink, else microcap-simulation-truth.npz)."""
     check_options(options, sink)
+    if motion_path is None or isinstance(motion_path, Bvh):
+        motion_path = _motion_bvh(motion_path)[0]  # made once (the performance takes a moment)
     units, truth = simulate(motion_path, options)
     if truth_path is None:
         truth_path = (sink[len("file://"):] + ".truth.npz") if sink.startswith("file://") \
@@ -760,7 +775,7 @@ def _slimevr_handshake(s: socket.socket, address: Tuple[str, int], timeout_s: fl
                 f"?protocol=slimevr) there first")
 
 
-def simulate_to_take(motion_path: str, options: SimulationOptions, take_path: str) -> dict:
+def simulate_to_take(motion_path, options: SimulationOptions, take_path: str) -> dict:
     """Simulates, decodes what went on the wire as a receiver would (so the wire's rounding, the
     losses and the reordering all apply) and records it into a new take, with each sensor's
     segment assigned from the ground truth, as a recording from this suit would be assigned.
@@ -770,7 +785,8 @@ def simulate_to_take(motion_path: str, options: SimulationOptions, take_path: st
     if options.protocol == "slimevr":
         raise SimulationError("simulate_to_take decodes a byte stream; slimevr is a UDP "
                               "datagram protocol (use microcap or xbus)")
-    units, truth = simulate(motion_path, options)
+    bvh, label = _motion_bvh(motion_path)
+    units, truth = simulate(bvh, options)
     decoder = _core.Decoder(options.protocol)
     samples = decoder.feed(b"".join(unit[2] for unit in units))
     # The receiver's clock: the device's own time of each sample (no network delay here),
@@ -780,9 +796,9 @@ def simulate_to_take(motion_path: str, options: SimulationOptions, take_path: st
     if wrap and len(device) > 1:
         device[1:] += wrap * np.cumsum(np.diff(device) < -0.5 * wrap)
     samples["arrival_ns"] = np.round(device * 1e9).astype(np.int64)
-    with TakeWriter(take_path, {"source": f"simulated from {os.path.basename(motion_path)}",
+    with TakeWriter(take_path, {"source": f"simulated from {os.path.basename(label)}",
                                 "simulation": truth["prelude_definition"]}) as take:
-        source_id = take.add_source(f"simulate://{os.path.basename(motion_path)}", options.protocol)
+        source_id = take.add_source(f"simulate://{os.path.basename(label)}", options.protocol)
         for sensor_id, segment in zip(truth["sensor_ids"], truth["segments"]):
             take.label_sensor(source_id, int(sensor_id), name=f"sensor {int(sensor_id)}",
                               segment=str(segment))

@@ -552,7 +552,7 @@ def _joint_frame_components(local: np.ndarray, joint_frame: np.ndarray) -> np.nd
     return np.stack([2 * np.arctan2(tx, tw), sy * scale, sz * scale], axis=1)
 
 
-def estimate_heading(skeleton, frames: Frames, pose: str, window: tuple, max_frames: int = 3000,
+def estimate_heading(skeleton, frames: Frames, pose: str, window: tuple, max_frames: int = 1500,
                      use_limits: bool = True) -> tuple:
     """The performer's heading (degrees) at calibration, from the motion after it.
 
@@ -612,7 +612,7 @@ def estimate_heading(skeleton, frames: Frames, pose: str, window: tuple, max_fra
     refined = []
     for c in candidates:
         lo, hi = c - 5.0, c + 5.0
-        for _ in range(20):  # golden-section search on the spread
+        for _ in range(14):  # golden-section search on the spread (0.618^14 of 10 deg: 0.01 deg)
             m1, m2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
             if score(m1)[0] < score(m2)[0]:
                 hi = m2
@@ -641,7 +641,7 @@ def _motion_sample(frames: Frames, window: tuple, max_frames: int) -> Optional[n
 
 
 def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings: np.ndarray,
-                           window: tuple, max_frames: int = 1500, max_twist_deg: float = 45.0):
+                           window: tuple, max_frames: int = 600, max_twist_deg: float = 45.0):
     """Turns each sensor's mounting about its segment's long axis (the joint frame's X) by the
     angle that lets the joints at both ends of the segment move with the least taken away by the
     dynamics model, parents first. The segment's twist decides its own joint's twist (a knee
@@ -691,7 +691,7 @@ def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings
             continue
         k = int(np.argmin(costs))
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-        for _ in range(16):
+        for _ in range(10):  # to 0.2 deg of the 20 deg bracket
             m1, m2 = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
             if cost(m1) < cost(m2):
                 hi = m2

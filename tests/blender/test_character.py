@@ -1,0 +1,100 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The reference character (microcap_blender.character, scripts/make_character.py): it loads,
+every vertex's weights sum to 1, the head, hands and feet are rigid, and a baked pose deforms it."""
+import os
+import subprocess
+
+import bpy
+import numpy as np
+import pytest
+
+import microcap
+from bake_support import SceneGuard
+from microcap_blender import bake, character
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@pytest.fixture
+def scene():
+    guard = SceneGuard()
+    yield guard
+    guard.cleanup()
+
+
+def weights_of(body):
+    names = [g.name for g in body.vertex_groups]
+    W = np.zeros((len(body.data.vertices), len(names)))
+    for v in body.data.vertices:
+        for g in v.groups:
+            W[v.index, g.group] = g.weight
+    return names, W
+
+
+def test_make_character_script_writes_a_loadable_cache(tmp_path):
+    out = tmp_path / "character.blend"
+    cmd = [bpy.app.binary_path, "-b", "--factory-startup", "--python",
+           os.path.join(ROOT, "scripts", "make_character.py"), "--", "--out", str(out),
+           "--build", os.path.dirname(os.path.dirname(microcap.__file__))]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "make_character: wrote" in run.stdout
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert "up to date" in again.stdout                     # cached: not rebuilt
+    with bpy.data.libraries.load(str(out)) as (src, dst):
+        names = list(src.objects)
+    assert set(names) == {character.CHARACTER_NAME, character.CHARACTER_NAME + " Body"}
+
+
+def test_weights_sum_to_one_and_rigid_parts_are_rigid(scene):
+    arm, body = character.build_character()
+    sk = microcap.load_skeleton()
+    names, W = weights_of(body)
+    assert names == list(sk.joint_names)                   # one group per H-Anim joint
+    assert len(body.data.vertices) > 5000
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-5)
+    for joint in character.RIGID:
+        j = names.index(joint)
+        touched = W[:, j] > 0
+        assert touched.sum() > 100, joint
+        # Rigid polygon group: weight exactly 1 on that joint, nothing else.
+        np.testing.assert_allclose(W[touched, j], 1.0, atol=1e-6, err_msg=joint)
+        assert (np.count_nonzero(W[touched] > 0, axis=1) == 1).all(), joint
+    # Limbs and torso blend: vertices around the knee, elbow and waist share two joints.
+    for a, b in (("l_hip", "l_knee"), ("r_shoulder", "r_elbow"), ("sacroiliac", "vl5")):
+        ia, ib = names.index(a), names.index(b)
+        shared = (W[:, ia] > 0.05) & (W[:, ib] > 0.05)
+        assert shared.sum() > 50, (a, b)
+        mid = W[shared, ia]
+        assert mid.min() < 0.3 and mid.max() > 0.7       # falling off smoothly, not one step
+    assert all(p.use_smooth for p in body.data.polygons)
+    mods = [m for m in body.modifiers if m.type == "ARMATURE"]
+    assert len(mods) == 1 and mods[0].object == arm and body.parent == arm
+
+
+def test_a_baked_pose_deforms_it(scene):
+    from microcap import performance
+
+    arm, body = character.build_character()
+    sk = microcap.load_skeleton()
+    motion = performance.performance_motion(rate_hz=30, duration_s=4.0)
+    result = bake.bake_motion(arm, motion, "hanim", fps=30, frame_start=1)
+    rest = np.array([list(v.co) for v in body.data.vertices])
+    names, W = weights_of(body)
+    hand = W[:, names.index("l_radiocarpal")] > 0
+    bpy.context.scene.frame_set(1)                          # T-pose: arms out
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = body.evaluated_get(dg)
+    posed = np.array([list(v.co) for v in ev.to_mesh().vertices])
+    ev.to_mesh_clear()
+    moved = np.linalg.norm(posed - rest, axis=1)
+    assert moved[hand].min() > 0.3                          # the hand went from the thigh to out sideways
+    # The hand moved rigidly with its bone: pose matrix times the inverse rest matrix.
+    pb = arm.evaluated_get(dg).pose.bones["l_radiocarpal"]
+    M = np.array(pb.matrix) @ np.linalg.inv(np.array(arm.data.bones["l_radiocarpal"].matrix_local))
+    want = rest[hand] @ M[:3, :3].T + M[:3, 3]
+    np.testing.assert_allclose(posed[hand], want, atol=1e-4)
+    # And it is out to the figure's left (+X in Blender) at shoulder height.
+    assert posed[hand][:, 0].mean() > 0.6
+    assert abs(posed[hand][:, 2].mean() - 1.44) < 0.1
+    assert result.frame_count == 121
