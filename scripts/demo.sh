@@ -24,7 +24,7 @@ rm -f "$work/demo.bin" "$work/demo.mctake"
 "$microcap" simulate --to "file://$work/demo.bin" --prelude tpose:2 --fast --noise 0.3 --seed 7
 "$microcap" record "file://$work/demo.bin?protocol=microcap" --out "$work/demo.mctake"
 "$microcap" assign "$work/demo.mctake" --truth "$work/demo.bin.truth.npz" >/dev/null
-"$microcap" info "$work/demo.mctake" | head -3
+"$microcap" info "$work/demo.mctake" | sed -n 1,3p
 
 echo "demo: converting onto the reference character in Blender (background)"
 blender -b --factory-startup --python-exit-code 1 --python scripts/make_character.py -- \

@@ -2,7 +2,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # Runs every test suite: C++ (ctest, release and ASan+UBSan builds), Python (pytest with the
 # system python3) and Blender (pytest inside `blender -b --factory-startup`), on Debian 12's
-# Blender 3.4 and on Blender 4.3 from a Debian 13 root (scripts/blender43.sh). Sets up first.
+# Blender 3.4 and on Blender 4.3 from a Debian 13 root (scripts/blender43.sh), the main job
+# (scripts/demo.sh) and a short fuzzing run. Sets up first.
 # MICROCAP_SKIP_BLENDER43=1 skips the 4.3 suite for a quick local run.
 # Exits non-zero if any suite fails; the last line sums the test cases of all suites.
 set -uo pipefail
@@ -41,6 +42,17 @@ run_suite "Python tests" "$results/python.xml" env PYTHONPATH="$root/build/pytho
 run_suite "Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2) tests" "$results/blender.xml" \
   blender -b --factory-startup --python-exit-code 1 --python tests/blender/run_in_blender.py -- \
   --build "$root/build/python" --junitxml "$results/blender.xml" tests/blender
+
+# The main job from the README, as a newcomer runs it: it must write its three files.
+main_job() {  # report
+  local report=$1 status=0 started=$SECONDS failure=""
+  scripts/demo.sh --force || status=$?
+  ((status)) && failure="<failure message=\"scripts/demo.sh exited $status\"/>"
+  printf '<testsuite name="main-job"><testcase classname="demo" name="scripts_demo_sh" time="%s">%s</testcase></testsuite>\n' \
+    "$((SECONDS - started))" "$failure" >"$report"
+  return "$status"
+}
+run_suite "The main job (scripts/demo.sh)" "$results/demo.xml" main_job "$results/demo.xml"
 
 run_suite "Fuzzing the decoders and the take reader, 30 s each (scripts/fuzz.sh)" "$results/fuzz.xml" \
   scripts/fuzz.sh 30 --junitxml "$results/fuzz.xml"

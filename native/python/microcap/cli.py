@@ -363,6 +363,7 @@ def cmd_info(args) -> int:
             return 1
         take = None
     if take is not None:
+        import numpy as np
         meta = take["meta"]
         print(f"{args.file}: MicroCap take, version {meta.get('version')}, created {meta.get('created_utc')}")
         for key, value in sorted(meta.items()):
@@ -370,7 +371,12 @@ def cmd_info(args) -> int:
                 print(f"  {key}: {value}")
         for s in take["sensors"].values():
             n = len(s["arrival_ns"])
-            span = (s["arrival_ns"][-1] - s["arrival_ns"][0]) * 1e-9 if n > 1 else 0.0
+            # The device's own clock where it has one: a capture replayed fast arrives at once.
+            device = s["device_time_s"]
+            if n > 1 and np.all(np.isfinite(device)) and device[-1] > device[0]:
+                span = float(device[-1] - device[0])
+            else:
+                span = (s["arrival_ns"][-1] - s["arrival_ns"][0]) * 1e-9 if n > 1 else 0.0
             rate = (n - 1) / span if span > 0 else 0.0
             bad = s["bad_orientations"]
             print(f"  sensor {s['name']!r} ({s['segment'] or 'no segment'}): {n} samples, "
@@ -554,6 +560,13 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
+    except BrokenPipeError:
+        # Output cut short by a reader that had enough (`| head`): not an error of ours.
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return 0
     except (OSError, ValueError, TakeError, sqlite3.Error) as exc:
         print(f"microcap {args.verb}: {exc}", file=sys.stderr)
         return 1
