@@ -13,7 +13,7 @@ packages=(
   libglm-dev nlohmann-json3-dev pybind11-dev python3-dev python3-numpy python3-pytest
   libgtest-dev libbenchmark-dev libsqlite3-dev libusb-1.0-0-dev libhidapi-dev
   clang libclang-rt-14-dev
-  blender
+  blender libegl1 libegl-mesa0  # EGL + Mesa: Blender renders headless (demo.sh) through them
 )
 
 missing=()
