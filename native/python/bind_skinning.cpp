@@ -14,6 +14,7 @@
 #include <sstream>
 #include <thread>
 
+#include "bind_support.h"
 #include "microcap/fp_env.h"
 #include "microcap/skinning.h"
 
@@ -25,13 +26,7 @@ namespace {
 using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
 using IndexArray = py::array_t<std::uint32_t, py::array::c_style | py::array::forcecast>;
 
-std::string shape_of(const py::array& a) {
-  std::ostringstream s;
-  s << "(";
-  for (py::ssize_t i = 0; i < a.ndim(); ++i) s << (i ? ", " : "") << a.shape(i);
-  s << (a.ndim() == 1 ? ",)" : ")");
-  return s.str();
-}
+using bind::shape_string;
 
 void aligned_or_raise(const py::array& a, const char* name) {
   if (reinterpret_cast<std::uintptr_t>(a.data()) % 4 != 0) {
@@ -48,21 +43,13 @@ void check_rows(const py::array& a, const char* name, py::ssize_t rows, int widt
     want << "(" << rows << ", " << width << ")";
     if (flat_ok) want << " or (" << rows * width << ",)";
     throw py::value_error(std::string(name) + ": expected shape " + want.str() + ", got " +
-                          shape_of(a));
+                          shape_string(a));
   }
 }
 
 // The caller's output buffer, checked: float32, C-contiguous, writeable, (V, 3) or (3V,).
 float* output_buffer(const py::array& a, const char* name, py::ssize_t rows) {
-  if (!a.dtype().equal(py::dtype::of<float>())) {
-    throw py::type_error(std::string(name) + ": expected dtype float32, got " +
-                         std::string(py::str(a.dtype())));
-  }
-  if (!(a.flags() & py::array::c_style)) {
-    throw py::value_error(std::string(name) + ": expected a C-contiguous array");
-  }
-  if (!a.writeable()) throw py::value_error(std::string(name) + ": array is read-only");
-  aligned_or_raise(a, name);
+  bind::require_writable_float32(a, name);
   check_rows(a, name, rows, 3, true);
   return static_cast<float*>(const_cast<void*>(a.data()));
 }
@@ -101,7 +88,7 @@ std::shared_ptr<PySkin> build(std::shared_ptr<Skeleton> sk, const FloatArray& po
                               const std::optional<IndexArray>& polygon_vertices,
                               float rigid_threshold, std::size_t max_influences) {
   if (positions.ndim() != 2 || positions.shape(1) != 3) {
-    throw py::value_error("positions: expected shape (V, 3), got " + shape_of(positions));
+    throw py::value_error("positions: expected shape (V, 3), got " + shape_string(positions));
   }
   const py::ssize_t V = positions.shape(0);
   const auto J = py::ssize_t(sk->joint_count());
@@ -116,7 +103,7 @@ std::shared_ptr<PySkin> build(std::shared_ptr<Skeleton> sk, const FloatArray& po
   if (dense) {
     if (dense->ndim() != 2 || dense->shape(0) != V || dense->shape(1) != J) {
       throw py::value_error("weights: expected shape (" + std::to_string(V) + ", " +
-                            std::to_string(J) + ") (vertices x joints), got " + shape_of(*dense));
+                            std::to_string(J) + ") (vertices x joints), got " + shape_string(*dense));
     }
     aligned_or_raise(*dense, "weights");
     d.dense_weights = {dense->data(), std::size_t(V * J)};
@@ -136,7 +123,7 @@ std::shared_ptr<PySkin> build(std::shared_ptr<Skeleton> sk, const FloatArray& po
       const FloatArray& w = keep_w.back();
       if (idx.ndim() != 1 || w.ndim() != 1 || idx.shape(0) != w.shape(0)) {
         throw py::value_error("vertex group '" + joint + "': expected vertices (N,) and weights "
-                              "(N,), got " + shape_of(idx) + " and " + shape_of(w));
+                              "(N,), got " + shape_string(idx) + " and " + shape_string(w));
       }
       d.groups.push_back({joint, {idx.data(), std::size_t(idx.size())},
                           {w.data(), std::size_t(w.size())}});

@@ -14,6 +14,7 @@
 #include <optional>
 #include <sstream>
 
+#include "bind_support.h"
 #include "microcap/dynamics.h"
 #include "microcap/fp_env.h"
 #include "microcap/jacobian.h"
@@ -32,13 +33,7 @@ namespace {
 
 using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
 
-std::string shape_string(const py::array& a) {
-  std::ostringstream s;
-  s << "(";
-  for (py::ssize_t i = 0; i < a.ndim(); ++i) s << (i ? ", " : "") << a.shape(i);
-  s << (a.ndim() == 1 ? ",)" : ")");
-  return s.str();
-}
+using bind::shape_string;
 
 // Checks `a` against `expected`, where -1 means "any size" and is printed as `wildcard`.
 void check_shape(const py::array& a, const char* name, std::initializer_list<py::ssize_t> expected,
@@ -69,17 +64,7 @@ FloatArray output_array(const std::optional<py::array>& given, const char* name,
                         const std::vector<py::ssize_t>& shape) {
   if (!given) return FloatArray(shape);
   const py::array& a = *given;
-  if (!a.dtype().equal(py::dtype::of<float>())) {
-    throw py::type_error(std::string(name) + ": expected dtype float32, got " +
-                         std::string(py::str(a.dtype())));
-  }
-  if (!(a.flags() & py::array::c_style)) {
-    throw py::value_error(std::string(name) + ": expected a C-contiguous array");
-  }
-  if (!a.writeable()) throw py::value_error(std::string(name) + ": array is read-only");
-  if (reinterpret_cast<std::uintptr_t>(a.data()) % alignof(float) != 0) {
-    throw py::value_error(std::string(name) + ": the array's data is not aligned to 4 bytes");
-  }
+  bind::require_writable_float32(a, name);
   bool same = a.ndim() == py::ssize_t(shape.size());
   for (std::size_t i = 0; same && i < shape.size(); ++i) same = a.shape(py::ssize_t(i)) == shape[i];
   if (!same) {
