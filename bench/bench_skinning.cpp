@@ -136,13 +136,33 @@ void BM_SkinReference(benchmark::State& state) {
 }
 
 // The floor any deformer stands on: copying the rest positions (and normals), 12 (24) bytes a
-// vertex, to an output of the same size.
+// vertex, to an output of the same size; with two threads, in chunks handed out by the same
+// pool as the skinning job's, so it shows how far this machine's memory lets two threads scale.
+struct CopyChunks {
+  const char* src;
+  char* dst;
+  std::size_t bytes, chunk;
+};
+
+void copy_chunk(void* context, std::size_t t) {
+  const CopyChunks& c = *static_cast<const CopyChunks*>(context);
+  const std::size_t begin = t * c.chunk, size = std::min(c.chunk, c.bytes - begin);
+  std::memcpy(c.dst + begin, c.src + begin, size);
+}
+
+// Args: vertices, (unused), normals (0/1), threads (1/2).
 void BM_CopyProbe(benchmark::State& state) {
   const std::size_t vertices = std::size_t(state.range(0));
-  const std::size_t bytes = vertices * (state.range(2) ? 24 : 12);
+  const std::size_t per_vertex = state.range(2) ? 24 : 12;
+  const std::size_t bytes = vertices * per_vertex;
+  const std::size_t threads = std::size_t(state.range(3));
   std::vector<char> src(bytes, 1), dst(bytes);
+  SkinThreadPool pool(threads - 1);
+  // The skinning job's task size: 2048 vertices.
+  CopyChunks c{src.data(), dst.data(), bytes, 2048 * per_vertex};
+  const std::size_t tasks = (bytes + c.chunk - 1) / c.chunk;
   for (auto _ : state) {
-    std::memcpy(dst.data(), src.data(), bytes);
+    pool.run(tasks, threads - 1, &copy_chunk, &c);
     benchmark::DoNotOptimize(dst.data());
     benchmark::ClobberMemory();
   }
@@ -174,9 +194,9 @@ BENCHMARK(BM_SkinReference)
     ->ArgNames({"verts", "infl", "normals"})
     ->Args({65536, 1, 0})->Args({65536, 1, 1})->Args({65536, 2, 1})->Args({65536, 4, 1})->Args({65536, 8, 1});
 BENCHMARK(BM_CopyProbe)
-    ->ArgNames({"verts", "infl", "normals"})
-    ->Args({8192, 0, 0})->Args({65536, 0, 0})->Args({1 << 20, 0, 0})
-    ->Args({8192, 0, 1})->Args({65536, 0, 1})->Args({1 << 20, 0, 1});
+    ->ArgNames({"verts", "infl", "normals", "threads"})
+    ->ArgsProduct({{8192, 65536, 1 << 20}, {0}, {0, 1}, {1, 2}})
+    ->UseRealTime();
 
 }  // namespace
 

@@ -46,9 +46,9 @@ The layouts are those Blender's MeshCache modifier and its io_shape_mdd add-on r
 the armature-space deformation of the mesh at the moment of export: the armature object's and
 the mesh object's current transforms place it.
 
-Errors are the add-on's (errors.py) ValueErrors naming the object, group, vertex or file: the
-three below are MicroCapBlenderError subclasses (to move into errors.py with the UI wiring).
-Nothing is left behind when one is raised.
+Errors are the add-on's (errors.py) ValueErrors naming the object, group, vertex or file:
+SkinBindError, SplitError and PointCacheError (re-exported here). Nothing is left behind when
+one is raised.
 """
 from __future__ import annotations
 
@@ -66,20 +66,8 @@ import numpy as np
 
 from . import blender_frames, mapping as mapping_mod, qmath
 from .core import require
-from .errors import MicroCapBlenderError, NotAnArmatureError
-
-
-class SkinBindError(MicroCapBlenderError):
-    """The mesh cannot be bound to the skeleton (no or unknown vertex groups, bad weights,
-    bones away from the joints...)."""
-
-
-class SplitError(MicroCapBlenderError):
-    """The polygon groups cannot be split off (object in edit mode, mesh changed since bind...)."""
-
-
-class PointCacheError(MicroCapBlenderError):
-    """The point cache cannot be written (format, motion on another skeleton, file...)."""
+from .errors import (MicroCapBlenderError, NotAnArmatureError, PointCacheError,  # noqa: F401
+                     SkinBindError, SplitError)
 
 
 FORMATS = ("pc2", "mdd")
@@ -90,12 +78,18 @@ PC2_SIGNATURE = b"POINTCACHE2\0"
 # Objects and spaces
 
 
+def _not_a(obj, expected: str) -> str:
+    """"object 'X' is an armature, not a mesh" (the object's type with its article)."""
+    kind = str(getattr(obj, "type", type(obj).__name__)).lower()
+    return (f"object '{getattr(obj, 'name', obj)!s}' is {'an' if kind[:1] in 'aeiou' else 'a'} {kind}, "
+            f"not {expected}")
+
+
 def _check_mesh(obj, error=SkinBindError):
     if obj is None:
         raise error("no object given: expected a mesh object")
     if getattr(obj, "type", None) != "MESH":
-        kind = getattr(obj, "type", type(obj).__name__)
-        raise error(f"object '{getattr(obj, 'name', obj)!s}' is a {str(kind).lower()}, not a mesh")
+        raise error(_not_a(obj, "a mesh"))
     return obj
 
 
@@ -103,9 +97,7 @@ def _check_armature(obj):
     if obj is None:
         raise NotAnArmatureError("no armature given: expected an armature object")
     if getattr(obj, "type", None) != "ARMATURE":
-        kind = getattr(obj, "type", type(obj).__name__)
-        raise NotAnArmatureError(f"object '{getattr(obj, 'name', obj)!s}' is a {str(kind).lower()}, "
-                                 f"not an armature")
+        raise NotAnArmatureError(_not_a(obj, "an armature"))
     return obj
 
 

@@ -42,3 +42,16 @@ class LiveError(MicroCapBlenderError):
 
 class SourceError(LiveError):
     """The sensor source (udp://, serial://, file://, usb://, hid://) cannot be opened."""
+
+
+class SkinBindError(MicroCapBlenderError):
+    """The mesh cannot be bound to the skeleton (no or unknown vertex groups, bad weights,
+    bones away from the joints...)."""
+
+
+class SplitError(MicroCapBlenderError):
+    """The polygon groups cannot be split off (object in edit mode, mesh changed since bind...)."""
+
+
+class PointCacheError(MicroCapBlenderError):
+    """The point cache cannot be written (format, motion on another skeleton, file...)."""

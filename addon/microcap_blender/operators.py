@@ -188,6 +188,124 @@ class MICROCAP_OT_bake(_MicroCapOperator, bpy.types.Operator):
                 f"{result.keys} keys")
 
 
+def _skinned_mesh(context, name: str, armature_obj):
+    """The mesh named `name`, else the active object if it is a mesh, else the one mesh whose
+    Armature modifier follows `armature_obj` (the deform functions check the object's type)."""
+    from .errors import SkinBindError
+    if name:
+        obj = bpy.data.objects.get(name)
+        if obj is None:
+            raise SkinBindError(f"there is no object '{name}' in this file")
+        return obj
+    active = context.active_object
+    if active is not None and active.type == "MESH":
+        return active
+    skinned = [o for o in bpy.data.objects if o.type == "MESH" and armature_obj is not None and any(
+        m.type == "ARMATURE" and m.object == armature_obj for m in o.modifiers)]
+    if len(skinned) == 1:
+        return skinned[0]
+    where = f"armature '{armature_obj.name}'" if armature_obj is not None else "no armature"
+    raise SkinBindError(f"select the mesh to use: {len(skinned)} meshes are deformed by {where}")
+
+
+class _Progress:
+    """progress(done, total) onto the window manager's progress bar (cursor), where there is one."""
+
+    def __init__(self, context):
+        self.wm = context.window_manager if context.window is not None else None
+        self.started = False
+
+    def __call__(self, done, total):
+        if self.wm is None:
+            return
+        if not self.started:
+            self.wm.progress_begin(0, max(1, total))
+            self.started = True
+        self.wm.progress_update(done)
+
+    def end(self):
+        if self.started:
+            self.wm.progress_end()
+
+
+class MICROCAP_OT_split_polygon_groups(_MicroCapOperator, bpy.types.Operator):
+    """Move the mesh's rigid polygon groups (head, hands, feet...) into pieces parented to their
+    bones, so the Armature modifier deforms only the blended part"""
+    bl_idname = "microcap.split_polygon_groups"
+    bl_label = "Split Polygon Groups"
+    bl_options = {"REGISTER", "UNDO"}
+
+    mesh: StringProperty(name="Mesh", default="", description="Object name (empty: the active mesh, or the "
+                         "one mesh the armature deforms)")
+    armature: StringProperty(name="Armature", default="")
+    mapping: StringProperty(name="Mapping", default="", description="Preset, file or 'auto' (empty: the panel's)")
+    threshold: FloatProperty(name="Rigid threshold", default=0.999, min=0.5, max=1.0,
+                             description="A vertex with at least this weight on one bone rides it rigidly")
+
+    def run(self, context):
+        from . import deform
+        st = _settings(context)
+        arm = _armature(context, self.armature)
+        if arm is not None and arm.type != "ARMATURE":
+            arm = st.armature
+        obj = _skinned_mesh(context, self.mesh, arm)
+        pieces = deform.split_polygon_groups(obj, arm, mapping=self.mapping or st.mapping or "auto",
+                                             threshold=self.threshold)
+        if not pieces:
+            return f"'{obj.name}' has no rigid polygon groups: nothing split"
+        return f"split {len(pieces)} polygon groups off '{obj.name}': " + ", ".join(p.name for p in pieces)
+
+
+class MICROCAP_OT_export_mesh_cache(_MicroCapOperator, bpy.types.Operator):
+    """Solve the take and write the mesh deformed natively, frame by frame, into a point cache
+    (PC2 or MDD) without evaluating the scene; optionally play it back with a Mesh Cache modifier"""
+    bl_idname = "microcap.export_mesh_cache"
+    bl_label = "Export Mesh Cache"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filepath: StringProperty(name="Cache", subtype="FILE_PATH", default="",
+                             description="Where (empty: beside the take, named after it)")
+    take: StringProperty(name="Take", subtype="FILE_PATH", default="", description="Empty: the panel's")
+    mesh: StringProperty(name="Mesh", default="")
+    armature: StringProperty(name="Armature", default="")
+    mapping: StringProperty(name="Mapping", default="")
+    format: EnumProperty(name="Format", items=(("pc2", "PC2", "Blender's point cache"),
+                                               ("mdd", "MDD", "LightWave's point cache")), default="pc2")
+    calibrate: EnumProperty(name="Calibrate", items=BAKE_CALIBRATION + (("PANEL", "Panel's", ""),), default="PANEL")
+    add_modifier: bpy.props.BoolProperty(name="Play it back", default=True,
+                                         description="Add a Mesh Cache modifier reading it (and turn the "
+                                                     "Armature modifier off)")
+
+    def run(self, context):
+        import os
+        from . import bake, deform
+        from .errors import TakeNotFoundError
+        st = _settings(context)
+        take = bpy.path.abspath(self.take or st.take_path)
+        if not take:
+            raise TakeNotFoundError("no take given: record one or choose a take file")
+        if not os.path.exists(take):
+            raise TakeNotFoundError(f"take '{take}' does not exist")
+        arm = _armature(context, self.armature)
+        if arm is not None and arm.type != "ARMATURE":
+            arm = st.armature
+        obj = _skinned_mesh(context, self.mesh, arm)
+        path = bpy.path.abspath(self.filepath) if self.filepath else (
+            os.path.splitext(take)[0] + f".{obj.name}.{self.format}")
+        skin = deform.bind_mesh(obj, arm, mapping=self.mapping or st.mapping or "auto", normals=False)
+        solved = bake.solve_take(take, st.bake_calibration if self.calibrate == "PANEL" else self.calibrate)
+        progress = _Progress(context)
+        try:
+            result = deform.export_point_cache(obj, arm, solved.motion, path, self.format, skin=skin,
+                                               progress=progress, scene=context.scene)
+        finally:
+            progress.end()
+        if self.add_modifier:
+            deform.add_mesh_cache(obj, result.path, frame_start=result.frame_start)
+        return (f"wrote {result.path}: {result.frame_count} frames of {result.vertex_count} vertices "
+                f"at {result.fps:g} fps in {result.seconds:.1f} s")
+
+
 class MICROCAP_OT_add_hanim_armature(_MicroCapOperator, bpy.types.Operator):
     """Add MicroCap's H-Anim LOA-1 reference armature"""
     bl_idname = "microcap.add_hanim_armature"
@@ -204,7 +322,7 @@ class MICROCAP_OT_add_hanim_armature(_MicroCapOperator, bpy.types.Operator):
 classes = (MICROCAP_OT_live_start, MICROCAP_OT_live_stop, MICROCAP_OT_calibrate,
            MICROCAP_OT_calibrate_cancel, MICROCAP_OT_heading_reset, MICROCAP_OT_nudge,
            MICROCAP_OT_record_start, MICROCAP_OT_record_stop, MICROCAP_OT_bake,
-           MICROCAP_OT_add_hanim_armature)
+           MICROCAP_OT_split_polygon_groups, MICROCAP_OT_export_mesh_cache, MICROCAP_OT_add_hanim_armature)
 
 
 def register():

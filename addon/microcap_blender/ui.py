@@ -1,7 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The 3D view sidebar (N panel), tab "MicroCap": Live (source, armature, start / stop),
 Calibrate (pose, countdown, heading reset, nudge), Sensors (per sensor: rate, missing, age,
-latency, calibration quality) and Record & Bake. Drawing only reads live.live_status() and the
+latency, calibration quality), Record & Bake, and Deform (split polygon groups, export the
+take's deformed mesh as a point cache). Drawing only reads live.live_status() and the
 scene's settings; every button is an operator of operators.py."""
 from __future__ import annotations
 
@@ -124,7 +125,23 @@ class MICROCAP_PT_record(_Panel, bpy.types.Panel):
         layout.operator("microcap.bake", icon="ACTION")
 
 
-classes = (MICROCAP_PT_live, MICROCAP_PT_calibrate, MICROCAP_PT_sensors, MICROCAP_PT_record)
+class MICROCAP_PT_deform(_Panel, bpy.types.Panel):
+    bl_label = "Deform"
+    bl_parent_id = "MICROCAP_PT_live"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        obj = context.active_object
+        layout.label(text=f"Mesh: {obj.name}" if obj is not None and obj.type == "MESH"
+                     else "Mesh: the one the armature deforms", icon="MESH_DATA")
+        layout.operator("microcap.split_polygon_groups", icon="MOD_EXPLODE")
+        row = layout.row(align=True)
+        row.operator("microcap.export_mesh_cache", text="Export PC2", icon="EXPORT").format = "pc2"
+        row.operator("microcap.export_mesh_cache", text="Export MDD").format = "mdd"
+
+
+classes = (MICROCAP_PT_live, MICROCAP_PT_calibrate, MICROCAP_PT_sensors, MICROCAP_PT_record, MICROCAP_PT_deform)
 
 
 def register():

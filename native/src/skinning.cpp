@@ -273,11 +273,11 @@ std::optional<Skin> build_skin(const Skeleton& sk, const SkinDescription& d, std
       px.v[l] = d.positions[v].x, py.v[l] = d.positions[v].y, pz.v[l] = d.positions[v].z;
       if (!normals.empty()) nx.v[l] = normals[v].x, ny.v[l] = normals[v].y, nz.v[l] = normals[v].z;
     }
-    skin.contiguous_.push_back(contiguous);
+    skin.block_starts_.push_back(contiguous ? verts[0] : kSkinScattered);
     skin.positions_.insert(skin.positions_.end(), {px, py, pz});
     if (!normals.empty()) skin.normals_.insert(skin.normals_.end(), {nx, ny, nz});
     if (batch.kind != SkinBatchKind::rigid) {
-      for (std::size_t k = 0; k < batch.influences; ++k) {
+      for (std::size_t k = 0; k < batch.stored_weights(); ++k) {
         SkinLanes w{};
         for (std::size_t l = 0; l < kSkinPacket; ++l) {
           w.v[l] = inf.weights[inf.offsets[verts[std::min(l, n - 1)]] + k];
@@ -411,11 +411,30 @@ SkinThreadPool::SkinThreadPool(std::size_t workers) {
 SkinThreadPool::~SkinThreadPool() {
   {
     std::lock_guard lock(mutex_);
-    stop_ = true;
+    stop_.store(true);
   }
   wake_.notify_all();
   for (std::thread& t : threads_) t.join();
 }
+
+namespace {
+
+// Spins until ready() or kSpin has passed; true if ready() came true.
+template <class Ready>
+bool spin_until(Ready ready) {
+  const auto deadline = std::chrono::steady_clock::now() + SkinThreadPool::kSpin;
+  for (;;) {
+    for (int i = 0; i < 64; ++i) {
+      if (ready()) return true;
+#if defined(__x86_64__) || defined(__i386__)
+      __builtin_ia32_pause();
+#endif
+    }
+    if (std::chrono::steady_clock::now() >= deadline) return ready();
+  }
+}
+
+}  // namespace
 
 void SkinThreadPool::drain() {
   for (std::size_t t = next_.fetch_add(1); t < tasks_; t = next_.fetch_add(1)) fn_(context_, t);
@@ -423,36 +442,47 @@ void SkinThreadPool::drain() {
 
 void SkinThreadPool::worker(std::size_t index) {
   std::uint64_t seen = 0;
-  std::unique_lock lock(mutex_);
   for (;;) {
-    wake_.wait(lock, [&] { return stop_ || generation_ != seen; });
-    if (stop_) return;
-    seen = generation_;
-    if (index >= helpers_) continue;  // not needed this time
-    lock.unlock();
+    auto moved = [&] { return stop_.load() || run_word_.load() != seen; };
+    if (!spin_until(moved)) {
+      std::unique_lock lock(mutex_);
+      wake_.wait(lock, moved);
+    }
+    if (stop_.load()) return;
+    seen = run_word_.load();
+    const std::size_t helpers = std::size_t(seen % kRunStep);
+    if (index >= helpers) continue;  // not needed this time
+    // The run cannot end, nor the next begin, before this helper counts itself below.
     drain();
-    lock.lock();
-    if (++finished_ == helpers_) done_.notify_one();
+    if (finished_.fetch_add(1) + 1 == helpers) {
+      std::lock_guard lock(mutex_);  // the caller checks finished_ under it before sleeping
+      done_.notify_one();
+    }
   }
 }
 
 void SkinThreadPool::run(std::size_t tasks, std::size_t helpers, TaskFn fn, void* context) {
   std::lock_guard serial(run_mutex_);
-  helpers = std::min(helpers, threads_.size());
+  helpers = std::min({helpers, threads_.size(), std::size_t(kRunStep - 1)});
   if (helpers == 0) {
     for (std::size_t t = 0; t < tasks; ++t) fn(context, t);
     return;
   }
+  fn_ = fn, context_ = context, tasks_ = tasks;
+  finished_.store(0);
+  next_.store(0);
   {
-    std::lock_guard lock(mutex_);
-    fn_ = fn, context_ = context, tasks_ = tasks, helpers_ = helpers, finished_ = 0;
-    next_.store(0);
-    ++generation_;
+    std::lock_guard lock(mutex_);  // a worker checks run_word_ under it before sleeping
+    const std::uint64_t next_run = run_word_.load() / kRunStep + 1;
+    run_word_.store(next_run * kRunStep + helpers);
   }
   wake_.notify_all();
   drain();
-  std::unique_lock lock(mutex_);
-  done_.wait(lock, [&] { return finished_ == helpers_; });
+  auto all_done = [&] { return finished_.load() == helpers; };
+  if (!spin_until(all_done)) {
+    std::unique_lock lock(mutex_);
+    done_.wait(lock, all_done);
+  }
 }
 
 // --- The job --------------------------------------------------------------------------------
@@ -545,7 +575,7 @@ void run_validated(const SkinningJob& job, SkinIsa isa) {
   RunContext c{&skin,
                {matrices, skin.positions().data(), normals ? skin.normals().data() : nullptr,
                 skin.weights().data(), skin.joints().data(), skin.destinations().data(),
-                skin.contiguous().data(), job.out_positions.data(),
+                skin.block_starts().data(), job.out_positions.data(),
                 normals ? job.out_normals.data() : nullptr, job.out_stride},
                isa};
   const std::size_t tasks = skin.tasks().size();

@@ -37,8 +37,11 @@ void blended_matrix_scalar(const SkinArrays& a, const SkinBatch& b, std::size_t 
     return;
   }
   for (std::size_t e = 0; e < 12; ++e) m[e] = 0.0f;
+  const std::size_t stored = b.stored_weights();
+  float rest = 1.0f;  // the shared batches' last weight, which is not stored
   for (std::size_t k = 0; k < b.influences; ++k) {
-    const float w = a.weights[b.weight_offset + local * b.influences + k].v[lane];
+    const float w = k < stored ? a.weights[b.weight_offset + local * stored + k].v[lane] : rest;
+    rest -= w;
     const std::size_t j = b.kind == SkinBatchKind::shared
                               ? a.joints[b.joint_offset + k]
                               : a.joints[b.joint_offset + (local * b.influences + k) * 8 + lane];
@@ -141,9 +144,10 @@ template <class V>
 // packet belongs to one thread).
 template <class V>
 [[MICROCAP_LANES]] inline void store(float* out, std::size_t stride, const std::uint32_t* dest,
-                                     bool contiguous, const V& x, const V& y, const V& z) {
-  if (contiguous && stride == 3) {
-    store_block(out + 3 * std::size_t(dest[0]), x, y, z);
+                                     std::uint32_t block_start, const V& x, const V& y,
+                                     const V& z) {
+  if (block_start != kSkinScattered && stride == 3) {
+    store_block(out + 3 * std::size_t(block_start), x, y, z);
     return;
   }
   for (std::size_t l = 0; l < kLanes<V>; ++l) {
@@ -174,23 +178,34 @@ template <class V, SkinBatchKind Kind, int K>
                   sizeof(shared[k]));
     }
   }
+  // Shared: the weights of a row sum to 1 (build_skin normalises every row), so
+  // sum_k w_k M_k = M_last + sum_{k<last} w_k (M_k - M_last): one multiply-add per matrix
+  // element fewer, and the last weight is not stored (SkinBatch::stored_weights).
+  const std::size_t last = influences - 1;
+  if constexpr (Kind == SkinBatchKind::shared) {
+    for (std::size_t k = 0; k < last; ++k) {
+      for (std::size_t e = 0; e < 12; ++e) shared[k][e] -= shared[last][e];
+    }
+  }
   Matrix<V> rigid;
   if constexpr (Kind == SkinBatchKind::rigid) {
     for (std::size_t e = 0; e < 12; ++e) rigid.m[e] = splat<V>(shared[0][e]);
   }
   for (std::size_t p = first; p < first + count; ++p) {
     const std::size_t local = p - b.first_packet;
-    const bool contiguous = a.contiguous[p] != 0;
     for (std::size_t h = 0; h < kSkinPacket; h += N) {
+      // A packet written as one block: this half's first vertex (the dest array is not read).
+      const std::uint32_t block =
+          a.block_starts[p] == kSkinScattered ? kSkinScattered : a.block_starts[p] + std::uint32_t(h);
       Matrix<V> blend;
       const Matrix<V>* m = &blend;
       if constexpr (Kind == SkinBatchKind::rigid) {
         m = &rigid;
       } else if constexpr (Kind == SkinBatchKind::shared) {
-        const SkinLanes* w = a.weights + b.weight_offset + local * influences;
+        const SkinLanes* w = a.weights + b.weight_offset + local * last;
         const V w0 = load<V>(w[0].v + h);
-        for (std::size_t e = 0; e < 12; ++e) blend.m[e] = w0 * shared[0][e];
-        for (std::size_t k = 1; k < influences; ++k) {
+        for (std::size_t e = 0; e < 12; ++e) blend.m[e] = shared[last][e] + w0 * shared[0][e];
+        for (std::size_t k = 1; k < last; ++k) {
           const V wk = load<V>(w[k].v + h);
           for (std::size_t e = 0; e < 12; ++e) blend.m[e] += wk * shared[k][e];
         }
@@ -219,7 +234,7 @@ template <class V, SkinBatchKind Kind, int K>
       const V ox = M[0] * x + M[1] * y + M[2] * z + M[3];
       const V oy = M[4] * x + M[5] * y + M[6] * z + M[7];
       const V oz = M[8] * x + M[9] * y + M[10] * z + M[11];
-      store(a.out_positions, a.stride, a.dest + 8 * p + h, contiguous, ox, oy, oz);
+      store(a.out_positions, a.stride, a.dest + 8 * p + h, block, ox, oy, oz);
       if (!a.normals) continue;
       const SkinLanes* nrm = a.normals + 3 * p;
       const V nx = load<V>(nrm[0].v + h), ny = load<V>(nrm[1].v + h), nz = load<V>(nrm[2].v + h);
@@ -233,7 +248,7 @@ template <class V, SkinBatchKind Kind, int K>
         const V inv = rsqrt(len2 > 1e-30f ? len2 : splat<V>(1.0f));
         rx *= inv, ry *= inv, rz *= inv;
       }
-      store(a.out_normals, a.stride, a.dest + 8 * p + h, contiguous, rx, ry, rz);
+      store(a.out_normals, a.stride, a.dest + 8 * p + h, block, rx, ry, rz);
     }
   }
 }

@@ -30,7 +30,7 @@ struct SkinArrays {
   const SkinLanes* weights;
   const std::uint16_t* joints;
   const std::uint32_t* dest;
-  const std::uint8_t* contiguous;
+  const std::uint32_t* block_starts;  // per packet, kSkinScattered or its first vertex
   float* out_positions;
   float* out_normals;  // nullptr when normals is
   std::size_t stride;  // floats

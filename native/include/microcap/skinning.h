@@ -8,6 +8,7 @@
 
 #include <array>
 #include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <cstdint>
 #include <mutex>
@@ -24,6 +25,7 @@ namespace microcap {
 
 constexpr std::size_t kSkinMaxInfluences = 16;  // joints with a non-zero weight, per vertex
 constexpr std::size_t kSkinPacket = 8;          // vertices per packet (one AVX2 register)
+constexpr std::uint32_t kSkinScattered = 0xffffffffu;  // a packet that is not one block
 
 // One vertex group (Blender's vertex groups are named after the joints they follow): the weight
 // of `joint` on each listed vertex. Vertices not listed have weight 0 on it.
@@ -83,7 +85,12 @@ struct SkinBatch {
   std::uint32_t first_packet;  // into the packet arrays
   std::uint32_t packet_count;
   std::uint32_t weight_offset;  // into weights(), in SkinLanes: packet i's k-th weights at
-                                // weight_offset + i * influences + k (none for rigid)
+                                // weight_offset + i * stored_weights() + k
+  // Weights stored per packet: none for rigid; for shared all but the last, which is 1 minus the
+  // others (every row sums to 1), so one stream fewer to read; for mixed all of them.
+  std::uint32_t stored_weights() const {
+    return kind == SkinBatchKind::rigid ? 0 : kind == SkinBatchKind::shared ? influences - 1 : influences;
+  }
   std::uint32_t joint_offset;   // into joints(): rigid/shared: `influences` joints for the batch;
                                 // mixed: packet i's k-th joint of lane l at
                                 // joint_offset + (i * influences + k) * 8 + l
@@ -127,8 +134,9 @@ class Skin {
   std::span<const std::uint16_t> joints() const { return joints_; }
   // Original index of each lane (8 per packet; padding lanes repeat a vertex of their packet).
   std::span<const std::uint32_t> destinations() const { return dest_; }
-  // Per packet: 1 when its 8 lanes are 8 consecutive original vertices (stored as one block).
-  std::span<const std::uint8_t> contiguous() const { return contiguous_; }
+  // Per packet: its first original vertex when its 8 lanes are 8 consecutive original vertices
+  // (written as one block, without reading destinations()), else kSkinScattered.
+  std::span<const std::uint32_t> block_starts() const { return block_starts_; }
 
  private:
   friend std::optional<Skin> build_skin(const Skeleton&, const SkinDescription&, std::string*);
@@ -142,13 +150,18 @@ class Skin {
   std::vector<SkinLanes> positions_, normals_, weights_;
   std::vector<std::uint16_t> joints_;
   std::vector<std::uint32_t> dest_;
-  std::vector<std::uint8_t> contiguous_;
+  std::vector<std::uint32_t> block_starts_;
 };
 
 // Threads made once and reused for every frame: run() hands out task indices to the caller and
-// up to `helpers` workers, and returns when every task is done. It allocates nothing.
+// up to `helpers` workers, and returns when every task is done. It allocates nothing. Between
+// runs a worker spins for up to kSpin before it sleeps, and so does the caller waiting for the
+// workers: frames that follow each other (a point-cache export, a benchmark) then never pay for
+// waking a sleeping thread (an inter-processor interrupt; in a virtual machine, an exit to the
+// host), which costs tens of microseconds, a noticeable share of a 1 ms frame.
 class SkinThreadPool {
  public:
+  static constexpr std::chrono::microseconds kSpin{100};
   explicit SkinThreadPool(std::size_t workers);  // threads besides the caller's
   ~SkinThreadPool();
   SkinThreadPool(const SkinThreadPool&) = delete;
@@ -163,12 +176,16 @@ class SkinThreadPool {
   void worker(std::size_t index);
   void drain();
   std::mutex run_mutex_;  // one run() at a time
-  std::mutex mutex_;
+  std::mutex mutex_;      // for sleeping and waking only; the state below is atomic
   std::condition_variable wake_, done_;
   std::vector<std::thread> threads_;
-  std::uint64_t generation_ = 0;
-  bool stop_ = false;
-  std::size_t helpers_ = 0, finished_ = 0, tasks_ = 0;
+  // A run's number times kRunStep plus its helper count, in one word so a worker reads both from
+  // the same run (a late worker reading them apart could count itself twice).
+  static constexpr std::uint64_t kRunStep = 1u << 16;
+  std::atomic<std::uint64_t> run_word_{0};
+  std::atomic<bool> stop_{false};
+  std::atomic<std::size_t> finished_{0};
+  std::size_t tasks_ = 0;  // written before run_word_ moves, read by this run's helpers only
   TaskFn fn_ = nullptr;
   void* context_ = nullptr;
   std::atomic<std::size_t> next_{0};
