@@ -1,14 +1,17 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Bake speed against Blender's own BVH importer, in one Blender run:
 
-    blender -b --factory-startup --python bench/bench_bake.py [-- --build build/python --minutes 10]
+    blender -b --factory-startup --python bench/bench_bake.py [-- --build build/python --minutes 10 --rounds 3]
 
 A 10-minute take at 100 Hz (60 000 frames) on the 17 LOA-1 joints: the CMU walk (131_01)
 simulated, solved, and played forward and backward until it lasts 10 minutes (a synthetic smooth
 motion when ../shared is absent). Timed: microcap_blender.bake.bake_motion onto the H-Anim
 reference armature (17 mapped bones, keys at every frame, scene at 100 fps), and
 bpy.ops.import_anim.bvh loading the same motion written by microcap.motion.write_bvh (same
-frame count, same 17-joint skeleton), after the bake (so neither runs in a scene the other filled). Prints both times and the ratio (goal: >= 5x).
+frame count, same 17-joint skeleton), after the bake (so neither runs in a scene the other
+filled). --rounds N (default 3) repeats bake + import, each round in a scene cleared of the
+previous round's objects and actions; prints each round's times and ratio, then the median
+and the lowest ratio (goal: >= 5x), and one bake with keyframe reduction (--no-reduced skips it).
 """
 import argparse
 import os
@@ -23,6 +26,9 @@ parser = argparse.ArgumentParser(prog="bench_bake.py")
 parser.add_argument("--build", default=os.path.join(ROOT, "build", "python"))
 parser.add_argument("--minutes", type=float, default=10.0)
 parser.add_argument("--rate", type=float, default=100.0)
+parser.add_argument("--rounds", type=int, default=3, help="bake + import rounds (the ratio is their median)")
+parser.add_argument("--no-reduced", dest="reduced", action="store_false",
+                    help="skip the extra bake with keyframe reduction")
 args = parser.parse_args(argv)
 sys.path.insert(0, os.path.abspath(args.build))
 sys.path.insert(0, os.path.join(ROOT, "addon"))
@@ -77,26 +83,45 @@ def main():
         bvh = os.path.join(workdir, "long.bvh")
         write_bvh(motion, bvh)
 
-        arm = armature.create_hanim_armature(sk)
-        t0 = time.perf_counter()
-        result = bake.bake_motion(arm, motion, "hanim", action_name="bench take")
-        t_bake = time.perf_counter() - t0
-        print(f"  microcap_blender bake_motion: {t_bake:.2f} s ({len(result.keys_per_bone)} bones, "
-              f"{result.frame_count} frames, {result.keys} keys)")
-        t0 = time.perf_counter()
-        imported = import_bvh(bvh, update_scene_fps=False, use_fps_scale=False)
-        t_import = time.perf_counter() - t0
-        n_import = len(imported.animation_data.action.fcurves) if bpy.app.version < (4, 4, 0) else None
-        print(f"  Blender's BVH importer: {t_import:.2f} s ({len(imported.data.bones)} bones"
-              + (f", {n_import} F-curves" if n_import is not None else "") + ")")
+        ratios = []
+        for round_ in range(1, args.rounds + 1):
+            arm = armature.create_hanim_armature(sk)
+            t0 = time.perf_counter()
+            result = bake.bake_motion(arm, motion, "hanim", action_name="bench take")
+            t_bake = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            imported = import_bvh(bvh, update_scene_fps=False, use_fps_scale=False)
+            t_import = time.perf_counter() - t0
+            ratios.append(t_import / t_bake)
+            print(f"  round {round_}: microcap_blender bake_motion {t_bake:.2f} s ({len(result.keys_per_bone)} "
+                  f"bones, {result.frame_count} frames, {result.keys} keys); Blender's BVH importer "
+                  f"{t_import:.2f} s ({len(imported.data.bones)} bones); ratio {ratios[-1]:.1f}x")
+            if round_ < args.rounds or args.reduced:
+                clear_round([arm, imported])
+        if args.reduced:
+            arm = armature.create_hanim_armature(sk)
+            t0 = time.perf_counter()
+            reduced = bake.bake_motion(arm, motion, "hanim", action_name="bench take reduced", reduce_error_deg=0.5)
+            t_reduced = time.perf_counter() - t0
+            print(f"  bake_motion with reduce_error_deg=0.5: {t_reduced:.2f} s ({reduced.keys} keys)")
+        ratio = float(np.median(ratios))
+        print(f"bench_bake: bake {ratio:.1f}x faster than Blender's BVH importer (median of {len(ratios)} "
+              f"rounds, lowest {min(ratios):.1f}x; {'meets' if min(ratios) >= 5 else 'MISSES'} the 5x goal)")
 
-        t0 = time.perf_counter()
-        reduced = bake.bake_motion(arm, motion, "hanim", action_name="bench take reduced", reduce_error_deg=0.5)
-        t_reduced = time.perf_counter() - t0
-        print(f"  bake_motion with reduce_error_deg=0.5: {t_reduced:.2f} s ({reduced.keys} keys)")
-        ratio = t_import / t_bake
-        print(f"bench_bake: bake {ratio:.1f}x faster than Blender's BVH importer "
-              f"({'meets' if ratio >= 5 else 'MISSES'} the 5x goal)")
 
+def clear_round(objects):
+    """Removes a round's objects, their armatures and actions (each round starts from the same
+    scene; both sides alike get the memory the previous round freed)."""
+    for obj in objects:
+        data = obj.data
+        actions = []
+        if obj.animation_data is not None:
+            actions = [s.action for t in obj.animation_data.nla_tracks for s in t.strips]
+            actions.append(obj.animation_data.action)
+        bpy.data.objects.remove(obj)
+        bpy.data.armatures.remove(data)
+        for a in actions:
+            if a is not None and a.name in bpy.data.actions:
+                bpy.data.actions.remove(a)
 
 main()

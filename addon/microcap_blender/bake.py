@@ -8,9 +8,12 @@ What is written (only to the object given: its pose bones' rotation_mode, its an
 plus the new Action datablock):
   - one Action, F-curves grouped per bone: pose.bones["B"].rotation_quaternion (array_index 0..3
     = w x y z, blender_frames), and location for the bone taking the root motion (the others get
-    one key at their rest location), keys written in bulk (keyframe_points.add + foreach_set),
-    LINEAR interpolation; a channel that stays constant (within 1e-6) is one key. Keyed bones: the mapped bones and the unmapped bones between them (at
-    identity: rest relative to their parent), retarget.py.
+    one key at their rest location), keys written in bulk (keyframe_points.add once per curve,
+    foreach_set of co and interpolation, then handles_recalc (3.6+) or FCurve.update()),
+    LINEAR interpolation; a channel that stays constant (within 1e-6) is one key. Keyed bones:
+    the mapped bones and the unmapped bones between them (at identity: rest relative to their
+    parent), retarget.py. The motion is resampled and retargeted BLOCK_FRAMES frames at a time
+    (retarget.solve_frames): a 10-minute take at 100 Hz never makes full-length float64 arrays.
   - the motion resampled to the scene frame rate (or `fps`): frame frame_start + k is time
     times[0] + k / fps, rotations by slerp, the root translation linearly.
   - optional keyframe reduction: reduce_error_deg keeps, per bone, the fewest keys (recursive
@@ -44,7 +47,7 @@ from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
-from . import action_compat, blender_frames, mapping as mapping_mod, qmath, retarget
+from . import action_compat, mapping as mapping_mod, qmath, retarget
 from .core import require
 from .errors import BakeError, LinkedDataError, MicroCapBlenderError, NotAnArmatureError, TakeNotFoundError
 
@@ -183,53 +186,50 @@ def bake_motion(armature_obj, motion, mapping="auto", action_name: str = "MicroC
     # Resample, retarget, reduce: numpy only, nothing in the scene yet.
     times = np.asarray(motion.times, np.float64)
     new_times = frame_times(times, rate) if len(times) > 1 else times[:1]
-    world = qmath.resample(times, motion.world_rotations, new_times)  # (slerp takes the short way)
-    root = qmath.resample_linear(times, motion.root_translations, new_times)
     say(1, steps)
-    values = retarget.solve(plan, world, root)
+    fp = retarget.frame_plan(plan)
+    solved = _solve_blocks(plan, fp, times, motion.world_rotations, motion.root_translations, new_times)
     say(2, steps)
     K = len(new_times)
     frames = start + np.arange(K, dtype=np.float64)
-    keep: Dict[str, np.ndarray] = {}
-    for b in plan.keyed:
-        v = values[b.name]
+    bones = [plan.bones[i] for i in fp.keyed]
+    keep: Dict[str, Optional[np.ndarray]] = {}
+    for n, b in enumerate(bones):
         if b.joint is None:
             keep[b.name] = np.arange(1)  # identity: one key
         elif reduce_error_deg is not None:
-            keep[b.name] = reduce_keys(v["rotation"], v["location"], reduce_error_deg, reduce_error_location)
+            loc = solved.location.T.astype(np.float64) if b.root and solved.location is not None else None
+            keep[b.name] = reduce_keys(solved.rotation[n].T.astype(np.float64), loc,
+                                       reduce_error_deg, reduce_error_location)
         else:
-            keep[b.name] = np.arange(K)
+            keep[b.name] = None  # every frame
 
     # Write: a failure here removes what was made.
     channels = track = strip = pushed = None
     old_modes = {}
     keys = 0
     keys_per_bone: Dict[str, int] = {}
+    writer = _KeyWriter(frames)
     try:
         channels = action_compat.new_action(action_name, obj)
         action = channels.action
-        for n, b in enumerate(plan.keyed, start=3):
-            v = values[b.name]
+        for n, b in enumerate(bones):
             idx = keep[b.name]
-            every = len(idx) == K
             path = f'pose.bones["{_escape(b.name)}"]'
-            wxyz = blender_frames.xyzw_to_wxyz(v["rotation"] if every else v["rotation"][idx])
-            key_frames = frames if every else frames[idx]
             for i in range(4):
                 fc = channels.fcurve(path + ".rotation_quaternion", i, b.name)
-                keys += _write_channel(fc, key_frames, wxyz[:, i])
-            if v["location"] is not None:
-                loc, loc_idx = (v["location"], np.arange(K)) if every else (v["location"][idx], idx)
-            else:
-                loc, loc_idx = np.zeros((1, 3)), idx[:1]
+                keys += writer.write(fc, solved.rotation[n, i], idx, solved.rotation_spread[n, i])
             for i in range(3):
                 fc = channels.fcurve(path + ".location", i, b.name)
-                keys += _write_channel(fc, frames[loc_idx], loc[:, i])
-            keys_per_bone[b.name] = len(idx)
-            say(n, steps)
+                if b.root and solved.location is not None:
+                    keys += writer.write(fc, solved.location[i], idx, solved.location_spread[i])
+                else:
+                    keys += writer.write(fc, None, idx[:1] if idx is not None else None, 0.0)
+            keys_per_bone[b.name] = K if idx is None else len(idx)
+            say(n + 3, steps)
         pushed = action_compat.push_down_active(obj)
         track, strip = action_compat.push_to_nla(obj, channels, action.name, start)
-        for b in plan.keyed:
+        for b in bones:
             pb = obj.pose.bones[b.name]
             old_modes[b.name] = pb.rotation_mode
             pb.rotation_mode = "QUATERNION"
@@ -254,15 +254,108 @@ def bake_motion(armature_obj, motion, mapping="auto", action_name: str = "MicroC
 
 
 CONSTANT_CHANNEL = 1e-6  # a channel varying less than this (0.0001 deg of rotation) is one key
+BLOCK_FRAMES = 1024      # frames resampled and retargeted at a time (small temporaries, reused)
+_LINEAR = 1              # KeyframeInterpolation 'LINEAR' (CONSTANT 0, LINEAR 1, BEZIER 2)
 
 
-def _write_channel(fcurve, frames, values) -> int:
-    """Writes one F-curve's keys; a channel that stays within CONSTANT_CHANNEL of its first
-    value (a locked degree of freedom, a still bone) is written as its first key only."""
-    values = np.asarray(values, np.float64)
-    if len(values) > 1 and np.abs(values - values[0]).max() <= CONSTANT_CHANNEL:
-        frames, values = frames[:1], values[:1]
-    return action_compat.write_keys(fcurve, frames, values)
+@dataclass
+class _Solved:
+    rotation: np.ndarray         # (N, 4, K) float32 w x y z local rotation per keyed bone (fp.names)
+    rotation_spread: np.ndarray  # (N, 4) float64 max |value - first value| per channel
+    location: Optional[np.ndarray]         # (3, K) float32 of the root bone, or None
+    location_spread: Optional[np.ndarray]  # (3,)
+
+
+def _resample_block(times, q, t) -> np.ndarray:
+    """qmath.resample of q (F, J, 4) at the times t, float64, reading only the frames needed."""
+    if len(times) == 1:
+        return np.broadcast_to(np.asarray(q[0], np.float64), (len(t),) + q.shape[1:]).copy()
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    u = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)
+    if np.all((u < 1e-9) | (u > 1.0 - 1e-9)):  # the new times are samples (same rate)
+        return q[np.where(u > 0.5, i + 1, i)].astype(np.float64)
+    return qmath.slerp(q[i], q[i + 1], np.broadcast_to(u[:, None], (len(t), q.shape[1])))
+
+
+def _solve_blocks(plan, fp, times, world, root, new_times, block: int = BLOCK_FRAMES) -> _Solved:
+    """Resamples (slerp, linear root) and retargets (retarget.solve_frames) BLOCK_FRAMES
+    frames at a time into the arrays the F-curves are written from: the same values as
+    retarget.solve on the whole resampled motion, without its full-size float64 temporaries
+    (which cost more than the arithmetic on them)."""
+    world = np.asarray(world)
+    root = np.asarray(root, np.float64)
+    K, N = len(new_times), len(fp.names)
+    rotation = np.empty((N, 4, K), np.float32)
+    spread = np.zeros((N, 4))
+    takes_root = any(plan.bones[i].root for i in fp.keyed)
+    location = np.empty((3, K), np.float32) if takes_root else None
+    loc_spread = np.zeros(3) if takes_root else None
+    state: dict = {}
+    first = first_loc = None
+    for s in range(0, K, block):
+        t = new_times[s:s + block]
+        local = retarget.continuous_blocks(retarget.solve_frames(fp, _resample_block(times, world, t)), state)
+        wxyz = local[..., (3, 0, 1, 2)]  # (k, N, 4)
+        if first is None:
+            first = wxyz[0].copy()
+        np.maximum(spread, np.abs(wxyz - first).max(axis=0), out=spread)
+        rotation[:, :, s:s + len(t)] = wxyz.transpose(1, 2, 0)
+        if takes_root:
+            loc = retarget.root_location(plan, qmath.resample_linear(times, root, t))
+            if first_loc is None:
+                first_loc = loc[0].copy()
+            np.maximum(loc_spread, np.abs(loc - first_loc).max(axis=0), out=loc_spread)
+            location[:, s:s + len(t)] = loc.T
+    return _Solved(rotation, spread, location, loc_spread)
+
+
+class _KeyWriter:
+    """Writes an F-curve's keys in bulk: keyframe_points.add(n) once, foreach_set of co and of
+    LINEAR interpolation (from buffers shared by all curves of a bake), then the handles.
+    A channel within CONSTANT_CHANNEL of its first value is one key."""
+
+    def __init__(self, frames):
+        self.frames = np.asarray(frames, np.float64)
+        self.co = np.empty((len(frames), 2), np.float32)
+        self.co[:, 0] = self.frames
+        self.linear = [_LINEAR] * len(frames)  # (a list is faster than an int array in 3.4 and 4.x)
+        self.handles_recalc = None
+
+    def _points(self, fcurve):
+        points = fcurve.keyframe_points
+        if self.handles_recalc is None:
+            self.handles_recalc = hasattr(points, "handles_recalc")
+        return points
+
+    def write(self, fcurve, values, idx=None, spread=0.0) -> int:
+        """values (K,) (None: one key at 0), idx the frames to key (None: all), spread the
+        channel's max deviation from its first value over all frames."""
+        if values is None:
+            co, n = np.array([self.frames[0], 0.0], np.float32), 1
+        elif idx is None and spread > CONSTANT_CHANNEL:
+            self.co[:, 1] = values
+            co, n = self.co.ravel(), len(self.frames)
+        else:
+            i = np.arange(1) if idx is None else idx
+            v = np.asarray(values)[i]
+            if len(i) > 1 and np.abs(v.astype(np.float64) - float(v[0])).max() <= CONSTANT_CHANNEL:
+                i, v = i[:1], v[:1]
+            co = np.empty((len(i), 2), np.float32)
+            co[:, 0] = self.frames[i]
+            co[:, 1] = v
+            co, n = co.ravel(), len(i)
+        points = self._points(fcurve)
+        points.add(n)
+        points.foreach_set("co", co)
+        points.foreach_set("interpolation", self.linear if n == len(self.linear) else [_LINEAR] * n)
+        # The keys are sorted and distinct: only the handles need computing. FCurve.update()
+        # (sort, in 4.x also de-duplicate, then handles) costs 19 ms per 60 000 keys in 4.3
+        # against 3 ms for handles_recalc (3.6+); in 3.4 update() is the only way (3 ms).
+        if self.handles_recalc:
+            points.handles_recalc()
+        else:
+            fcurve.update()
+        return n
 
 
 def _check_motion(motion, label):
@@ -293,7 +386,7 @@ def _check_motion(motion, label):
             fail(f"{name}: NaN or infinite values")
     if F > 1 and not np.all(np.diff(times) > 0):
         fail("times: expected strictly increasing times")
-    norms = np.einsum("fjk,fjk->fj", world, world, dtype=np.float64)
+    norms = np.einsum("fjk,fjk->fj", world, world)  # (float32 is ample for a 2e-3 bound)
     bad = np.argwhere(np.abs(norms - 1.0) > 2e-3)
     if len(bad):
         f, j = (int(v) for v in bad[0])

@@ -25,8 +25,10 @@ clock (solver.frames_from_take) and the pose (a rig pose: "tpose", "npose") is c
 them with the session's heading. A countdown is checked by the timer (no sleep). Heading reset
 turns the sensors' world about the vertical so that the performer's current facing (the root's
 forward axis) becomes the character's forward; nudge() turns one sensor's mounting by hand
-(Calibration.nudge). Root translation is not driven live (the root bone keeps its rest
-location); bake a recorded take for root motion.
+(Calibration.nudge). Root motion (root_motion="foot-contact", the default): the bone taking the
+root moves as the bake moves it, from foot contact one frame at a time (solver.FootContact, the
+same steps as the bake's foot_contact_root_motion), starting from where it stands at each
+calibration; root_motion="none" keeps the root bone at its location.
 
 Latency figures: for every sample that is new at a tick, (time the bones were set) - (the
 sample's arrival stamp, the steady clock = time.monotonic_ns()); work per tick is the tick's own
@@ -35,6 +37,7 @@ duration. Both kept in bounded rings (live_status()["latency_ms"], ["work_ms"]).
 from __future__ import annotations
 
 import collections
+import importlib
 import json
 import math
 import os
@@ -120,7 +123,11 @@ class _Session:
     assignment: Dict[int, str]
     fps: float
     bones: List[str]                                   # plan's keyed bones, in plan order
-    old_pose: Dict[str, tuple]                         # bone -> (rotation_mode, quaternion)
+    old_pose: Dict[str, tuple]                         # bone -> (rotation_mode, quaternion, location)
+    root_bone: Optional[str] = None                    # the bone taking the root motion, or None
+    root_matrix: Optional[np.ndarray] = None           # (3, 3): its location = H-Anim translation @ it
+    root_origin: Optional[np.ndarray] = None           # its location when live started
+    foot_contact: object = None                        # solver.FootContact, or None (no root motion)
     ring: collections.deque = field(default_factory=collections.deque)
     calibration: object = None
     heading_deg: float = 0.0
@@ -131,6 +138,7 @@ class _Session:
     readings: Optional[np.ndarray] = None              # (1, S, 4) reused buffer
     hold: Optional[np.ndarray] = None                  # (J, 4) carried across ticks
     last_world: Optional[np.ndarray] = None            # (J, 4) the last solved world rotations
+    last_translation: Optional[np.ndarray] = None      # (3,) H-Anim root translation (root motion)
     last_arrival: np.ndarray = field(default_factory=lambda: np.zeros(MAX_SENSORS, np.int64))
     latency_sensor_ns: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
     pending: Optional[dict] = None                     # countdown: {"pose", "due_ns", "seconds"}
@@ -164,11 +172,13 @@ def _scene_fps(scene) -> float:
 
 
 def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene=None,
-               packets: bool = True, register_timer: bool = True, trace: bool = False) -> dict:
+               packets: bool = True, register_timer: bool = True, trace: bool = False,
+               root_motion: str = "foot-contact") -> dict:
     """Opens `url` (anything microcap.Source takes) and drives `armature_obj` through `mapping`
     (a mapping.Mapping, preset name or file, {joint: bone} dict, or "auto"). `assignment`: which
     segment each sensor id is on (parse_assignment). packets=True keeps raw packets so a take can
-    be recorded. The timer runs at the scene's frame rate. Raises NotAnArmatureError,
+    be recorded. root_motion: "foot-contact" or "none" (module docstring). The timer runs at
+    the scene's frame rate. Raises NotAnArmatureError,
     MissingBonesError / MappingError, SourceError or LiveError before anything is changed.
     Returns live_status()."""
     global _session, _last_message
@@ -185,6 +195,8 @@ def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene
     else:
         resolved = mapping_mod.check(mapping, obj)
     sensors = parse_assignment(assignment)
+    if root_motion not in ("foot-contact", "none"):
+        raise LiveError(f"root_motion must be 'foot-contact' or 'none', got {root_motion!r}")
     if not isinstance(url, str) or not url.strip():
         raise SourceError("no source URL given (udp://HOST:PORT, serial:///dev/tty..., file://PATH, "
                           "usb://VID:PID, hid://VID:PID)")
@@ -200,11 +212,20 @@ def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene
     old_pose = {}
     for n in bones:
         pb = obj.pose.bones[n]
-        old_pose[n] = (pb.rotation_mode, tuple(pb.rotation_quaternion))
+        old_pose[n] = (pb.rotation_mode, tuple(pb.rotation_quaternion), tuple(pb.location))
+    root_bone = next((b.name for b in plan.bones if b.root and b.keyed), None)
+    if root_motion == "none":
+        root_bone = None
     _session = _Session(url=url.strip(), source=source, scene_name=scene.name, armature_name=obj.name,
                         mapping=resolved, skeleton=skeleton, plan=plan,
                         frame_plan=retarget.frame_plan(plan), assignment=sensors, fps=fps,
-                        bones=bones, old_pose=old_pose, trace=[] if trace else None)
+                        bones=bones, old_pose=old_pose, trace=[] if trace else None,
+                        root_bone=root_bone)
+    if root_bone is not None:
+        # retarget.root_location is linear in the translation: its rows for the unit vectors.
+        _session.root_matrix = np.asarray(retarget.root_location(plan, np.eye(3)), np.float64)
+        _session.root_origin = np.array(obj.pose.bones[root_bone].location, np.float64)
+        _session.foot_contact = importlib.import_module(microcap.__name__ + ".solver").FootContact(skeleton)
     _last_message = ""
     for n in bones:
         obj.pose.bones[n].rotation_mode = "QUATERNION"
@@ -238,11 +259,12 @@ def stop_live(reason: str = "stopped", restore_pose: bool = False) -> Optional[d
             if restore_pose:
                 obj = bpy.data.objects.get(s.armature_name)
                 if obj is not None and obj.type == "ARMATURE":
-                    for n, (mode, q) in s.old_pose.items():
+                    for n, (mode, q, loc) in s.old_pose.items():
                         pb = obj.pose.bones.get(n)
                         if pb is not None:
                             pb.rotation_quaternion = q
                             pb.rotation_mode = mode
+                            pb.location = loc
     final["running"] = False
     final["message"] = reason
     return final
@@ -317,6 +339,12 @@ def _tick(s: _Session) -> None:
             pb = bones.get(n)
             if pb is not None:
                 pb.rotation_quaternion = q
+        if s.foot_contact is not None:
+            translation = s.foot_contact.update(world[0], out["world_positions"][0])
+            pb = bones.get(s.root_bone)
+            if pb is not None:
+                pb.location = (s.root_origin + translation @ s.root_matrix).tolist()
+            s.last_translation = translation
         done = time.monotonic_ns()
         new = use & (arrival > s.last_arrival[ids])
         if new.any():
@@ -420,6 +448,8 @@ def _use_calibration(s: _Session, cal) -> None:
     s.readings = np.full((1, len(s.segments), 4), np.nan, np.float32)
     s.hold = None
     s.warnings = list(cal.warnings)
+    if s.foot_contact is not None:
+        s.foot_contact.reset()  # the performer walks on from the character's place
 
 
 def start_calibration(pose: str = "tpose", countdown_s: float = 3.0, seconds: float = 1.0) -> dict:

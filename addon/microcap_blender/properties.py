@@ -11,6 +11,27 @@ POSES = (("tpose", "T-pose", "Arms straight out to the sides, palms down"),
 BAKE_CALIBRATION = POSES + (("none", "None", "Use the calibration stored in the take"),)
 
 
+def mapping_suggestions(_self, _context, edit_text):
+    """The Mapping field's list (a search-enabled text field, so a preset is picked from the
+    list while a mapping file's path or a name typed by hand still works): "auto", then the
+    bundled and user presets (mapping.list_presets), each with its display name; filtered by
+    what is typed."""
+    from . import mapping
+    items = [("auto", "Auto-detect: the preset matching the most bones")]
+    try:
+        presets = mapping.list_presets()
+    except OSError:
+        presets = {}
+    for name, path in presets.items():
+        try:
+            label = mapping.load_preset(path).name
+        except Exception:  # a broken user preset: still listed, its error shows when used
+            label = "mapping preset"
+        items.append((name, label))
+    typed = (edit_text or "").strip().lower()
+    return [item for item in items if not typed or typed in item[0].lower() or typed in item[1].lower()]
+
+
 def _is_armature(_self, obj):
     return obj is not None and obj.type == "ARMATURE"
 
@@ -22,9 +43,11 @@ class MicroCapSettings(bpy.types.PropertyGroup):
                         description="udp://HOST:PORT, serial:///dev/ttyUSB0?baud=921600, file://PATH, "
                                     "usb://VID:PID or hid://VID:PID, with ?protocol=microcap|xbus|"
                                     "bno08x-rvc|slimevr")
-    mapping: StringProperty(name="Mapping", default="auto",
-                            description="A mapping preset (hanim, mixamo, rigify_deform, ...), a "
-                                        "mapping file, or 'auto' to detect it from the bone names")
+    mapping: StringProperty(name="Mapping", default="auto", search=mapping_suggestions,
+                            search_options={"SUGGESTION", "SORT"},
+                            description="A mapping preset (pick one from the list: hanim, mixamo, "
+                                        "rigify_deform, ..., your saved presets), a mapping file, "
+                                        "or 'auto' to detect it from the bone names")
     assignment: StringProperty(name="Sensors", default="",
                                description="Which segment each sensor id is on: ID=SEGMENT, ... "
                                            "(empty: MicroCap's default suit order, ids 0-15)")

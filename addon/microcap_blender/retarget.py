@@ -184,44 +184,53 @@ def plan(armature_obj, mapping, skeleton, motion_joint_names, motion_rest_positi
 def solve(plan_: RetargetPlan, world_rotations_hanim, root_translations_hanim) -> Dict[str, dict]:
     """Pose-bone values for K frames: {bone: {"rotation": (K, 4) x y z w local rotation,
     "location": (K, 3) or None}} for every keyed bone. world_rotations_hanim (K, J, 4) in the
-    H-Anim frame, root_translations_hanim (K, 3) metres."""
-    q_h = np.asarray(world_rotations_hanim)
-    K = q_h.shape[0]
-    q_b = {}  # joint -> (K, 4) world rotation in Blender's frame, made when needed
-    pose: List[np.ndarray] = []
+    H-Anim frame, root_translations_hanim (K, 3) metres. Rotations are hemisphere-continuous
+    along the frames, the first with w >= 0. (All frames at once; bake.py runs solve_frames a
+    block of frames at a time instead.)"""
+    fp = frame_plan(plan_)
+    local = continuous_blocks(solve_frames(fp, world_rotations_hanim))
+    location = root_location(plan_, root_translations_hanim)
     out: Dict[str, dict] = {}
-    for b in plan_.bones:
-        parent = plan_.bones[b.parent] if b.parent >= 0 else None
-        if b.joint is not None:
-            if b.joint not in q_b:
-                q_b[b.joint] = blender_frames.rotations_to_blender(q_h[:, b.joint].astype(np.float64))
-            p = qmath.mul(q_b[b.joint], qmath.mul(b.correction, b.rest))
-        elif parent is not None and b.inherit_rotation:
-            p = qmath.mul(pose[b.parent], qmath.mul(qmath.conj(parent.rest), b.rest))
-        else:
-            p = np.broadcast_to(b.rest, (K, 4)).copy()
-        pose.append(p)
-        if not b.keyed:
-            continue
-        if b.joint is None:
-            local = np.broadcast_to(qmath.IDENTITY, (K, 4)).copy()
-        elif parent is not None and b.inherit_rotation:
-            rel = qmath.mul(qmath.conj(b.rest), parent.rest)
-            local = qmath.mul(rel, qmath.mul(qmath.conj(pose[b.parent]), p))
-        else:
-            local = qmath.mul(qmath.conj(b.rest), p)
-        local = qmath.continuous(local)  # products of unit quaternions: unit to rounding
-        if local[0, 3] < 0:
-            local = -local
-        location = None
-        if b.root:
-            delta = plan_.scale * blender_frames.vectors_to_blender(np.asarray(root_translations_hanim, np.float64))
-            if b.local_location:
-                location = qmath.rotate(np.broadcast_to(qmath.conj(b.rest), (K, 4)), delta)
-            else:
-                location = delta
-        out[b.name] = {"rotation": local, "location": location}
+    for n, name in enumerate(fp.names):
+        b = plan_.bones[fp.keyed[n]]
+        out[name] = {"rotation": local[:, n], "location": location if b.root else None}
     return out
+
+
+def root_location(plan_: RetargetPlan, root_translations_hanim) -> Optional[np.ndarray]:
+    """(K, 3) location values of the bone taking the root motion (module docstring), None
+    when no keyed bone takes it."""
+    b = next((b for b in plan_.bones if b.root and b.keyed), None)
+    if b is None:
+        return None
+    delta = plan_.scale * blender_frames.vectors_to_blender(np.asarray(root_translations_hanim, np.float64))
+    if b.local_location:
+        return delta @ qmath.to_matrix(b.rest)  # R_b* delta, row vectors: delta R_b
+    return delta
+
+
+def continuous_blocks(local, state=None) -> np.ndarray:
+    """Makes (K, N, 4) quaternions hemisphere-continuous along axis 0 in place (and returns
+    them), the first frame with w >= 0, as qmath.continuous followed by one sign choice per
+    bone. `state` (a dict, empty at the first block) carries the signs from one block of
+    frames to the next, so blocks give the same result as the whole."""
+    state = {} if state is None else state
+    K = len(local)
+    if K == 0:
+        return local
+    sign = np.empty(local.shape[:-1])
+    if "last" in state:  # continue the previous block's signs
+        turn = np.einsum("ni,ni->n", state["last"], local[0]) < 0
+        sign[0] = np.where(turn, -state["sign"], state["sign"])
+    else:
+        sign[0] = np.where(local[0, :, 3] < 0, -1.0, 1.0)
+    if K > 1:
+        flips = np.cumsum(np.einsum("kni,kni->kn", local[1:], local[:-1]) < 0, axis=0) % 2
+        sign[1:] = sign[0] * (1.0 - 2.0 * flips)
+    state["last"] = local[-1].copy()   # the raw value: the next block compares against it
+    state["sign"] = sign[-1].copy()
+    local *= sign[..., None]
+    return local
 
 
 # ----------------------------------------------------------------------------------------------
@@ -296,4 +305,25 @@ def solve_frame(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
     local[fp.keyed_unmapped] = qmath.IDENTITY
     local /= np.linalg.norm(local, axis=1, keepdims=True)
     local[local[:, 3] < 0] *= -1
+    return local
+
+
+def solve_frames(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
+    """(K, N, 4) x y z w local rotations of the keyed bones (fp.names order) for K frames of
+    world rotations (K, J, 4) in the H-Anim frame: solve_frame for every frame at once, without
+    its normalising and sign choice (products of unit quaternions: unit to rounding; make them
+    continuous with continuous_blocks)."""
+    q = np.asarray(world_rotations_hanim, np.float64)
+    K = q.shape[0]
+    nb = len(fp.plan.bones)
+    pose = np.empty((K, nb + 1, 4))
+    pose[:, nb] = qmath.IDENTITY  # row -1: the "parent" of bones without one
+    if len(fp.mapped):
+        q_b = blender_frames.rotations_to_blender(q[:, fp.mapped_joints])
+        pose[:, fp.mapped] = qmath.mul(q_b, fp.mapped_constant)
+    for i, parent, constant in fp.chained:
+        pose[:, i] = qmath.mul(pose[:, parent], constant) if parent >= 0 else constant
+    rel = qmath.mul(qmath.conj(pose[:, fp.keyed_parent]), pose[:, fp.keyed])
+    local = qmath.mul(fp.keyed_left, rel)
+    local[:, fp.keyed_unmapped] = qmath.IDENTITY
     return local

@@ -25,11 +25,13 @@ def need_walk():
     return WALK_BVH
 
 
-def simulate_walk_take(path, seed=3):
+def simulate_walk_take(path, seed=3, with_truth=False):
+    """The CMU walk simulated into a take at `path` (a 2 s T-pose first, as the H-Anim rig
+    holds it); with_truth: (path, the simulation's ground truth dict) instead of the path."""
     from microcap.simulate import SimulationOptions, simulate_to_take
-    simulate_to_take(need_walk(), SimulationOptions(rate_hz=100, prelude="tpose:2",
-                                                    prelude_rig="hanim/loa1", seed=seed), str(path))
-    return str(path)
+    truth = simulate_to_take(need_walk(), SimulationOptions(rate_hz=100, prelude="tpose:2",
+                                                            prelude_rig="hanim/loa1", seed=seed), str(path))
+    return (str(path), truth) if with_truth else str(path)
 
 
 class SceneGuard:
@@ -67,8 +69,13 @@ def to_blender(v):
 
 def world_at(motion, times):
     """World rotations (K, J, 4) x y z w at `times`, slerped with microcap.quat.slerp."""
-    t = np.asarray(motion.times)
-    q = quat.make_continuous(np.ascontiguousarray(motion.world_rotations))
+    return slerp_at(motion.times, motion.world_rotations, times)
+
+
+def slerp_at(sample_times, rotations, times):
+    """Rotations (F, J, 4) sampled at sample_times, slerped at `times` (K,): (K, J, 4)."""
+    t = np.asarray(sample_times)
+    q = quat.make_continuous(np.ascontiguousarray(rotations, np.float32))
     out = np.empty((len(times), q.shape[1], 4), np.float32)
     for k, tk in enumerate(times):
         i = int(np.clip(np.searchsorted(t, tk, side="right") - 1, 0, len(t) - 2))
@@ -99,6 +106,39 @@ def expected_directions(motion, skeleton, arm, bones, times):
             x = quat.rotate(frames[j], np.float32([1, 0, 0]))
             d = quat.rotate(q, np.broadcast_to(x, (len(q), 3)).copy())
         d = to_blender(d)
+        out[:, n] = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return out
+
+
+def truth_directions(truth, skeleton, arm, bones, times):
+    """(K, N, 3) unit world directions the mapped bones {joint: bone} have in the simulated
+    performance itself (the ground truth, independent of the solver): the BVH joint's world
+    rotation (truth["segment_orientation"] of the sensor on the joint's H-Anim segment, slerped
+    at `times`) turning the BVH bone's rest direction (truth["segment_rest_direction"]); for
+    joints without a segment direction (humanoid_root, sacroiliac) turning the bone's own rest
+    direction, as the bake does. humanoid_root's segment (sacrum) carries no sensor: H-Anim's
+    root and pelvis are one rigid piece under the pelvis sensor (the BVH's Hips), so it takes
+    the pelvis's truth. H-Anim frame -> Blender's -> the armature object's world transform."""
+    names = list(skeleton.joint_names)
+    segment_of = dict(zip(names, skeleton.segment_names))
+    sensed = [str(s) for s in truth["segments"]]
+    frameless = loa1_frameless()
+    q_all = slerp_at(truth["time_s"], truth["segment_orientation"], times)
+    to_world = np.array(arm.matrix_world.to_3x3(), np.float64)
+    out = np.empty((len(times), len(bones), 3))
+    for n, (joint, bone) in enumerate(bones.items()):
+        segment = segment_of[joint]
+        if segment not in sensed and joint == "humanoid_root":
+            segment = "pelvis"
+        s = sensed.index(segment)
+        q = q_all[:, s]
+        if joint in frameless:
+            y_b = np.array(arm.data.bones[bone].matrix_local.col[1][:3], np.float64)
+            rest_dir = np.array([y_b[0], y_b[2], -y_b[1]], np.float32)  # Blender -> H-Anim
+        else:
+            rest_dir = np.asarray(truth["segment_rest_direction"][s], np.float32)
+        d = quat.rotate(q, np.broadcast_to(rest_dir, (len(q), 3)).copy())
+        d = to_blender(d) @ to_world.T
         out[:, n] = d / np.linalg.norm(d, axis=-1, keepdims=True)
     return out
 

@@ -2,9 +2,15 @@
 """The add-on's bake, end to end: a take simulated from the CMU walk (131_01), solved by
 microcap.convert's pipeline, baked onto (a) the H-Anim reference armature, (b) the armature
 Blender's BVH importer builds from the same BVH, (c) a Rigify human metarig with A-pose arms and
-rolled bones. Every mapped bone's world direction (head -> tail) is checked on every frame
-against the solver's own (world rotation times the H-Anim segment's rest direction, in Blender's
-frame) within 2 degrees."""
+rolled bones. Checked on every frame, per mapped bone's world direction (head -> tail):
+  - solved without the dynamics model's restrictions (ConvertOptions.restrict=False: 3 DOF per
+    joint), against the ground truth of the simulation (the BVH's own joint rotations and bone
+    directions), within 2 degrees: this tests calibration, solve and retargeting together;
+  - solved as by default (restricted: the dynamics model locks or limits wrists, ankles, knees,
+    elbows, head), against the solver's own output (world rotation times the H-Anim segment's
+    rest direction, in Blender's frame) within 2 degrees: this tests the retargeting of what
+    the solver gives. (Against the truth, the restricted solve is off by more than 2 degrees
+    where the walk moves a joint beyond the model: checked too, so the truth check can fail.)"""
 import math
 
 import addon_utils
@@ -22,19 +28,32 @@ from microcap_blender.errors import (BakeError, MissingBonesError, NotAnArmature
                                      TakeNotFoundError)
 
 from bake_support import (HANIM_TO_BLENDER, SceneGuard, angles_deg, evaluated_directions,
-                          expected_directions, need_walk, simulate_walk_take)
+                          expected_directions, need_walk, simulate_walk_take, truth_directions)
 
 TOLERANCE_DEG = 2.0
 FPS = 30
 
 
 @pytest.fixture(scope="module")
-def walk(tmp_path_factory):
-    """(take path, solved Motion, skeleton)."""
+def walk_data(tmp_path_factory):
     need_walk()
-    take = simulate_walk_take(tmp_path_factory.mktemp("walk") / "walk.mctake")
-    result = bake.solve_take(take, "tpose")
-    return take, result.motion, microcap.load_skeleton()
+    take, truth = simulate_walk_take(tmp_path_factory.mktemp("walk") / "walk.mctake", with_truth=True)
+    return {"take": take, "truth": truth, "skeleton": microcap.load_skeleton(),
+            "motion": bake.solve_take(take, "tpose").motion}
+
+
+@pytest.fixture(scope="module")
+def walk(walk_data):
+    """(take path, solved Motion (the dynamics model's restrictions on), skeleton)."""
+    return walk_data["take"], walk_data["motion"], walk_data["skeleton"]
+
+
+@pytest.fixture(scope="module")
+def walk_free(walk_data):
+    """(take path, Motion solved unrestricted, the simulation's ground truth, skeleton)."""
+    from microcap.convert import ConvertOptions
+    motion = bake.solve_take(walk_data["take"], "tpose", ConvertOptions(restrict=False)).motion
+    return walk_data["take"], motion, walk_data["truth"], walk_data["skeleton"]
 
 
 @pytest.fixture
@@ -63,6 +82,26 @@ def check_directions(arm, result, motion, skeleton, label):
     print(f"\n{label}: worst direction error per bone over {len(frames)} frames (deg): {report}")
     assert err.max() < TOLERANCE_DEG, f"{label}: bones off the solved directions: {report}"
     return got, frames, times
+
+
+def truth_errors(arm, result, motion, truth, skeleton):
+    """(K, N) angles (deg) between the baked bones' evaluated world directions and the ground
+    truth's, and the bone names."""
+    bones = result.mapping.mapped
+    frames, times = frame_times(result, motion)
+    got = evaluated_directions(arm, list(bones.values()), frames)
+    want = truth_directions(truth, skeleton, arm, bones, times)
+    return angles_deg(got, want), list(bones.values())
+
+
+def check_truth(arm, result, motion, truth, skeleton, label):
+    err, names = truth_errors(arm, result, motion, truth, skeleton)
+    worst = err.max(axis=0)
+    report = ", ".join(f"{b} {w:.3f}" for b, w in zip(names, worst))
+    print(f"\n{label}: worst direction error against the ground truth per bone over {len(err)} "
+          f"frames (deg): {report}")
+    assert len(err) > 200 and len(names) >= 16
+    assert err.max() < TOLERANCE_DEG, f"{label}: bones off the ground truth: {report}"
 
 
 def metarig_a_pose():
@@ -140,6 +179,42 @@ def test_bake_take_onto_the_hanim_armature(scene, walk):
             d = math.degrees(want.rotation_difference(got).angle)
             worst = max(worst, min(d, 360 - d))
     assert worst < 0.5, f"orientation off by {worst:.3f} deg"
+
+
+def test_the_restricted_bake_is_off_the_truth_where_the_model_restricts(scene, walk_data):
+    """The restricted solve (the default) departs from the ground truth by more than the
+    tolerance at the joints the dynamics model restricts: the truth check below can fail."""
+    motion, sk, truth = walk_data["motion"], walk_data["skeleton"], walk_data["truth"]
+    arm = armature.create_hanim_armature(sk)
+    result = bake.bake_motion(arm, motion, "hanim", action_name="walk restricted")
+    err, names = truth_errors(arm, result, motion, truth, sk)
+    worst = dict(zip(names, err.max(axis=0)))
+    print("\nrestricted bake against the ground truth, worst per bone (deg): "
+          + ", ".join(f"{b} {w:.1f}" for b, w in worst.items()))
+    assert max(worst[b] for b in ("l_radiocarpal", "r_radiocarpal", "l_talocrural", "r_talocrural",
+                                  "skullbase")) > TOLERANCE_DEG
+    # Where the model gives 3 free DOF, the restricted solve is as true as the unrestricted.
+    assert max(worst[b] for b in ("l_hip", "r_hip", "l_shoulder", "r_shoulder", "vl5")) < TOLERANCE_DEG
+
+
+@pytest.mark.parametrize("rig", ["hanim", "bvh_importer", "a_pose_metarig"])
+def test_unrestricted_bake_follows_the_ground_truth(scene, walk_free, rig):
+    """(a), (b), (c) solved with 3 DOF per joint: every mapped bone within 2 degrees of the
+    simulated performance's own bone direction on every frame."""
+    take, motion, truth, sk = walk_free
+    if rig == "hanim":
+        from microcap.convert import ConvertOptions
+        arm = armature.create_hanim_armature(sk)
+        result = bake.bake_take(arm, take, "hanim", calibrate="tpose", options=ConvertOptions(restrict=False))
+    elif rig == "bvh_importer":
+        arm = import_bvh(need_walk())
+        result = bake.bake_motion(arm, motion, "auto", action_name="walk on CMU, unrestricted")
+        assert result.mapping.name == "CMU BVH"
+    else:
+        arm = metarig_a_pose()
+        result = bake.bake_motion(arm, motion, "auto", action_name="walk on metarig, unrestricted")
+        assert result.mapping.name != "CMU BVH" and "upper_arm.L" in result.mapping.mapped.values()
+    check_truth(arm, result, motion, truth, sk, f"{rig}, unrestricted solve")
 
 
 def test_bake_onto_the_bvh_importers_armature(scene, walk):

@@ -77,8 +77,14 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
 
         bones = live._session.frame_plan.names
         live._session.trace.clear()  # from here on, one bone reading per posed tick
-        got = []
-        drive(live.tick, 4.0, FPS, after_tick=lambda k: got.append(bone_directions(arm, bones)))
+        got, root_locations = [], []
+        root_bone = live._session.root_bone
+
+        def after_tick(_k):
+            got.append(bone_directions(arm, bones))
+            root_locations.append(tuple(arm.pose.bones[root_bone].location))
+
+        drive(live.tick, 4.0, FPS, after_tick=after_tick)
         final = live.live_status()
         session = live._session
         trace = session.trace
@@ -109,6 +115,20 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
           f"p99 {work['p99']:.3f} ms, max {work['max']:.1f} ms over {work['count']} ticks")
     assert moved.max() > 20, "the walk did not move the bones: nothing was compared"
     assert err.max() < TOLERANCE_DEG
+
+    # Root motion: the root bone walks as the bake's foot-contact root motion over the same
+    # solved frames would move it (the live path takes the same steps one tick at a time).
+    from microcap_blender import retarget
+    translations, _ = solver.foot_contact_root_motion(skeleton, solved["world_rotations"],
+                                                      solved["world_positions"])
+    want_loc = retarget.root_location(session.plan, translations - translations[0])
+    live_loc = np.array(root_locations) - root_locations[0]
+    travel = np.linalg.norm(want_loc[-1, [0, 1]] - want_loc[0, [0, 1]])
+    root_err = np.linalg.norm(live_loc - want_loc, axis=1)
+    print(f"live root motion: {travel:.2f} m travelled in {len(trace) / FPS:.1f} s (bone '{root_bone}'), "
+          f"worst difference from the batch foot-contact path {root_err.max() * 100:.2f} cm")
+    assert travel > 0.3, "the walk did not move the root: nothing was compared"
+    assert root_err.max() < 0.03
     # The sample used is at most one sample period plus one tick old when its bone is set.
     assert lat["count"] > 1000 and lat["median"] < 1000 / FPS + 15 and lat["p99"] < 100
     assert final["state"] == "streaming" and all(s["rate_hz"] > 80 for s in final["sensors"])

@@ -238,6 +238,27 @@ def test_foot_contact_walks_the_root(tmp_path_factory, shared_data, loa1):
     assert rms < 0.05
 
 
+def test_foot_contact_one_frame_at_a_time_is_the_batch(loa1):
+    """solver.FootContact (live) takes foot_contact_root_motion's steps (bake): the same path,
+    frame by frame, on the built-in performance (which walks, squats and turns); reset() starts
+    again from the origin."""
+    from microcap.performance import performance_motion
+    m = performance_motion(60.0)
+    world = np.asarray(m.world_rotations, np.float32)
+    at_rest = np.asarray(m.world_positions, np.float32) - np.asarray(m.root_translations, np.float32)[:, None]
+    batch, _ = solver.foot_contact_root_motion(loa1, world, at_rest)
+    live = solver.FootContact(loa1)
+    one_by_one = np.array([live.update(world[k], at_rest[k]) for k in range(len(world))])
+    travel = float(np.ptp(batch[:, 2]))
+    print(f"\nfoot contact: {travel:.2f} m along z; frame by frame vs batch "
+          f"{np.abs(one_by_one - batch).max() * 1000:.3f} mm at most")
+    assert travel > 2.0
+    np.testing.assert_allclose(one_by_one, batch, atol=1e-4)
+    live.reset()
+    again = np.array([live.update(world[k], at_rest[k]) for k in range(100, 200)])
+    np.testing.assert_allclose(again[:, [0, 2]], (batch[100:200] - batch[100])[:, [0, 2]], atol=1e-4)
+
+
 def test_frames_from_take_bridge_short_gaps_only(loa1):
     take = {"sensors": {1: {"name": "a", "segment": "pelvis", "sensor_key": 0,
                             "arrival_ns": np.array([0, 10, 20, 200, 210]) * 1_000_000,

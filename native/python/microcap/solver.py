@@ -741,8 +741,9 @@ def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = T
 FEET = (("l_talocrural", ("l_forefoot_tip",)), ("r_talocrural", ("r_forefoot_tip",)))
 
 
-def _foot_points(skeleton, world_rotations, world_positions):
-    """(F, feet, points, 3) floor-contact points of each foot (FEET's sites and the joint itself)."""
+def _foot_offsets(skeleton):
+    """[(joint index, (P, 3) offsets from the joint at rest)] of each foot (FEET's sites and the
+    joint itself)."""
     names, sites = list(skeleton.joint_names), list(skeleton.site_names)
     rest, site_pos = skeleton.rest_positions, skeleton.site_positions
     feet = []
@@ -753,10 +754,35 @@ def _foot_points(skeleton, world_rotations, world_positions):
         j = names.index(joint)
         offsets = [site_pos[sites.index(p)] - rest[j] for p in points if p in sites]
         offsets.append(np.zeros(3, np.float32))
-        pts = [world_positions[:, j] + quat.rotate(world_rotations[:, j], np.float32(o))
-               for o in offsets]
-        feet.append(np.stack(pts, axis=1))
-    return np.stack(feet, axis=1)
+        feet.append((j, np.asarray(offsets, np.float32)))
+    return feet
+
+
+def _foot_points(feet, world_rotations, world_positions):
+    """(F, feet, points, 3) floor-contact points of each foot of _foot_offsets."""
+    out = []
+    for j, offsets in feet:
+        q = np.repeat(world_rotations[:, j, None], len(offsets), axis=1)       # (F, P, 4)
+        out.append(world_positions[:, j, None] + quat.rotate(q, np.broadcast_to(offsets, q.shape[:2] + (3,))))
+    return np.stack(out, axis=1)
+
+
+def _contact(points, contact_sigma):
+    """Per frame and foot: the lowest point's index, its height, and the foot's contact share
+    (foot_contact_root_motion's docstring)."""
+    lowest = np.argmin(points[..., 1], axis=-1)                               # (F, 2)
+    height = np.take_along_axis(points[..., 1], lowest[..., None], axis=-1)[..., 0]
+    share = np.exp(-(height - height.min(axis=-1, keepdims=True)) / contact_sigma)
+    share /= share.sum(axis=-1, keepdims=True)
+    return lowest, height, share
+
+
+def _contact_steps(before, now, lowest_now, share_now):
+    """(F, 3): the contact-weighted motion of each foot's current lowest point relative to the
+    root, from `before` to `now` ((F, 2, P, 3) foot points each)."""
+    idx = lowest_now[..., None, None]
+    moved = (np.take_along_axis(now, idx, axis=2) - np.take_along_axis(before, idx, axis=2))[:, :, 0]
+    return np.sum(share_now[..., None] * moved, axis=1)
 
 
 def foot_contact_root_motion(skeleton, world_rotations: np.ndarray, world_positions: np.ndarray,
@@ -770,21 +796,52 @@ def foot_contact_root_motion(skeleton, world_rotations: np.ndarray, world_positi
     double support and shuffles, with no switch to flicker. Frame to frame, the root moves by the
     opposite of the contact-weighted horizontal motion of those points relative to the root (the
     same point of each foot on both frames), and vertically so the lower foot touches the floor
-    (y = 0). Returns (translations, the left foot's contact share per frame)."""
-    points = _foot_points(skeleton, world_rotations, world_positions)  # (F, 2, P, 3)
-    frames = points.shape[0]
-    lowest = np.argmin(points[..., 1], axis=2)                            # (F, 2)
-    rows = np.arange(frames)[:, None]
-    feet = np.arange(2)[None, :]
-    height = points[rows, feet, lowest, 1]                                # (F, 2)
-    share = np.exp(-(height - height.min(axis=1, keepdims=True)) / contact_sigma)
-    share /= share.sum(axis=1, keepdims=True)
-    # Motion of each foot's current lowest point since the previous frame, relative to the root.
-    now = points[rows[1:], feet, lowest[1:]]                              # (F-1, 2, 3)
-    before = points[rows[:-1], feet, lowest[1:]]
-    step = np.sum(share[1:, :, None] * (now - before), axis=1)            # (F-1, 3)
-    translations = np.zeros((frames, 3), np.float32)
+    (y = 0). Returns (translations, the left foot's contact share per frame). FootContact does
+    the same one frame at a time (live)."""
+    points = _foot_points(_foot_offsets(skeleton), world_rotations, world_positions)  # (F, 2, P, 3)
+    lowest, height, share = _contact(points, contact_sigma)
+    step = _contact_steps(points[:-1], points[1:], lowest[1:], share[1:])    # (F-1, 3)
+    translations = np.zeros((len(points), 3), np.float32)
     translations[1:, 0] = -np.cumsum(step[:, 0])
     translations[1:, 2] = -np.cumsum(step[:, 2])
     translations[:, 1] = -height.min(axis=1)
     return translations, share[:, 0]
+
+
+class FootContact:
+    """foot_contact_root_motion one frame at a time, for a live session: update() takes one
+    frame's solve (world rotations (J, 4), positions (J, 3), root at rest) and returns the root
+    translation (3,) so far; the same frames give foot_contact_root_motion's translations.
+    reset() starts again from the origin (after a calibration, say)."""
+
+    def __init__(self, skeleton, contact_sigma: float = 0.01):
+        feet = _foot_offsets(skeleton)
+        # Every foot's points in one array (a foot with fewer repeats its joint), so a frame is
+        # one rotate call and a few small array operations (about 20 us, inside a live tick).
+        per_foot = max(len(offsets) for _, offsets in feet)
+        self.joints = np.repeat([j for j, _ in feet], per_foot)
+        self.offsets = np.concatenate([np.concatenate([o, np.zeros((per_foot - len(o), 3), np.float32)])
+                                       for _, o in feet])
+        self.shape = (len(feet), per_foot, 3)
+        self.feet_index = np.arange(len(feet))
+        self.contact_sigma = float(contact_sigma)
+        self.reset()
+
+    def reset(self):
+        self.previous = None
+        self.horizontal = np.zeros(2, np.float64)
+
+    def update(self, world_rotations, world_positions) -> np.ndarray:
+        rot = np.asarray(world_rotations, np.float32)[self.joints]
+        points = (np.asarray(world_positions, np.float32)[self.joints] +
+                  quat.rotate(rot, self.offsets)).reshape(self.shape)             # (feet, P, 3)
+        lowest = np.argmin(points[:, :, 1], axis=1)
+        now = points[self.feet_index, lowest]                                      # (feet, 3)
+        height = now[:, 1]
+        share = np.exp(-(height - height.min()) / self.contact_sigma)
+        share /= share.sum()
+        if self.previous is not None:
+            step = share @ (now - self.previous[self.feet_index, lowest])
+            self.horizontal -= step[[0, 2]]
+        self.previous = points
+        return np.array([self.horizontal[0], -height.min(), self.horizontal[1]], np.float32)
