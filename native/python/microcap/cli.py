@@ -265,7 +265,7 @@ def cmd_simulate(args) -> int:
                                 prelude=args.prelude, seed=args.seed, sensors=sensors,
                                 prelude_rig=None if args.prelude_rig == "none" else args.prelude_rig,
                                 protocol=args.protocol, precision=args.precision or "float32",
-                                bundle=args.bundle)
+                                bundle=args.bundle, loop=args.loop)
     try:
         check_options(options, args.to)  # options that do not go together: a usage error
     except SimulationError as exc:
@@ -547,6 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default hanim/loa1, what microcap convert calibrates against); 'none' "
                         "makes the poses from the BVH's rest pose, arms turned, legs as at rest")
     s.add_argument("--fast", action="store_true", help="as fast as possible instead of real time")
+    s.add_argument("--loop", type=int, default=1, metavar="N",
+                   help="play the motion N times, forward then backward (no jump where passes "
+                        "meet; the prelude only once); default 1")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(run=cmd_simulate)
     return parser
