@@ -8,6 +8,10 @@
 #include <numeric>
 #include <sstream>
 
+#if defined(__linux__)
+#include <pthread.h>
+#endif
+
 #include <glm/mat4x4.hpp>
 
 #include "microcap/fp_env.h"
@@ -441,6 +445,9 @@ void SkinThreadPool::drain() {
 }
 
 void SkinThreadPool::worker(std::size_t index) {
+#if defined(__linux__)
+  pthread_setname_np(pthread_self(), "microcap-skin");
+#endif
   std::uint64_t seen = 0;
   for (;;) {
     auto moved = [&] { return stop_.load() || run_word_.load() != seen; };

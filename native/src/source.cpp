@@ -12,6 +12,10 @@
 #include <type_traits>
 #include <unordered_map>
 
+#if defined(__linux__)
+#include <pthread.h>
+#endif
+
 #include "microcap/protocols/registry.h"
 #include "microcap/protocols/slimevr.h"
 #include "usb_hid.h"
@@ -417,6 +421,9 @@ void Source::close() {
 }
 
 void Source::run() {
+#if defined(__linux__)
+  pthread_setname_np(pthread_self(), "microcap-source");  // so top, gdb and tests can tell it
+#endif
   Sink sink(*shared_, decoder_->counter_modulus());
   sink.wait_for_consumer = transport_->paced_by_consumer();
   if (const auto it = url_.options.find("pace"); it != url_.options.end()) sink.paced = it->second == "recorded";
