@@ -65,6 +65,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from . import blender_frames, mapping as mapping_mod, qmath
+from .armature import require_armature
 from .core import require
 from .errors import (MicroCapBlenderError, NotAnArmatureError, PointCacheError,  # noqa: F401
                      SkinBindError, SplitError)
@@ -94,10 +95,7 @@ def _check_mesh(obj, error=SkinBindError):
 
 
 def _check_armature(obj):
-    if obj is None:
-        raise NotAnArmatureError("no armature given: expected an armature object")
-    if getattr(obj, "type", None) != "ARMATURE":
-        raise NotAnArmatureError(_not_a(obj, "an armature"))
+    require_armature(obj)
     return obj
 
 

@@ -6,10 +6,13 @@ self.report({'ERROR'}, message) + CANCELLED (the functions raise before changing
 the scene is left as it was)."""
 from __future__ import annotations
 
+import os
+
 import bpy
 from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, StringProperty
 
 from . import live
+from .armature import require_armature
 from .core import CoreUnavailable
 from .errors import MicroCapBlenderError
 from .properties import BAKE_CALIBRATION, POSES
@@ -188,6 +191,79 @@ class MICROCAP_OT_bake(_MicroCapOperator, bpy.types.Operator):
                 f"{result.keys} keys")
 
 
+def _fill_table(st, resolved_bones) -> None:
+    st.joint_bones.clear()
+    for joint, bone in resolved_bones.items():
+        row = st.joint_bones.add()
+        row.joint, row.bone = joint, bone or ""
+
+
+class MICROCAP_OT_mapping_detect(_MicroCapOperator, bpy.types.Operator):
+    """Find the mapping preset that matches the most bones of the armature, fill the mapping
+    table with it and report the joints it could not map"""
+    bl_idname = "microcap.mapping_detect"
+    bl_label = "Auto-detect"
+    bl_options = {"REGISTER"}
+
+    armature: StringProperty(name="Armature", default="")
+
+    def run(self, context):
+        from . import mapping
+        st = _settings(context)
+        found = mapping.auto_detect(require_armature(_armature(context, self.armature)))
+        _fill_table(st, found.mapping.bones)
+        st.mapping = found.preset
+        st.mapping_report = found.report()
+        return found.report()
+
+
+class MICROCAP_OT_mapping_load(_MicroCapOperator, bpy.types.Operator):
+    """Fill the mapping table from the Mapping field's preset (or file), resolved to the armature"""
+    bl_idname = "microcap.mapping_load"
+    bl_label = "Load"
+    bl_options = {"REGISTER"}
+
+    armature: StringProperty(name="Armature", default="")
+
+    def run(self, context):
+        from . import mapping
+        st = _settings(context)
+        if not st.mapping or st.mapping == "auto":
+            return MICROCAP_OT_mapping_detect.run(self, context)
+        arm = require_armature(_armature(context, self.armature))
+        resolved, missing = mapping.resolve(st.mapping, arm)
+        _fill_table(st, resolved.bones)
+        st.mapping_report = f"'{resolved.name}': {len(resolved.mapped)} of {len(resolved.bones)} joints mapped" + (
+            "; missing bones: " + ", ".join(f"{b} (joint {j})" for j, b in missing.items()) if missing else "")
+        return st.mapping_report
+
+
+class MICROCAP_OT_mapping_save(_MicroCapOperator, bpy.types.Operator):
+    """Save the mapping table as a user preset and use it"""
+    bl_idname = "microcap.mapping_save"
+    bl_label = "Save Preset"
+    bl_options = {"REGISTER"}
+
+    name: StringProperty(name="Name", default="", description="Empty: the panel's preset name")
+    armature: StringProperty(name="Armature", default="")
+
+    def run(self, context):
+        from . import mapping
+        from .errors import MappingError
+        st = _settings(context)
+        if not len(st.joint_bones):
+            raise MappingError("the mapping table is empty: Auto-detect or Load a preset first")
+        name = (self.name or st.preset_name).strip()
+        if not name:
+            raise MappingError("give the preset a name")
+        table = mapping.Mapping(name=name, bones={r.joint: (r.bone or None) for r in st.joint_bones})
+        arm = require_armature(_armature(context, self.armature))
+        mapping.check(table, arm)  # every bone named is in the armature, something is mapped
+        path = mapping.save_preset(table)
+        st.mapping = os.path.splitext(os.path.basename(path))[0]
+        return f"saved mapping preset '{st.mapping}': {path}"
+
+
 def _skinned_mesh(context, name: str, armature_obj):
     """The mesh named `name`, else the active object if it is a mesh, else the one mesh whose
     Armature modifier follows `armature_obj` (the deform functions check the object's type)."""
@@ -277,7 +353,6 @@ class MICROCAP_OT_export_mesh_cache(_MicroCapOperator, bpy.types.Operator):
                                                      "Armature modifier off)")
 
     def run(self, context):
-        import os
         from . import bake, deform
         from .errors import TakeNotFoundError
         st = _settings(context)
@@ -322,6 +397,7 @@ class MICROCAP_OT_add_hanim_armature(_MicroCapOperator, bpy.types.Operator):
 classes = (MICROCAP_OT_live_start, MICROCAP_OT_live_stop, MICROCAP_OT_calibrate,
            MICROCAP_OT_calibrate_cancel, MICROCAP_OT_heading_reset, MICROCAP_OT_nudge,
            MICROCAP_OT_record_start, MICROCAP_OT_record_stop, MICROCAP_OT_bake,
+           MICROCAP_OT_mapping_detect, MICROCAP_OT_mapping_load, MICROCAP_OT_mapping_save,
            MICROCAP_OT_split_polygon_groups, MICROCAP_OT_export_mesh_cache, MICROCAP_OT_add_hanim_armature)
 
 

@@ -4,7 +4,8 @@ and removed by register() / unregister() (the property first removed, then the c
 from __future__ import annotations
 
 import bpy
-from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, PointerProperty, StringProperty
+from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty, PointerProperty,
+                       StringProperty)
 
 POSES = (("tpose", "T-pose", "Arms straight out to the sides, palms down"),
          ("npose", "N-pose", "Arms hanging at the sides, palms facing the thighs"))
@@ -30,6 +31,12 @@ def mapping_suggestions(_self, _context, edit_text):
         items.append((name, label))
     typed = (edit_text or "").strip().lower()
     return [item for item in items if not typed or typed in item[0].lower() or typed in item[1].lower()]
+
+
+class MicroCapJointBone(bpy.types.PropertyGroup):
+    """One row of the mapping table the panel edits: an H-Anim joint and the bone it drives."""
+    joint: StringProperty(name="Joint")
+    bone: StringProperty(name="Bone", description="The armature's bone this joint drives (empty: none)")
 
 
 def _is_armature(_self, obj):
@@ -64,9 +71,14 @@ class MicroCapSettings(bpy.types.PropertyGroup):
     bake_calibration: EnumProperty(name="Calibrate", items=BAKE_CALIBRATION, default="tpose")
     reduce_error_deg: FloatProperty(name="Key reduction", default=0.0, min=0.0, max=10.0,
                                     description="Keep the fewest keys within this many degrees (0: every frame)")
+    # The mapping table (Detect / Load fill it, the user edits it, Save Preset writes it).
+    joint_bones: CollectionProperty(type=MicroCapJointBone)
+    mapping_report: StringProperty(name="Mapping report", default="")
+    preset_name: StringProperty(name="Preset name", default="my_rig",
+                                description="The name to save the mapping table under (a user preset)")
 
 
-classes = (MicroCapSettings,)
+classes = (MicroCapJointBone, MicroCapSettings)
 
 
 def register():

@@ -1,5 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The 3D view sidebar (N panel), tab "MicroCap": Live (source, armature, start / stop),
+Mapping (auto-detect or load a preset into a joint -> bone table, edit it, save it as a preset),
 Calibrate (pose, countdown, heading reset, nudge), Sensors (per sensor: rate, missing, age,
 latency, calibration quality), Record & Bake, and Deform (split polygon groups, export the
 take's deformed mesh as a point cache). Drawing only reads live.live_status() and the
@@ -51,6 +52,35 @@ class MICROCAP_PT_live(_Panel, bpy.types.Panel):
             layout.operator("microcap.live_start", icon="PLAY")
             if status["message"]:
                 layout.label(text=status["message"], icon="INFO")
+
+
+class MICROCAP_PT_mapping(_Panel, bpy.types.Panel):
+    bl_label = "Mapping"
+    bl_parent_id = "MICROCAP_PT_live"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        st = context.scene.microcap
+        arm = st.armature or context.active_object
+        row = layout.row(align=True)
+        row.operator("microcap.mapping_detect", icon="VIEWZOOM")
+        row.operator("microcap.mapping_load", icon="IMPORT")
+        if st.mapping_report:
+            layout.label(text=st.mapping_report, icon="INFO")
+        if not len(st.joint_bones):
+            layout.label(text="Auto-detect or Load to edit the joints' bones")
+            return
+        col = layout.column(align=True)
+        bones = arm.data if arm is not None and arm.type == "ARMATURE" else None
+        for item in st.joint_bones:
+            if bones is not None:
+                col.prop_search(item, "bone", bones, "bones", text=item.joint)
+            else:
+                col.prop(item, "bone", text=item.joint)
+        row = layout.row(align=True)
+        row.prop(st, "preset_name", text="")
+        row.operator("microcap.mapping_save", icon="FILE_TICK")
 
 
 class MICROCAP_PT_calibrate(_Panel, bpy.types.Panel):
@@ -141,7 +171,7 @@ class MICROCAP_PT_deform(_Panel, bpy.types.Panel):
         row.operator("microcap.export_mesh_cache", text="Export MDD").format = "mdd"
 
 
-classes = (MICROCAP_PT_live, MICROCAP_PT_calibrate, MICROCAP_PT_sensors, MICROCAP_PT_record, MICROCAP_PT_deform)
+classes = (MICROCAP_PT_live, MICROCAP_PT_mapping, MICROCAP_PT_calibrate, MICROCAP_PT_sensors, MICROCAP_PT_record, MICROCAP_PT_deform)
 
 
 def register():
