@@ -28,7 +28,8 @@ scripts/setup.sh >/dev/null
 blender -b --factory-startup --python scripts/make_character.py -- --out build/character.blend >/dev/null
 url="udp://127.0.0.1:$port?protocol=microcap"
 # The built-in performance, a 3 s T-pose first (to calibrate on), played back and forth.
-build/bin/microcap simulate --to "udp://127.0.0.1:$port" --prelude tpose:3 --noise 0.3 --loop 20 &
+build/bin/microcap simulate --to "udp://127.0.0.1:$port" --prelude tpose:3 --noise 0.3 --loop 20 \
+  --truth build/live-truth.npz &
 sim=$!
 trap 'kill "$sim" 2>/dev/null || true' EXIT
 echo "live.sh: simulator streaming to $url"

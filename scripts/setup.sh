@@ -14,6 +14,8 @@ packages=(
   libgtest-dev libbenchmark-dev libsqlite3-dev libusb-1.0-0-dev libhidapi-dev
   clang libclang-rt-14-dev
   blender libegl1 libegl-mesa0  # EGL + Mesa: Blender renders headless (demo.sh) through them
+  xvfb xauth libgl1-mesa-dri libglx-mesa0  # a display and software OpenGL for Blender's window (live.sh tests, xvfb-run)
+  slurm-wlm munge  # a one-node Slurm cluster for batch_convert.py --slurm (tests/python/test_slurm_batch.py)
 )
 
 missing=()

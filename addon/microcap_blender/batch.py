@@ -12,8 +12,13 @@ write the chosen formats into the output folder, named after the input:
            (bpy.ops.wm.save_as_mainfile(copy=True)): the session keeps its own file path
     bvh    the solved H-Anim motion (microcap.motion.write_bvh, metres, Y up)
     fbx    the armature (and its mesh) with the baked animation (bpy.ops.export_scene.fbx)
-    mdd    a point cache of the deformed mesh: needs MicroCap's native mesh cache
-           (microcap.write_mdd), which is not in this build yet; reported as skipped
+    mdd    a point cache of the deformed mesh, one frame per scene frame of the baked take
+    pc2    (deform.export_point_cache: the skin bound natively, every frame deformed by the
+           core, no depsgraph per frame), in the mesh object's local space, frame 0 at the
+           strip's first frame. The mesh is the one the armature deforms (a mesh object with
+           an Armature modifier on it); with several, one file each, named STEM_MESH.mdd. A
+           character without such a mesh gets the format reported as skipped, naming the
+           armature; a mesh that cannot be bound (deform.bind_mesh) fails the input.
     png    a contact sheet: 8 frames of the character in the most different poses of the
            take, rendered with Workbench and tiled into one image (render_contact_sheet)
 
@@ -40,7 +45,8 @@ from . import action_compat, bake, blender_frames
 from .core import require
 from .errors import MicroCapBlenderError
 
-FORMATS = ("blend", "bvh", "fbx", "mdd", "png")
+FORMATS = ("blend", "bvh", "fbx", "mdd", "pc2", "png")
+POINT_CACHES = ("mdd", "pc2")
 TAKE_SUFFIXES = (".mctake", ".mvnx")
 
 
@@ -92,7 +98,7 @@ def expand_inputs(items: Sequence[str]) -> List[str]:
 def output_paths(item: str, out_dir: str, formats: Sequence[str], stem: Optional[str] = None) -> Dict[str, str]:
     stem = stem or output_stem(item)
     formats = [f for f in FORMATS if f in formats]  # the contact sheet last, after the .blend
-    ext = {"blend": ".blend", "bvh": ".bvh", "fbx": ".fbx", "mdd": ".mdd", "png": ".png"}
+    ext = {"blend": ".blend", "bvh": ".bvh", "fbx": ".fbx", "mdd": ".mdd", "pc2": ".pc2", "png": ".png"}
     return {f: os.path.join(out_dir, stem + ext[f]) for f in formats}
 
 
@@ -109,10 +115,65 @@ def up_to_date(item: str, paths: Dict[str, str]) -> bool:
     return all(os.path.isfile(p) and os.path.getmtime(p) > t_in for p in paths.values())
 
 
-def mesh_cache_writer():
-    """MicroCap's native mesh cache writer (microcap.write_mdd) or None while it is not built."""
-    microcap = require()
-    return getattr(microcap, "write_mdd", None) or getattr(getattr(microcap, "skin", None), "write_mdd", None)
+def skinned_meshes(armature_obj) -> list:
+    """The scene's mesh objects that `armature_obj` deforms (an Armature modifier with it as
+    object), by name."""
+    import bpy
+
+    return sorted((o for o in bpy.context.scene.objects if o.type == "MESH" and
+                   any(m.type == "ARMATURE" and m.object == armature_obj for m in o.modifiers)),
+                  key=lambda o: o.name)
+
+
+def _point_cache_paths(paths: Dict[str, str], meshes, result: "FileResult", armature_obj) -> Dict[str, object]:
+    """Rewrites the point cache entries of `paths` for `meshes` (one mesh: the path as it is;
+    several: STEM_MESH.EXT under the key "FMT:MESH"); returns {key: mesh object}. Without a
+    mesh the formats are dropped and reported as skipped."""
+    caches = [f for f in POINT_CACHES if f in paths]
+    if not caches:
+        return {}
+    if not meshes:
+        for fmt in caches:
+            result.skipped_formats[fmt] = (f"armature '{armature_obj.name}' deforms no mesh (no mesh object "
+                                           f"with an Armature modifier on it): no point cache to write")
+            paths.pop(fmt)
+        return {}
+    rebuilt: Dict[str, str] = {}
+    owner: Dict[str, object] = {}
+    for fmt, path in paths.items():
+        if fmt not in caches:
+            rebuilt[fmt] = path
+        elif len(meshes) == 1:
+            rebuilt[fmt] = path
+            owner[fmt] = meshes[0]
+        else:
+            base, ext = os.path.splitext(path)
+            for mesh in meshes:
+                safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in mesh.name)
+                key = f"{fmt}:{mesh.name}"
+                rebuilt[key] = f"{base}_{safe}{ext}"
+                owner[key] = mesh
+    paths.clear()
+    paths.update(rebuilt)
+    return owner
+
+
+def write_point_cache(mesh_obj, armature_obj, motion, baked, path: str, fmt: str,
+                      skins: Optional[dict] = None):
+    """The deformed mesh of `mesh_obj` over the baked take as a PC2/MDD file (deform.
+    export_point_cache at the bake's frame rate, frame 0 at its first frame). skins: a dict
+    kept by the caller across inputs, so each mesh is bound once per session."""
+    from . import deform
+
+    key = (mesh_obj.name, mesh_obj.data.name, len(mesh_obj.data.vertices), armature_obj.name,
+           tuple(sorted(baked.mapping.mapped.items())))
+    skin = skins.get(key) if skins is not None else None
+    if skin is None:
+        skin = deform.bind_mesh(mesh_obj, armature_obj, None, baked.mapping, normals=False)
+        if skins is not None:
+            skins[key] = skin
+    return deform.export_point_cache(mesh_obj, armature_obj, motion, path, fmt, skin=skin,
+                                     fps=baked.fps, frame_start=baked.frame_start)
 
 
 def solve(item: str, calibrate: str = "tpose", root_motion: str = "foot-contact", progress=None):
@@ -133,10 +194,12 @@ def solve(item: str, calibrate: str = "tpose", root_motion: str = "foot-contact"
 def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrate: str = "tpose",
                  formats: Sequence[str] = ("blend", "bvh"), force: bool = False,
                  root_motion: str = "foot-contact", stem: Optional[str] = None,
-                 progress: Optional[Callable[[str], None]] = None) -> FileResult:
+                 progress: Optional[Callable[[str], None]] = None,
+                 skins: Optional[dict] = None) -> FileResult:
     """Converts one input onto `armature_obj` and writes `formats` into `out_dir` (module
     docstring). Returns a FileResult; raises ConvertFileError when the input cannot be solved,
-    baked or written (nothing is left in the scene)."""
+    baked or written (nothing is left in the scene). skins: a dict to keep the meshes bound
+    for the point caches across calls (write_point_cache)."""
     import bpy
 
     say = progress or (lambda message: None)
@@ -149,10 +212,7 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
     os.makedirs(out_dir, exist_ok=True)
     paths = output_paths(item, out_dir, formats, stem)
     result = FileResult(input=item, status="converted")
-    if "mdd" in paths and mesh_cache_writer() is None:
-        result.skipped_formats["mdd"] = ("not yet: MicroCap's native mesh cache (microcap.write_mdd) "
-                                         "is not in this build")
-        paths.pop("mdd")
+    cache_meshes = _point_cache_paths(paths, skinned_meshes(armature_obj), result, armature_obj)
     if not force and paths and up_to_date(item, paths):
         result.status = "skipped"
         result.outputs = paths
@@ -186,8 +246,12 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
                 bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path), copy=True, check_existing=False)
             elif fmt == "fbx":
                 _export_fbx(path, armature_obj)
-            elif fmt == "mdd":
-                mesh_cache_writer()(armature_obj, motion, path)
+            elif fmt in cache_meshes:
+                mesh = cache_meshes[fmt]
+                try:
+                    write_point_cache(mesh, armature_obj, motion, baked, path, fmt.split(":")[0], skins)
+                except MicroCapBlenderError as exc:
+                    raise ConvertFileError(f"{item}: writing {fmt} of mesh '{mesh.name}' failed: {exc}") from None
             elif fmt == "png":
                 render_contact_sheet(armature_obj, baked, motion, path)
             result.outputs[fmt] = path

@@ -236,7 +236,8 @@ def _material(name, colour):
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
     mat.diffuse_color = colour
     mat.roughness = 0.55
-    mat.use_nodes = True
+    if bpy.app.version < (5, 0, 0):  # 5.0+: a material always has its node tree (use_nodes deprecated)
+        mat.use_nodes = True
     bsdf = mat.node_tree.nodes.get("Principled BSDF")
     if bsdf is not None:
         bsdf.inputs["Base Color"].default_value = colour
@@ -315,9 +316,34 @@ def character_sources() -> List[str]:
             require().rig_path("hanim/loa1")]
 
 
+def blend_file_version(path: str) -> Optional[Tuple[int, int]]:
+    """(major, minor) of the Blender that wrote an uncompressed .blend, from its header: the
+    12-byte "BLENDER_v304" of files before Blender 5, or the "BLENDER17-01v0500" of Blender 5's
+    format. None when the header is neither (a compressed or foreign file)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(17)
+    except OSError:
+        return None
+    if not head.startswith(b"BLENDER"):
+        return None
+    digits = head[12:16] if head[7:9].isdigit() else head[9:12]
+    if not digits.isdigit():
+        return None
+    number = int(digits)
+    return number // 100, number % 100
+
+
 def is_fresh(path: str, extra_sources: Optional[List[str]] = None) -> bool:
-    """True when `path` exists and is newer than every source file."""
+    """True when `path` exists, is newer than every source file, and was written by this
+    Blender's version or an older one (build/ is shared by the Blender versions the tests run:
+    a file from a newer Blender cannot be read by an older one)."""
+    import bpy
+
     if not os.path.isfile(path):
+        return False
+    written = blend_file_version(path)
+    if written is None or written > tuple(bpy.app.version[:2]):
         return False
     t = os.path.getmtime(path)
     return all(os.path.getmtime(s) <= t for s in character_sources() + list(extra_sources or [])
@@ -337,12 +363,28 @@ def write_character(path: str, skeleton=None, name: str = CHARACTER_NAME) -> Tup
     return arm, body
 
 
+def blend_file_version(path: str) -> Optional[Tuple[int, int]]:
+    """(major, minor) of the Blender that wrote the uncompressed .blend at `path`, from its header
+    ("BLENDER-v304" up to 4.x, "BLENDER17-01v0502" from 5.0 on); None when it is not one."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(17)
+    except OSError:
+        return None
+    if not head.startswith(b"BLENDER"):
+        return None
+    digits = head[13:17] if head[7:9].isdigit() else head[9:12]
+    return (int(digits) // 100, int(digits) % 100) if digits.isdigit() else None
+
+
 def ensure_character_file(path: str, extra_sources: Optional[List[str]] = None, force: bool = False) -> bool:
-    """Makes sure `path` holds the reference character, newer than its sources; builds and writes
-    it when it is missing or stale (the session is left without it). Returns True if it was built."""
+    """Makes sure `path` holds the reference character, newer than its sources and written by this
+    Blender version (build/ is shared by Blender 3.4, 4.3 and 5.x, and older ones cannot read a
+    5.x file); builds and writes it otherwise (the session is left without it). Returns True if
+    it was built."""
     import bpy
 
-    if not force and is_fresh(path, extra_sources):
+    if not force and is_fresh(path, extra_sources) and blend_file_version(path) == tuple(bpy.app.version[:2]):
         return False
     arm, body = write_character(path)
     mesh, data = body.data, arm.data

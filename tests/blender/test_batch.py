@@ -2,7 +2,8 @@
 """Batch conversion (scripts/batch_convert.py, microcap_blender.batch): three inputs, one of
 them corrupt, run through `blender -b` as a user would: two outputs, one clear error, a
 non-zero exit code; the .blend files open and hold an Action whose bone directions match the
-solver's output within 1 degree."""
+solver's output within 1 degree; the .mdd beside them is the mannequin's mesh as Blender's
+Armature modifier deforms it on the baked Action."""
 import os
 import subprocess
 
@@ -12,6 +13,7 @@ import pytest
 
 import microcap
 from bake_support import SceneGuard, angles_deg, evaluated_directions, expected_directions
+from test_deform import local_vertices
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 BUILD = os.path.dirname(os.path.dirname(microcap.__file__))
@@ -55,11 +57,11 @@ def test_two_outputs_one_clear_error_and_a_failing_exit_code(converted, inputs):
     d, takes, bad = inputs
     assert run.returncode == 1, run.stdout[-3000:] + run.stderr[-2000:]
     text = run.stdout
-    assert sorted(os.listdir(out)) == ["walk1.blend", "walk1.bvh", "walk2.blend", "walk2.bvh"]
+    assert sorted(os.listdir(out)) == ["walk1.blend", "walk1.bvh", "walk1.mdd",
+                                       "walk2.blend", "walk2.bvh", "walk2.mdd"]
     assert "batch_convert summary: 2 converted, 0 up to date, 1 failed (3 inputs" in text
     failed = [line for line in text.splitlines() if line.strip().startswith("FAILED")]
     assert len(failed) == 1 and "broken.mctake" in failed[0] and "not a readable take" in failed[0]
-    assert "mdd: not yet" in text                          # the native mesh cache is not built yet
     assert "[job 1/2]" in text and "[job 2/2]" in text     # two Blender processes
 
 
@@ -110,3 +112,78 @@ def test_the_blend_holds_an_action_matching_the_solver(converted, inputs, index,
     from microcap.simulate import read_bvh
     bvh = read_bvh(str(out / f"{stem}.bvh"))
     assert bvh.motion.shape[0] == motion.frame_count
+
+
+def load_character(path):
+    """The mannequin (armature and body) of a batch .blend, linked to the scene."""
+    names = ("MicroCap Mannequin", "MicroCap Mannequin Body")
+    with bpy.data.libraries.load(path, link=False) as (src, dst):
+        dst.objects = [n for n in src.objects if n in names]
+    for o in dst.objects:
+        bpy.context.scene.collection.objects.link(o)
+    bpy.context.view_layer.update()
+    arm = next(o for o in dst.objects if o.type == "ARMATURE")
+    body = next(o for o in dst.objects if o.type == "MESH")
+    return arm, body
+
+
+@pytest.mark.parametrize("index", [0, 1])
+def test_the_mdd_is_the_mesh_the_armature_modifier_deforms(converted, inputs, index, scene):
+    """The batch's .mdd (deform.export_point_cache, natively): one frame per frame of the
+    baked strip, every vertex of the body, and its frames are what Blender's Armature modifier
+    makes of the body on the baked Action (first frame and a few more)."""
+    from microcap_blender import deform
+
+    run, out = converted
+    stem = f"walk{index + 1}"
+    frames, header = deform.read_point_cache(str(out / f"{stem}.mdd"))
+    arm, body = load_character(str(out / f"{stem}.blend"))
+    strip = [s for t in arm.animation_data.nla_tracks for s in t.strips][0]
+    start, end = int(strip.frame_start), int(round(strip.frame_end))
+    fps = bpy.context.scene.render.fps / bpy.context.scene.render.fps_base
+    assert header["format"] == "mdd"
+    assert frames.shape == (end - start + 1, len(body.data.vertices), 3), (frames.shape, start, end)
+    assert np.allclose(header["times"], np.arange(len(frames)) / fps, atol=1e-5)
+    worst = {}
+    for k in (0, len(frames) // 2, (3 * len(frames)) // 4, len(frames) - 1):
+        bpy.context.scene.frame_set(start + k)
+        blender = local_vertices(body)  # the Armature modifier on the baked Action
+        worst[start + k] = float(np.abs(frames[k] - blender).max())
+    moved = float(np.abs(frames - frames[0]).max())
+    print(f"{stem}.mdd: {frames.shape[0]} frames x {frames.shape[1]} vertices; worst distance to the "
+          f"Armature modifier per frame {worst} m; at most {moved:.2f} m from the first frame")
+    assert moved > 0.2  # a moving take, not a frozen pose
+    assert max(worst.values()) < 1e-3, worst
+
+
+def test_no_mesh_on_the_armature_skips_the_point_cache(inputs, scene, tmp_path):
+    """A character without a mesh bound to it: the point caches are skipped, saying which
+    armature; the other formats are written."""
+    from microcap_blender import armature, batch
+
+    d, takes, bad = inputs
+    arm = armature.create_hanim_armature(microcap.load_skeleton(), name="Bare Rig")
+    result = batch.convert_file(takes[0], str(tmp_path), arm, mapping="hanim", formats=("bvh", "mdd", "pc2"))
+    assert result.status == "converted"
+    assert sorted(result.outputs) == ["bvh"] and os.listdir(tmp_path) == ["walk1.bvh"]
+    assert sorted(result.skipped_formats) == ["mdd", "pc2"]
+    assert "armature 'Bare Rig' deforms no mesh" in result.skipped_formats["mdd"]
+
+
+def test_pc2_in_process_matches_the_native_skin(inputs, scene, tmp_path):
+    """convert_file in this Blender with the reference character: a PC2 whose header and
+    frames are the bound skin's deformation, and a second input reuses the bound skin."""
+    from microcap_blender import batch, character, deform
+
+    d, takes, bad = inputs
+    arm, body = character.build_character()
+    skins = {}
+    result = batch.convert_file(takes[0], str(tmp_path), arm, formats=("pc2",), skins=skins)
+    assert list(result.outputs) == ["pc2"] and len(skins) == 1
+    frames, header = deform.read_point_cache(result.outputs["pc2"])
+    assert header["format"] == "pc2" and header["start"] == bpy.context.scene.frame_start
+    assert frames.shape[1] == len(body.data.vertices) and frames.shape[0] > 100
+    skin = next(iter(skins.values()))
+    again = batch.convert_file(takes[1], str(tmp_path), arm, formats=("pc2",), skins=skins)
+    assert len(skins) == 1 and next(iter(skins.values())) is skin
+    assert os.path.isfile(again.outputs["pc2"])

@@ -44,6 +44,18 @@ def test_make_character_script_writes_a_loadable_cache(tmp_path):
     with bpy.data.libraries.load(str(out)) as (src, dst):
         names = list(src.objects)
     assert set(names) == {character.CHARACTER_NAME, character.CHARACTER_NAME + " Body"}
+    assert character.blend_file_version(str(out)) == tuple(bpy.app.version[:2])
+    # The same cache written by another Blender version (build/ is shared by 3.4, 4.3 and 5.x):
+    # rebuilt, since an older Blender cannot read a newer one's file.
+    with open(out, "r+b") as f:
+        head = f.read(17)
+        other = b"0399" if head[7:9].isdigit() else b"299"
+        f.seek(13 if head[7:9].isdigit() else 9)
+        f.write(other)
+    assert character.blend_file_version(str(out)) == ((3, 99) if head[7:9].isdigit() else (2, 99))
+    third = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert "make_character: wrote" in third.stdout, third.stdout + third.stderr
+    assert character.blend_file_version(str(out)) == tuple(bpy.app.version[:2])
 
 
 def test_weights_sum_to_one_and_rigid_parts_are_rigid(scene):
@@ -98,3 +110,23 @@ def test_a_baked_pose_deforms_it(scene):
     assert posed[hand][:, 0].mean() > 0.6
     assert abs(posed[hand][:, 2].mean() - 1.44) < 0.1
     assert result.frame_count == 121
+
+
+def test_a_cache_written_by_a_newer_blender_is_not_fresh(tmp_path):
+    """build/ is shared by the Blender versions the tests run; an older Blender must rebuild a
+    character file a newer one wrote (it cannot read it), and keep one it or an older one wrote."""
+    path = str(tmp_path / "character.blend")
+    bpy.data.libraries.write(path, set(), compress=False)
+    major, minor = bpy.app.version[:2]
+    assert character.blend_file_version(path) == (major, minor)
+    assert character.is_fresh(path)
+    with open(path, "rb") as f:
+        data = f.read()
+    newer = b"BLENDER17-01v%02d%02d" % (major + 1, minor)  # Blender 5's header layout
+    with open(path, "wb") as f:
+        f.write(newer + data[17:])
+    assert character.blend_file_version(path) == (major + 1, minor)
+    assert not character.is_fresh(path)
+    with open(path, "wb") as f:
+        f.write(b"\x28\xb5\x2f\xfd" + data[4:])  # zstd-compressed: the version is unknown
+    assert character.blend_file_version(path) is None and not character.is_fresh(path)

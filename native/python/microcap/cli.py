@@ -272,7 +272,7 @@ def cmd_simulate(args) -> int:
         print(f"microcap simulate: {exc}", file=sys.stderr)
         return 2
     try:
-        summary = run(args.motion or None, args.to, options, realtime=not args.fast,
+        summary = run(args.motion or None, args.to, options, realtime=not args.fast, truth_path=args.truth,
                       progress=lambda m: print(m, file=sys.stderr, flush=True),
                       handshake_timeout_s=args.handshake_timeout)
     except (BvhError, SimulationError, OSError) as exc:
@@ -547,6 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default hanim/loa1, what microcap convert calibrates against); 'none' "
                         "makes the poses from the BVH's rest pose, arms turned, legs as at rest")
     s.add_argument("--fast", action="store_true", help="as fast as possible instead of real time")
+    s.add_argument("--truth", metavar="FILE",
+                   help="where to write the ground truth (.npz; default: beside a file:// sink, "
+                        "else microcap-simulation-truth.npz here)")
     s.add_argument("--loop", type=int, default=1, metavar="N",
                    help="play the motion N times, forward then backward (no jump where passes "
                         "meet; the prelude only once); default 1")
