@@ -457,12 +457,22 @@ void SkinThreadPool::worker(std::size_t index) {
     }
     if (stop_.load()) return;
     seen = run_word_.load();
-    const std::size_t helpers = std::size_t(seen % kRunStep);
-    if (index >= helpers) continue;  // not needed this time
-    // The run cannot end, nor the next begin, before this helper counts itself below.
+    if (index >= std::size_t(seen % kRunStep)) continue;  // not needed this time
+    // Join the run unless the caller has already closed it (or moved on to another).
+    const std::uint64_t number = (seen / kRunStep) & 0xffffffffu;
+    std::uint64_t s = state_.load();
+    bool joined = false;
+    while ((s >> 32) == number && (s & kOpen) != 0) {
+      if (state_.compare_exchange_weak(s, s + 1)) {
+        joined = true;
+        break;
+      }
+    }
+    if (!joined) continue;
     drain();
-    if (finished_.fetch_add(1) + 1 == helpers) {
-      std::lock_guard lock(mutex_);  // the caller checks finished_ under it before sleeping
+    const std::uint64_t left = state_.fetch_sub(1) - 1;
+    if ((left & kOpen) == 0 && (left & kInside) == 0) {
+      std::lock_guard lock(mutex_);  // the caller checks state_ under it before sleeping
       done_.notify_one();
     }
   }
@@ -476,19 +486,21 @@ void SkinThreadPool::run(std::size_t tasks, std::size_t helpers, TaskFn fn, void
     return;
   }
   fn_ = fn, context_ = context, tasks_ = tasks;
-  finished_.store(0);
   next_.store(0);
+  const std::uint64_t number = run_word_.load() / kRunStep + 1;
+  state_.store(((number & 0xffffffffu) << 32) | kOpen);
   {
     std::lock_guard lock(mutex_);  // a worker checks run_word_ under it before sleeping
-    const std::uint64_t next_run = run_word_.load() / kRunStep + 1;
-    run_word_.store(next_run * kRunStep + helpers);
+    run_word_.store(number * kRunStep + helpers);
   }
   wake_.notify_all();
   drain();
-  auto all_done = [&] { return finished_.load() == helpers; };
-  if (!spin_until(all_done)) {
+  // Out of tasks: close the run (no worker joins it after this) and wait for those inside.
+  if ((state_.fetch_and(~kOpen) & kInside) == 0) return;
+  auto all_left = [&] { return (state_.load() & kInside) == 0; };
+  if (!spin_until(all_left)) {
     std::unique_lock lock(mutex_);
-    done_.wait(lock, all_done);
+    done_.wait(lock, all_left);
   }
 }
 

@@ -154,11 +154,13 @@ class Skin {
 };
 
 // Threads made once and reused for every frame: run() hands out task indices to the caller and
-// up to `helpers` workers, and returns when every task is done. It allocates nothing. Between
+// up to `helpers` workers, and returns when every task is done. It allocates nothing. The caller
+// works too and never waits for a worker that has not started: when it has run out of tasks it
+// closes the run, and only workers that joined before that are waited for (on a busy machine a
+// worker may not get a core for milliseconds; the run then costs what one thread costs). Between
 // runs a worker spins for up to kSpin before it sleeps, and so does the caller waiting for the
-// workers: frames that follow each other (a point-cache export, a benchmark) then never pay for
-// waking a sleeping thread (an inter-processor interrupt; in a virtual machine, an exit to the
-// host), which costs tens of microseconds, a noticeable share of a 1 ms frame.
+// workers: frames that follow each other (a point-cache export) then rarely pay for waking a
+// sleeping thread (an inter-processor interrupt; in a virtual machine, an exit to the host).
 class SkinThreadPool {
  public:
   static constexpr std::chrono::microseconds kSpin{100};
@@ -179,13 +181,17 @@ class SkinThreadPool {
   std::mutex mutex_;      // for sleeping and waking only; the state below is atomic
   std::condition_variable wake_, done_;
   std::vector<std::thread> threads_;
-  // A run's number times kRunStep plus its helper count, in one word so a worker reads both from
-  // the same run (a late worker reading them apart could count itself twice).
+  // The wake-up word: a run's number times kRunStep plus its helper count, so a worker reads
+  // both from the same run.
   static constexpr std::uint64_t kRunStep = 1u << 16;
   std::atomic<std::uint64_t> run_word_{0};
+  // Who is inside the current run: its number (low 32 bits) << 32, kOpen while workers may
+  // still join, and the count of workers that joined and have not left.
+  static constexpr std::uint64_t kOpen = 1ull << 31;
+  static constexpr std::uint64_t kInside = kOpen - 1;
+  std::atomic<std::uint64_t> state_{0};
   std::atomic<bool> stop_{false};
-  std::atomic<std::size_t> finished_{0};
-  std::size_t tasks_ = 0;  // written before run_word_ moves, read by this run's helpers only
+  std::size_t tasks_ = 0;  // written before the run opens, read by the workers that joined it
   TaskFn fn_ = nullptr;
   void* context_ = nullptr;
   std::atomic<std::size_t> next_{0};
