@@ -7,6 +7,7 @@
 # core.py's bundled import works, plus the mapping presets (mappings/).
 #   build/python            the host's build: Debian 12's Blender 3.4, Python 3.11
 #   build-blender43/python  the Debian 13 root's (scripts/blender43.sh): Blender 4.3, Python 3.13
+#   build-blender5/python   the Debian sid root's (scripts/blender5.sh): Blender 5.x, Python 3.14
 # A build directory without a built _core is skipped and said so. Exits non-zero if no zip was made.
 # Install: Blender < 4.2: Preferences > Add-ons > Install (bpy.ops.preferences.addon_install);
 # 4.2+: blender --command extension install-file -r user_default --enable ZIP.
@@ -18,7 +19,7 @@ version=$(sed -n 's/^version = "\(.*\)"/\1/p' addon/microcap_blender/blender_man
 [ -n "$version" ] || { echo "package.sh: no version in blender_manifest.toml" >&2; exit 1; }
 mkdir -p "$out"
 made=0
-for spec in "build/python:3.4" "build-blender43/python:4.3"; do
+for spec in "build/python:3.4" "build-blender43/python:4.3" "build-blender5/python:5"; do
   pkg=${spec%%:*}/microcap
   blender_version=${spec##*:}
   so=$(ls "$pkg"/_core.cpython-*.so 2>/dev/null | head -1 || true)

@@ -2,9 +2,11 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # Runs every test suite: C++ (ctest, release and ASan+UBSan builds), Python (pytest with the
 # system python3) and Blender (pytest inside `blender -b --factory-startup`), on Debian 12's
-# Blender 3.4 and on Blender 4.3 from a Debian 13 root (scripts/blender43.sh), the main job
+# Blender 3.4, on Blender 4.3 from a Debian 13 root (scripts/blender43.sh) and on Blender 5.x
+# from a Debian sid root (scripts/blender5.sh), the main job
 # (scripts/demo.sh) and a short fuzzing run. Sets up first.
-# MICROCAP_SKIP_BLENDER43=1 skips the 4.3 suite for a quick local run.
+# MICROCAP_SKIP_BLENDER43=1 skips the 4.3 and 5.x suites for a quick local run,
+# MICROCAP_SKIP_BLENDER5=1 only the 5.x one (Debian sid, scripts/blender5.sh).
 # Exits non-zero if any suite fails; the last line sums the test cases of all suites.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -63,6 +65,28 @@ if [ "${MICROCAP_SKIP_BLENDER43:-}" = 1 ]; then
 else
   run_suite "Blender 4.3 tests (Debian 13 root, scripts/blender43.sh)" "$results/blender43.xml" \
     scripts/blender43.sh test --junitxml /src/$results/blender43.xml
+fi
+
+# Blender 5.x from a Debian sid root (scripts/blender5.sh). sid moves: when the root or its
+# Blender cannot be had today (setup exits 3 and says why) the suite is skipped, not failed; a
+# root that exists and fails its tests fails.
+blender5_suite() {  # report
+  local report=$1 status=0
+  scripts/blender5.sh setup || status=$?
+  if ((status == 3)); then
+    echo "Blender 5 tests: SKIPPED: no Debian sid root with an installable Blender today (why: above)"
+    printf '<testsuite name="blender5" tests="1" skipped="1"><testcase classname="blender5" name="sid_root"><skipped message="no Debian sid root with an installable Blender today"/></testcase></testsuite>\n' >"$report"
+    return 0
+  fi
+  ((status == 0)) || return "$status"
+  scripts/blender5.sh test --junitxml "/src/$report"
+}
+if [ "${MICROCAP_SKIP_BLENDER5:-}" = 1 ] || [ "${MICROCAP_SKIP_BLENDER43:-}" = 1 ]; then
+  echo
+  echo "=== Blender 5 tests: SKIPPED because MICROCAP_SKIP_BLENDER5=1 or MICROCAP_SKIP_BLENDER43=1 (CI always runs them)"
+else
+  run_suite "Blender 5 tests (Debian sid root, scripts/blender5.sh)" "$results/blender5.xml" \
+    blender5_suite "$results/blender5.xml"
 fi
 
 echo

@@ -87,11 +87,24 @@ def write_keys(fcurve, frames, values, interpolation_linear: bool = True) -> int
     return n
 
 
+def _slots_for(action, obj=None):
+    """The slot(s) of `action` that obj plays it through: the active one when `action` is obj's
+    active action, else the one of obj's NLA strip of it, else (not used by obj, or no obj)
+    every slot. (obj's active slot may belong to another action: slot handles are per action,
+    so it must never be looked up in this one.)"""
+    anim = obj.animation_data if obj is not None else None
+    if anim is not None:
+        if anim.action == action and getattr(anim, "action_slot", None) is not None:
+            return [anim.action_slot]
+        for track in anim.nla_tracks:
+            for strip in track.strips:
+                if strip.action == action and getattr(strip, "action_slot", None) is not None:
+                    return [strip.action_slot]
+    return list(action.slots)
+
+
 def _object_channelbag(action, obj=None):
-    slot = None
-    if obj is not None and obj.animation_data is not None:
-        slot = getattr(obj.animation_data, "action_slot", None)
-    slots = [slot] if slot is not None else list(action.slots)
+    slots = _slots_for(action, obj)
     for layer in action.layers:
         for strip in layer.strips:
             for s in slots:

@@ -327,7 +327,7 @@ def blend_file_version(path: str) -> Optional[Tuple[int, int]]:
         return None
     if not head.startswith(b"BLENDER"):
         return None
-    digits = head[12:16] if head[7:9].isdigit() else head[9:12]
+    digits = head[13:17] if head[7:9].isdigit() else head[9:12]  # "BLENDER17-01v" is 13 bytes
     if not digits.isdigit():
         return None
     number = int(digits)
@@ -363,28 +363,13 @@ def write_character(path: str, skeleton=None, name: str = CHARACTER_NAME) -> Tup
     return arm, body
 
 
-def blend_file_version(path: str) -> Optional[Tuple[int, int]]:
-    """(major, minor) of the Blender that wrote the uncompressed .blend at `path`, from its header
-    ("BLENDER-v304" up to 4.x, "BLENDER17-01v0502" from 5.0 on); None when it is not one."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(17)
-    except OSError:
-        return None
-    if not head.startswith(b"BLENDER"):
-        return None
-    digits = head[13:17] if head[7:9].isdigit() else head[9:12]
-    return (int(digits) // 100, int(digits) % 100) if digits.isdigit() else None
-
-
 def ensure_character_file(path: str, extra_sources: Optional[List[str]] = None, force: bool = False) -> bool:
-    """Makes sure `path` holds the reference character, newer than its sources and written by this
-    Blender version (build/ is shared by Blender 3.4, 4.3 and 5.x, and older ones cannot read a
-    5.x file); builds and writes it otherwise (the session is left without it). Returns True if
-    it was built."""
+    """Makes sure `path` holds the reference character, fresh (is_fresh: newer than its sources,
+    not written by a newer Blender); builds and writes it otherwise (the session is left without
+    it). Returns True if it was built."""
     import bpy
 
-    if not force and is_fresh(path, extra_sources) and blend_file_version(path) == tuple(bpy.app.version[:2]):
+    if not force and is_fresh(path, extra_sources):
         return False
     arm, body = write_character(path)
     mesh, data = body.data, arm.data

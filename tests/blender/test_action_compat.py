@@ -65,6 +65,16 @@ def test_helper_writes_grouped_keys_and_a_named_strip(scene):
     assert strip.frame_start == pytest.approx(10) and strip.frame_end == pytest.approx(19)
     if action_compat.LAYERED:
         assert strip.action_slot == ch.slot
+        # Another action active on obj, through its second slot: the take's F-curves are still
+        # found for obj (through the strip's slot, not the active one of another action).
+        other = bpy.data.actions.new("other action")
+        other.slots.new(id_type="OBJECT", name="someone else")
+        mine = other.slots.new(id_type="OBJECT", name=obj.name)
+        obj.animation_data.action = other
+        obj.animation_data.action_slot = mine
+        assert len(action_compat.action_fcurves(ch.action, obj)) == 5
+        obj.animation_data.action = None
+        bpy.data.actions.remove(other)
     # The strip drives the bone.
     obj.pose.bones["l_knee"].rotation_mode = "QUATERNION"
     bpy.context.scene.frame_set(15)
@@ -135,3 +145,75 @@ def test_keyframe_reduction_within_its_bound(scene):
           f"worst local rotation error {worst:.3f} deg")
     assert worst <= bound + 1e-3
     assert worst > bound / 10, "the reduction should use the error it is allowed"
+
+
+def keyed_knee(obj):
+    """obj's l_knee keyed by keyframe_insert (as a user would: Blender makes the active action,
+    on 4.4+ a slotted one with its slot assigned) at (1, .5, 0, 0) on frame 1 and (1, 0, .5, 0)
+    on frame 10; the pose itself is then put back to identity, so only the animation moves it."""
+    pb = obj.pose.bones["l_knee"]
+    pb.rotation_mode = "QUATERNION"
+    for frame, q in ((1, (1, 0.5, 0, 0)), (10, (1, 0, 0.5, 0))):
+        pb.rotation_quaternion = q
+        pb.keyframe_insert("rotation_quaternion", frame=frame)
+    pb.rotation_quaternion = (1, 0, 0, 0)
+    return obj.animation_data.action
+
+
+def knee_at(obj, frame):
+    bpy.context.scene.frame_set(frame)
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    return tuple(ev.pose.bones["l_knee"].rotation_quaternion)
+
+
+def test_push_down_keeps_the_active_action_playing_and_undo_restores_it(scene):
+    obj = armature.create_hanim_armature()
+    action = keyed_knee(obj)
+    anim = obj.animation_data
+    slot = getattr(anim, "action_slot", None)
+    if action_compat.LAYERED:
+        assert slot is not None
+    if bpy.app.version >= (5, 0, 0):
+        assert not hasattr(action, "fcurves"), "the legacy Action.fcurves is gone in 5.0"
+    assert len(action_compat.action_fcurves(action, obj)) == 4
+    track = action_compat.push_down_active(obj)
+    assert anim.action is None and [t.name for t in anim.nla_tracks] == [action.name]
+    strip = track.strips[0]
+    assert strip.action == action
+    if action_compat.LAYERED:
+        assert strip.action_slot == slot, "the pushed-down strip must play the action's slot"
+    assert knee_at(obj, 1) == pytest.approx((1, 0.5, 0, 0))
+    assert knee_at(obj, 10) == pytest.approx((1, 0, 0.5, 0))
+    action_compat.undo_push_down(obj, track)
+    assert anim.action == action and len(anim.nla_tracks) == 0
+    if action_compat.LAYERED:
+        assert anim.action_slot == slot
+    assert knee_at(obj, 1) == pytest.approx((1, 0.5, 0, 0))
+    assert knee_at(obj, 10) == pytest.approx((1, 0, 0.5, 0))
+
+
+def test_bake_over_an_active_action_pushes_it_down_and_a_failure_gives_it_back(scene, monkeypatch):
+    obj = armature.create_hanim_armature()
+    action = keyed_knee(obj)
+    slot = getattr(obj.animation_data, "action_slot", None)
+    motion = wavy_motion(seconds=1.0)
+    real_push = action_compat.push_to_nla
+
+    def broken(*args, **kwargs):  # after push_down_active: the active action is in a track then
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(action_compat, "push_to_nla", broken)
+    with pytest.raises(bake.BakeError, match="disk full"):
+        bake.bake_motion(obj, motion, "hanim", action_name="broken take", frame_start=100)
+    anim = obj.animation_data
+    assert anim.action == action and "broken take" not in bpy.data.actions
+    if action_compat.LAYERED:
+        assert anim.action_slot == slot
+    assert knee_at(obj, 10) == pytest.approx((1, 0, 0.5, 0))
+    monkeypatch.setattr(action_compat, "push_to_nla", real_push)
+    result = bake.bake_motion(obj, motion, "hanim", action_name="good take", frame_start=100)
+    assert anim.action is None
+    assert [t.name for t in anim.nla_tracks] == [action.name, "good take"]
+    if action_compat.LAYERED:
+        assert anim.nla_tracks[0].strips[0].action_slot == slot
+        assert result.strip.action_slot is not None and result.strip.action_slot != slot

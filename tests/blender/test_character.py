@@ -45,14 +45,14 @@ def test_make_character_script_writes_a_loadable_cache(tmp_path):
         names = list(src.objects)
     assert set(names) == {character.CHARACTER_NAME, character.CHARACTER_NAME + " Body"}
     assert character.blend_file_version(str(out)) == tuple(bpy.app.version[:2])
-    # The same cache written by another Blender version (build/ is shared by 3.4, 4.3 and 5.x):
-    # rebuilt, since an older Blender cannot read a newer one's file.
-    with open(out, "r+b") as f:
-        head = f.read(17)
-        other = b"0399" if head[7:9].isdigit() else b"299"
-        f.seek(13 if head[7:9].isdigit() else 9)
-        f.write(other)
-    assert character.blend_file_version(str(out)) == ((3, 99) if head[7:9].isdigit() else (2, 99))
+    # The same cache as a newer Blender would have written it (build/ is shared by 3.4, 4.3 and
+    # 5.x): the script rebuilds it, since an older Blender cannot read a newer one's file.
+    with open(out, "rb") as f:
+        data = f.read()
+    major, minor = bpy.app.version[:2]
+    with open(out, "wb") as f:
+        f.write(b"BLENDER17-01v%02d%02d" % (major + 1, minor) + data[17:])
+    assert character.blend_file_version(str(out)) == (major + 1, minor)
     third = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert "make_character: wrote" in third.stdout, third.stdout + third.stderr
     assert character.blend_file_version(str(out)) == tuple(bpy.app.version[:2])
