@@ -523,8 +523,10 @@ def export_point_cache(mesh_obj, armature_obj, motion, path, format: str = "pc2"
     skin: from bind_mesh (else bound here with skeleton, mapping and threshold). fps: the frame
     rate to resample to (default the scene's), frame_start: the first frame (default the
     scene's frame_start; the PC2 header's start frame), both as bake.bake_motion so the cache
-    lines up with a baked action. progress(done, total) every few frames. Written to a
-    temporary file then renamed: a failure leaves no partial file."""
+    lines up with a baked action. progress(done, total) every few frames. threads: deforming
+    threads (default: one core fewer than the machine has, at least 1: the file is written from
+    another thread at the same time; on 2 cores one deforming thread exports 1.5x faster than
+    two). Written to a temporary file then renamed: a failure leaves no partial file."""
     import bpy
 
     t_start = time.perf_counter()
@@ -559,6 +561,7 @@ def export_point_cache(mesh_obj, armature_obj, motion, path, format: str = "pc2"
     if not os.path.isdir(folder):
         raise PointCacheError(f"cannot write '{path}': folder '{folder}' does not exist")
     partial = path + ".partial"
+    deform_threads = threads if threads is not None else max(1, (os.cpu_count() or 1) - 1)
     deformed = np.empty((V, 3), np.float32)
     turned = np.empty((V, 3), np.float32) if post is not None else None
     little = sys.byteorder == "little"
@@ -602,7 +605,7 @@ def export_point_cache(mesh_obj, armature_obj, motion, path, format: str = "pc2"
                         and buf.dtype.byteorder in ("=", "<" if little else ">")
                     target = buf if direct else deformed
                     skin.deform(rotations[k], positions[k], out_positions=target, normals=False,
-                                threads=threads)
+                                threads=deform_threads)
                     if post is not None:  # not a similarity: the matrix per vertex
                         np.matmul(deformed, post[0], out=turned)
                         np.add(turned, post[1], out=buf)
