@@ -124,6 +124,7 @@ class _Session:
     fps: float
     bones: List[str]                                   # plan's keyed bones, in plan order
     old_pose: Dict[str, tuple]                         # bone -> (rotation_mode, quaternion, location)
+    restrict: bool = True                              # the dynamics model's joint limits
     root_bone: Optional[str] = None                    # the bone taking the root motion, or None
     root_matrix: Optional[np.ndarray] = None           # (3, 3): its location = H-Anim translation @ it
     root_origin: Optional[np.ndarray] = None           # its location when live started
@@ -173,11 +174,13 @@ def _scene_fps(scene) -> float:
 
 def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene=None,
                packets: bool = True, register_timer: bool = True, trace: bool = False,
-               root_motion: str = "foot-contact") -> dict:
+               root_motion: str = "foot-contact", restrict: bool = True) -> dict:
     """Opens `url` (anything microcap.Source takes) and drives `armature_obj` through `mapping`
     (a mapping.Mapping, preset name or file, {joint: bone} dict, or "auto"). `assignment`: which
     segment each sensor id is on (parse_assignment). packets=True keeps raw packets so a take can
-    be recorded. root_motion: "foot-contact" or "none" (module docstring). The timer runs at
+    be recorded. root_motion: "foot-contact" or "none" (module docstring). restrict: the dynamics
+    model limits each joint's degrees of freedom (the default, as the bake); False poses every
+    joint as its segment's sensor says. The timer runs at
     the scene's frame rate. Raises NotAnArmatureError,
     MissingBonesError / MappingError, SourceError or LiveError before anything is changed.
     Returns live_status()."""
@@ -220,7 +223,7 @@ def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene
                         mapping=resolved, skeleton=skeleton, plan=plan,
                         frame_plan=retarget.frame_plan(plan), assignment=sensors, fps=fps,
                         bones=bones, old_pose=old_pose, trace=[] if trace else None,
-                        root_bone=root_bone)
+                        root_bone=root_bone, restrict=bool(restrict))
     if root_bone is not None:
         # retarget.root_location is linear in the translation: its rows for the unit vectors.
         _session.root_matrix = np.asarray(retarget.root_location(plan, np.eye(3)), np.float64)
@@ -329,7 +332,7 @@ def _tick(s: _Session) -> None:
         readings[0, cols[use]] = latest["orientation"][use]
         microcap = require()
         out = microcap._core.solve(s.skeleton, s.world_to_hanim, s.segments, s.mountings, readings,
-                                   hold=s.hold)
+                                   hold=s.hold, restrict=s.restrict)
         s.hold = out["hold"]
         world = out["world_rotations"]
         s.last_world = world[0]

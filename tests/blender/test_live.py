@@ -21,7 +21,7 @@ from microcap import solver
 from microcap_blender import armature, live
 from microcap_blender.errors import LiveError
 
-from bake_support import SceneGuard, angles_deg, expected_directions, need_walk
+from bake_support import SceneGuard, angles_deg, expected_directions, need_walk, truth_directions
 from live_support import drive, python_for_microcap, start_sender
 
 FPS = 30
@@ -49,18 +49,23 @@ def bone_directions(arm, bones):
     return out
 
 
-def test_live_walk_follows_the_solver(scene, tmp_path):
+def live_walk(tmp_path, restrict=True, seed=5):
+    """A live session on the H-Anim reference armature, the simulator streaming the walk: waits
+    for the stream, calibrates in its T-pose through a countdown the timer resolves, then drives
+    4 s of ticks. Returns what the tests compare: the bone directions and root bone locations
+    after every posed tick, the session (trace, calibration, mapping) and its final status."""
     walk = need_walk()
     if python_for_microcap() is None:
         pytest.skip("no Python interpreter of Blender's version with numpy to run the simulator in")
-    threads_before = set(threading.enumerate())
     arm = armature.create_hanim_armature()
-    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", trace=True)
+    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", trace=True,
+                             restrict=restrict)
     assert bpy.app.timers.is_registered(live.tick)
     port = status["local_port"]
     assert status["running"] and not status["calibrated"] and port > 0
-    sender = start_sender(walk, port, tmp_path / "truth.npz", rate_hz=100, prelude="tpose:2",
-                          prelude_rig="hanim/loa1", seed=5, noise_deg=0.3)
+    truth_path = tmp_path / "truth.npz"
+    sender = start_sender(walk, port, truth_path, rate_hz=100, prelude="tpose:2",
+                          prelude_rig="hanim/loa1", seed=seed, noise_deg=0.3)
     try:
         # Wait for the stream (ticks keep draining), then a countdown the timer resolves: due
         # 1.4 s after the first sample, calibrating on the second before, inside the T-pose.
@@ -87,12 +92,21 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
         drive(live.tick, 4.0, FPS, after_tick=after_tick)
         final = live.live_status()
         session = live._session
-        trace = session.trace
-        cal = session.calibration
     finally:
         sender.kill()
         sender.wait()
-    assert len(trace) == len(got) > 3 * FPS
+    assert len(session.trace) == len(got) > 3 * FPS
+    return types.SimpleNamespace(arm=arm, bones=bones, got=np.array(got), root_bone=root_bone,
+                                 root_locations=root_locations, session=session, final=final,
+                                 truth_path=truth_path)
+
+
+def test_live_walk_follows_the_solver(scene, tmp_path):
+    threads_before = set(threading.enumerate())
+    run = live_walk(tmp_path)
+    arm, bones, got, root_bone, root_locations = run.arm, run.bones, run.got, run.root_bone, run.root_locations
+    session, final = run.session, run.final
+    trace, cal = session.trace, session.calibration
 
     # The solver's own output for the readings each tick used.
     readings = np.concatenate([t["readings"] for t in trace])
@@ -105,7 +119,7 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
     mapping = session.mapping.mapped
     order = [bones.index(b) for b in mapping.values()]
     want = expected_directions(motion, skeleton, arm, mapping, frames.times)
-    err = angles_deg(np.array(got)[:, order], want)
+    err = angles_deg(got[:, order], want)
     moved = np.degrees(np.arccos(np.clip(np.sum(want[0] * want[-1], -1), -1, 1)))
     print(f"\nlive walk: {len(trace)} posed ticks at {FPS} fps; worst bone direction error "
           f"{err.max():.4f} deg (median {np.median(err):.4f}); bones turned up to {moved.max():.0f} deg")
@@ -200,3 +214,32 @@ def test_calibrating_without_samples_is_an_error(scene):
     live.stop_live()
     with pytest.raises(LiveError, match="no live session"):
         live.calibrate_now("tpose")
+
+
+def test_live_walk_follows_the_ground_truth(scene, tmp_path):
+    """Unrestricted (every joint as its segment's sensor says), the live pose is the performance
+    itself: each mapped bone's world direction after every posed tick against the simulation's
+    ground truth for the sample that tick used (the counter it carried), within 2 degrees."""
+    run = live_walk(tmp_path, restrict=False, seed=7)
+    with np.load(run.truth_path) as f:
+        truth = {k: f[k] for k in f.files}
+    ids = [int(i) for i in truth["sensor_ids"]]
+    # The sample each tick used, per sensor: its counter, then its time in the truth.
+    used = np.array([[dict(zip(t["sensor_id"].tolist(), t["counter"].tolist()))[i] for i in ids]
+                     for t in run.session.trace])                       # (ticks, sensors)
+    rows = {c: k for k, c in enumerate(truth["counter"][:, 0].tolist())}
+    assert (truth["counter"] == truth["counter"][:, :1]).all()  # one counter per instant
+    times = np.array([[truth["time_s"][rows[c]] for c in tick] for tick in used])
+    mapping = run.session.mapping.mapped
+    order = [run.bones.index(b) for b in mapping.values()]
+    skeleton = microcap.load_skeleton()
+    # Every sensor of a tick carries the same instant (the simulator sends them in one frame);
+    # where a tick mixes two (a frame arriving mid-tick), the pelvis's is the truth's time.
+    mixed = int(np.sum(np.ptp(times, axis=1) > 0))
+    want = truth_directions(truth, skeleton, run.arm, mapping, times[:, 0])
+    err = angles_deg(run.got[:, order], want)
+    worst = np.unravel_index(np.argmax(err), err.shape)
+    print(f"\nlive walk, unrestricted, against the ground truth: {len(times)} posed ticks "
+          f"({mixed} mixing two instants); worst {err.max():.3f} deg at bone "
+          f"'{list(mapping.values())[worst[1]]}', median {np.median(err):.3f} deg")
+    assert err.max() < TOLERANCE_DEG
