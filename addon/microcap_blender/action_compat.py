@@ -11,7 +11,7 @@ here touches bone layers (removed in 4.0) or other removed APIs.
 
   new_action(name, obj)                 a Channels writer (action, slot, channelbag)
   Channels.fcurve(data_path, index, group)   a new F-curve in the group (one group per bone)
-  write_keys(fcurve, frames, values)    bulk keys: keyframe_points.add(n) + foreach_set
+  write_points / write_keys             bulk keys: keyframe_points.add(n) + foreach_set + handles
   action_fcurves(action, obj=None)      every F-curve of an action (for the object's slot)
   push_to_nla(obj, channels, name, start)   a new NLA track on top with one strip of the action
   push_down_active(obj)                 the active action moved into an NLA track of its own
@@ -26,7 +26,7 @@ import bpy
 import numpy as np
 
 LAYERED = bpy.app.version >= (4, 4, 0)
-_LINEAR = 1  # KeyframeInterpolation enum value of 'LINEAR' (CONSTANT 0, LINEAR 1, BEZIER 2)
+LINEAR = 1  # KeyframeInterpolation enum value of 'LINEAR' (CONSTANT 0, LINEAR 1, BEZIER 2)
 
 
 @dataclass
@@ -68,23 +68,32 @@ def new_action(name: str, obj) -> Channels:
     return Channels(action, slot, bag)
 
 
-def write_keys(fcurve, frames, values, interpolation_linear: bool = True) -> int:
-    """Writes len(frames) keys at once: keyframe_points.add(n), foreach_set of co and of LINEAR
-    interpolation, then FCurve.update() (handles). frames must be increasing."""
-    frames = np.asarray(frames, np.float64)
-    values = np.asarray(values, np.float64)
-    n = len(frames)
-    co = np.empty((n, 2), np.float32)
-    co[:, 0] = frames
-    co[:, 1] = values
-    flat = co.ravel()
+def write_points(fcurve, co, linear=None) -> int:
+    """Appends n keys at once to an F-curve: keyframe_points.add(n), foreach_set of `co` (2n
+    float32: frame, value, ... sorted by frame, distinct) and of `linear` (n LINEAR
+    interpolation codes, a list: faster than an int array in 3.4 and 4.x; None leaves Blender's
+    default), then the handles: keyframe_points.handles_recalc() where it exists (3.6+; the keys
+    are sorted already, so only the handles need computing), else FCurve.update() (sort,
+    de-duplicate, handles), which costs 19 ms per 60 000 keys in 4.3 against 3 ms."""
+    n = len(co) // 2
     points = fcurve.keyframe_points
     points.add(n)
-    points.foreach_set("co", flat)
-    if interpolation_linear:
-        points.foreach_set("interpolation", [_LINEAR] * n)  # (a list is faster than an int array here)
-    fcurve.update()
+    points.foreach_set("co", co)
+    if linear is not None:
+        points.foreach_set("interpolation", linear)
+    if hasattr(points, "handles_recalc"):
+        points.handles_recalc()
+    else:
+        fcurve.update()
     return n
+
+
+def write_keys(fcurve, frames, values, interpolation_linear: bool = True) -> int:
+    """write_points from frames (increasing) and values."""
+    co = np.empty((len(frames), 2), np.float32)
+    co[:, 0] = np.asarray(frames, np.float64)
+    co[:, 1] = np.asarray(values, np.float64)
+    return write_points(fcurve, co.ravel(), [LINEAR] * len(co) if interpolation_linear else None)
 
 
 def _slots_for(action, obj=None):

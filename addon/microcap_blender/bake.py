@@ -255,7 +255,7 @@ def bake_motion(armature_obj, motion, mapping="auto", action_name: str = "MicroC
 
 CONSTANT_CHANNEL = 1e-6  # a channel varying less than this (0.0001 deg of rotation) is one key
 BLOCK_FRAMES = 1024      # frames resampled and retargeted at a time (small temporaries, reused)
-_LINEAR = 1              # KeyframeInterpolation 'LINEAR' (CONSTANT 0, LINEAR 1, BEZIER 2)
+_LINEAR = action_compat.LINEAR  # KeyframeInterpolation LINEAR, as foreach_set takes it
 
 
 @dataclass
@@ -310,22 +310,15 @@ def _solve_blocks(plan, fp, times, world, root, new_times, block: int = BLOCK_FR
 
 
 class _KeyWriter:
-    """Writes an F-curve's keys in bulk: keyframe_points.add(n) once, foreach_set of co and of
-    LINEAR interpolation (from buffers shared by all curves of a bake), then the handles.
+    """Writes an F-curve's keys in bulk (action_compat.write_points) from buffers shared by all
+    curves of a bake.
     A channel within CONSTANT_CHANNEL of its first value is one key."""
 
     def __init__(self, frames):
         self.frames = np.asarray(frames, np.float64)
         self.co = np.empty((len(frames), 2), np.float32)
         self.co[:, 0] = self.frames
-        self.linear = [_LINEAR] * len(frames)  # (a list is faster than an int array in 3.4 and 4.x)
-        self.handles_recalc = None
-
-    def _points(self, fcurve):
-        points = fcurve.keyframe_points
-        if self.handles_recalc is None:
-            self.handles_recalc = hasattr(points, "handles_recalc")
-        return points
+        self.linear = [_LINEAR] * len(frames)  # shared by the curves keyed on every frame
 
     def write(self, fcurve, values, idx=None, spread=0.0) -> int:
         """values (K,) (None: one key at 0), idx the frames to key (None: all), spread the
@@ -344,18 +337,7 @@ class _KeyWriter:
             co[:, 0] = self.frames[i]
             co[:, 1] = v
             co, n = co.ravel(), len(i)
-        points = self._points(fcurve)
-        points.add(n)
-        points.foreach_set("co", co)
-        points.foreach_set("interpolation", self.linear if n == len(self.linear) else [_LINEAR] * n)
-        # The keys are sorted and distinct: only the handles need computing. FCurve.update()
-        # (sort, in 4.x also de-duplicate, then handles) costs 19 ms per 60 000 keys in 4.3
-        # against 3 ms for handles_recalc (3.6+); in 3.4 update() is the only way (3 ms).
-        if self.handles_recalc:
-            points.handles_recalc()
-        else:
-            fcurve.update()
-        return n
+        return action_compat.write_points(fcurve, co, self.linear if n == len(self.linear) else [_LINEAR] * n)
 
 
 def _check_motion(motion, label):
