@@ -102,6 +102,8 @@ def reduce_keys(rotations, locations=None, max_error_deg: float = 0.5,
     if K <= 2:
         return np.arange(K)
     tol = math.radians(max_error_deg)
+    cos2_tol = math.cos(tol / 2) ** 2  # err > 1 exactly where the angle exceeds tol
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
     p = None if locations is None else np.asarray(locations, np.float64)
     keep = np.zeros(K, bool)
     keep[0] = keep[-1] = True
@@ -119,8 +121,13 @@ def reduce_keys(rotations, locations=None, max_error_deg: float = 0.5,
         k = seg_i[sid] + 1 + (np.arange(counts.sum()) - starts[sid])
         u = ((k - seg_i[sid]) / (seg_j[sid] - seg_i[sid]))[:, None]
         lerp = q[seg_i[sid]] * (1 - u) + q[seg_j[sid]] * u
-        err = qmath.angle(lerp, q[k]) / tol
-        if p is not None:
+        if p is None:
+            # Rotations only: the angle to q[k] grows as cos^2 of the half angle,
+            # (lerp . q_k)^2 / |lerp|^2 (q_k is unit), falls: rank and test by that, no arccos.
+            dot = np.einsum("ij,ij->i", lerp, q[k])
+            err = cos2_tol / np.maximum(dot * dot / np.einsum("ij,ij->i", lerp, lerp), 1e-300)
+        else:
+            err = qmath.angle(lerp, q[k]) / tol
             lp = p[seg_i[sid]] * (1 - u) + p[seg_j[sid]] * u
             err = np.maximum(err, np.linalg.norm(lp - p[k], axis=1) / max(max_error_location, 1e-12))
         worst = np.maximum.reduceat(err, starts)
