@@ -27,7 +27,7 @@ import numpy as np
 
 from . import blender_frames, qmath
 from .core import require
-from .errors import MicroCapBlenderError, NotAnArmatureError
+from .errors import MicroCapBlenderError, NotAnArmatureError, not_a
 
 _ALONG_X_COS = 0.9999  # a child joint or site at most ~0.8 deg off the frame's X is x_toward
 
@@ -36,10 +36,8 @@ def require_armature(obj):
     """The object if it is an armature object, else NotAnArmatureError naming what it is."""
     if obj is None:
         raise NotAnArmatureError("no armature given: pick one in the panel or make it the active object")
-    kind = str(getattr(obj, "type", type(obj).__name__)).lower()
-    if kind != "armature":
-        article = "an" if kind[:1] in "aeiou" else "a"
-        raise NotAnArmatureError(f"object '{getattr(obj, 'name', obj)!s}' is {article} {kind}, not an armature")
+    if getattr(obj, "type", None) != "ARMATURE":
+        raise NotAnArmatureError(not_a(obj, "an armature"))
     return obj
 
 

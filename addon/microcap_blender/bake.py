@@ -49,7 +49,7 @@ import numpy as np
 
 from . import action_compat, mapping as mapping_mod, qmath, retarget
 from .core import require
-from .errors import BakeError, LinkedDataError, MicroCapBlenderError, NotAnArmatureError, TakeNotFoundError
+from .errors import BakeError, LinkedDataError, MicroCapBlenderError, NotAnArmatureError, TakeNotFoundError, not_a
 
 
 @dataclass
@@ -73,11 +73,8 @@ def check_armature(obj):
     """The object if it can be baked onto; NotAnArmatureError / LinkedDataError otherwise."""
     if obj is None:
         raise NotAnArmatureError("no object given: expected an armature object")
-    kind = getattr(obj, "type", None)
-    if kind != "ARMATURE":
-        label = getattr(obj, "name", repr(obj))
-        what = kind.lower() if isinstance(kind, str) else type(obj).__name__
-        raise NotAnArmatureError(f"object '{label}' is a {what}, not an armature: bake onto an armature object")
+    if getattr(obj, "type", None) != "ARMATURE":
+        raise NotAnArmatureError(not_a(obj, "an armature") + ": bake onto an armature object")
     if obj.library is not None and getattr(obj, "override_library", None) is None:
         raise LinkedDataError(f"armature '{obj.name}' is linked from {obj.library.filepath}: make a "
                               f"library override of it (Object > Library Override > Make) and bake onto that")

@@ -68,7 +68,7 @@ from . import blender_frames, mapping as mapping_mod, qmath
 from .armature import require_armature
 from .core import require
 from .errors import (MicroCapBlenderError, NotAnArmatureError, PointCacheError,  # noqa: F401
-                     SkinBindError, SplitError)
+                     SkinBindError, SplitError, not_a)
 
 
 FORMATS = ("pc2", "mdd")
@@ -79,23 +79,11 @@ PC2_SIGNATURE = b"POINTCACHE2\0"
 # Objects and spaces
 
 
-def _not_a(obj, expected: str) -> str:
-    """"object 'X' is an armature, not a mesh" (the object's type with its article)."""
-    kind = str(getattr(obj, "type", type(obj).__name__)).lower()
-    return (f"object '{getattr(obj, 'name', obj)!s}' is {'an' if kind[:1] in 'aeiou' else 'a'} {kind}, "
-            f"not {expected}")
-
-
 def _check_mesh(obj, error=SkinBindError):
     if obj is None:
         raise error("no object given: expected a mesh object")
     if getattr(obj, "type", None) != "MESH":
-        raise error(_not_a(obj, "a mesh"))
-    return obj
-
-
-def _check_armature(obj):
-    require_armature(obj)
+        raise error(not_a(obj, "a mesh"))
     return obj
 
 
@@ -217,7 +205,7 @@ def bind_mesh(mesh_obj, armature_obj, skeleton=None, mapping=None, threshold: fl
     checked). SkinBindError (module docstring) otherwise."""
     microcap = require()
     obj = _check_mesh(mesh_obj)
-    arm = _check_armature(armature_obj)
+    arm = require_armature(armature_obj)
     sk = _skeleton(skeleton)
     if not (isinstance(threshold, (int, float)) and 0.5 < threshold <= 1.0):
         raise SkinBindError(f"threshold must be in (0.5, 1], got {threshold!r}")
@@ -327,7 +315,7 @@ def split_polygon_groups(mesh_obj, armature_obj, skeleton=None, mapping=None,
     from mathutils import Matrix
 
     obj = _check_mesh(mesh_obj, SplitError)
-    arm = _check_armature(armature_obj)
+    arm = require_armature(armature_obj)
     if obj.mode != "OBJECT":
         raise SplitError(f"mesh '{obj.name}' is in {obj.mode.lower()} mode: split in object mode")
     sk = _skeleton(skeleton)
@@ -531,7 +519,7 @@ def export_point_cache(mesh_obj, armature_obj, motion, path, format: str = "pc2"
 
     t_start = time.perf_counter()
     obj = _check_mesh(mesh_obj, PointCacheError)
-    arm = _check_armature(armature_obj)
+    arm = require_armature(armature_obj)
     fmt = str(format).lower()
     if fmt not in FORMATS:
         raise PointCacheError(f"format must be one of {', '.join(FORMATS)}, got {format!r}")

@@ -7,6 +7,14 @@ class MicroCapBlenderError(ValueError):
     """Base class of the add-on's errors."""
 
 
+def not_a(obj, expected: str) -> str:
+    """"object 'X' is an armature, not a mesh": what `obj` is (its Blender type, with its
+    article) against what was expected ("a mesh", "an armature")."""
+    kind = str(getattr(obj, "type", type(obj).__name__)).lower()
+    return (f"object '{getattr(obj, 'name', obj)!s}' is {'an' if kind[:1] in 'aeiou' else 'a'} {kind}, "
+            f"not {expected}")
+
+
 class NotAnArmatureError(MicroCapBlenderError):
     """The object given is not an armature (a mesh, an empty, None...)."""
 

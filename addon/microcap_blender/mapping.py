@@ -29,7 +29,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Dict, Iterable, List, Optional
 
-from .errors import MappingError, MissingBonesError, NotAnArmatureError
+from .errors import MappingError, MissingBonesError, NotAnArmatureError, not_a
 
 FORMAT = "microcap-mapping"
 LOA1_JOINTS = ("humanoid_root", "sacroiliac", "l_hip", "l_knee", "l_talocrural", "r_hip", "r_knee",
@@ -236,7 +236,7 @@ def armature_bone_names(armature) -> List[str]:
         return list(armature)
     if getattr(armature, "type", None) is not None and hasattr(armature, "data"):
         if armature.type != "ARMATURE":
-            raise NotAnArmatureError(f"object '{armature.name}' is a {armature.type.lower()}, not an armature")
+            raise NotAnArmatureError(not_a(armature, "an armature"))
         return [b.name for b in armature.data.bones]
     if hasattr(armature, "bones"):
         return [b.name for b in armature.bones]
