@@ -139,7 +139,6 @@ class _Session:
     readings: Optional[np.ndarray] = None              # (1, S, 4) reused buffer
     hold: Optional[np.ndarray] = None                  # (J, 4) carried across ticks
     last_world: Optional[np.ndarray] = None            # (J, 4) the last solved world rotations
-    last_translation: Optional[np.ndarray] = None      # (3,) H-Anim root translation (root motion)
     last_arrival: np.ndarray = field(default_factory=lambda: np.zeros(MAX_SENSORS, np.int64))
     latency_sensor_ns: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
     pending: Optional[dict] = None                     # countdown: {"pose", "due_ns", "seconds"}
@@ -347,7 +346,6 @@ def _tick(s: _Session) -> None:
             pb = bones.get(s.root_bone)
             if pb is not None:
                 pb.location = (s.root_origin + translation @ s.root_matrix).tolist()
-            s.last_translation = translation
         done = time.monotonic_ns()
         new = use & (arrival > s.last_arrival[ids])
         if new.any():

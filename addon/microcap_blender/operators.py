@@ -198,6 +198,18 @@ def _fill_table(st, resolved_bones) -> None:
         row.joint, row.bone = joint, bone or ""
 
 
+def _detect_into_table(context, armature_name: str) -> str:
+    """Auto-detect's work: the best preset for the armature into the table and the Mapping
+    field; returns (and keeps) its report."""
+    from . import mapping
+    st = _settings(context)
+    found = mapping.auto_detect(require_armature(_armature(context, armature_name)))
+    _fill_table(st, found.mapping.bones)
+    st.mapping = found.preset
+    st.mapping_report = found.report()
+    return st.mapping_report
+
+
 class MICROCAP_OT_mapping_detect(_MicroCapOperator, bpy.types.Operator):
     """Find the mapping preset that matches the most bones of the armature, fill the mapping
     table with it and report the joints it could not map"""
@@ -208,13 +220,7 @@ class MICROCAP_OT_mapping_detect(_MicroCapOperator, bpy.types.Operator):
     armature: StringProperty(name="Armature", default="")
 
     def run(self, context):
-        from . import mapping
-        st = _settings(context)
-        found = mapping.auto_detect(require_armature(_armature(context, self.armature)))
-        _fill_table(st, found.mapping.bones)
-        st.mapping = found.preset
-        st.mapping_report = found.report()
-        return found.report()
+        return _detect_into_table(context, self.armature)
 
 
 class MICROCAP_OT_mapping_load(_MicroCapOperator, bpy.types.Operator):
@@ -229,7 +235,7 @@ class MICROCAP_OT_mapping_load(_MicroCapOperator, bpy.types.Operator):
         from . import mapping
         st = _settings(context)
         if not st.mapping or st.mapping == "auto":
-            return MICROCAP_OT_mapping_detect.run(self, context)
+            return _detect_into_table(context, self.armature)
         arm = require_armature(_armature(context, self.armature))
         resolved, missing = mapping.resolve(st.mapping, arm)
         _fill_table(st, resolved.bones)
@@ -401,11 +407,5 @@ classes = (MICROCAP_OT_live_start, MICROCAP_OT_live_stop, MICROCAP_OT_calibrate,
            MICROCAP_OT_split_polygon_groups, MICROCAP_OT_export_mesh_cache, MICROCAP_OT_add_hanim_armature)
 
 
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+# Blender's own helper: registers in order, unregisters in reverse.
+register, unregister = bpy.utils.register_classes_factory(classes)

@@ -79,16 +79,15 @@ class MicroCapSettings(bpy.types.PropertyGroup):
 
 
 classes = (MicroCapJointBone, MicroCapSettings)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
 
 
 def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
+    _register_classes()
     bpy.types.Scene.microcap = PointerProperty(type=MicroCapSettings)
 
 
 def unregister():
     if hasattr(bpy.types.Scene, "microcap"):
         del bpy.types.Scene.microcap
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+    _unregister_classes()

@@ -174,11 +174,5 @@ class MICROCAP_PT_deform(_Panel, bpy.types.Panel):
 classes = (MICROCAP_PT_live, MICROCAP_PT_mapping, MICROCAP_PT_calibrate, MICROCAP_PT_sensors, MICROCAP_PT_record, MICROCAP_PT_deform)
 
 
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+# Blender's own helper: registers in order, unregisters in reverse.
+register, unregister = bpy.utils.register_classes_factory(classes)
