@@ -109,7 +109,7 @@ def test_the_walk_moves_the_root_forward_with_planted_feet(motion, loa1):
     assert np.linalg.norm(root[at(motion, 1.9)] - root[0]) < 1e-3
     assert np.linalg.norm(root[at(motion, 13.5)] - root[at(motion, 11.1)]) < 0.02
     # While walking, one foot is on the floor and the lower foot does not slide: feet alternate.
-    points = solver._foot_points(solver._foot_offsets(loa1), motion.world_rotations, motion.world_positions)
+    points = solver._FootPoints(loa1)(motion.world_rotations, motion.world_positions)
     low = points[..., 1].min(axis=2)                          # (F, 2)
     walk = slice(at(motion, 4.0), at(motion, 10.0))
     assert np.abs(low[walk].min(axis=1)).max() < 0.005

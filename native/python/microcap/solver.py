@@ -741,30 +741,35 @@ def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = T
 FEET = (("l_talocrural", ("l_forefoot_tip",)), ("r_talocrural", ("r_forefoot_tip",)))
 
 
-def _foot_offsets(skeleton):
-    """[(joint index, (P, 3) offsets from the joint at rest)] of each foot (FEET's sites and the
-    joint itself)."""
-    names, sites = list(skeleton.joint_names), list(skeleton.site_names)
-    rest, site_pos = skeleton.rest_positions, skeleton.site_positions
-    feet = []
-    for joint, points in FEET:
-        if joint not in names:
-            raise ValueError(f"foot-contact root motion needs the joint '{joint}' in the rig "
-                             f"'{skeleton.name}'")
-        j = names.index(joint)
-        offsets = [site_pos[sites.index(p)] - rest[j] for p in points if p in sites]
-        offsets.append(np.zeros(3, np.float32))
-        feet.append((j, np.asarray(offsets, np.float32)))
-    return feet
+class _FootPoints:
+    """The floor-contact points of each foot (FEET's sites and the joint itself) for a solve:
+    __call__(world_rotations (F, J, 4), world_positions (F, J, 3)) -> (F, feet, P, 3). Every
+    point of every foot in one rotate call (a foot with fewer points repeats its joint, which
+    changes no lowest point)."""
 
+    def __init__(self, skeleton):
+        names, sites = list(skeleton.joint_names), list(skeleton.site_names)
+        rest, site_pos = skeleton.rest_positions, skeleton.site_positions
+        feet = []
+        for joint, points in FEET:
+            if joint not in names:
+                raise ValueError(f"foot-contact root motion needs the joint '{joint}' in the rig "
+                                 f"'{skeleton.name}'")
+            j = names.index(joint)
+            offsets = [site_pos[sites.index(p)] - rest[j] for p in points if p in sites]
+            offsets.append(np.zeros(3, np.float32))
+            feet.append((j, np.asarray(offsets, np.float32)))
+        per_foot = max(len(offsets) for _, offsets in feet)
+        self.joints = np.repeat([j for j, _ in feet], per_foot)
+        self.offsets = np.concatenate([np.concatenate([o, np.repeat(o[-1:], per_foot - len(o), axis=0)])
+                                       for _, o in feet])
+        self.shape = (len(feet), per_foot, 3)
 
-def _foot_points(feet, world_rotations, world_positions):
-    """(F, feet, points, 3) floor-contact points of each foot of _foot_offsets."""
-    out = []
-    for j, offsets in feet:
-        q = np.repeat(world_rotations[:, j, None], len(offsets), axis=1)       # (F, P, 4)
-        out.append(world_positions[:, j, None] + quat.rotate(q, np.broadcast_to(offsets, q.shape[:2] + (3,))))
-    return np.stack(out, axis=1)
+    def __call__(self, world_rotations, world_positions):
+        rot = np.asarray(world_rotations, np.float32)[:, self.joints]               # (F, n, 4)
+        pos = np.asarray(world_positions, np.float32)[:, self.joints]
+        points = pos + quat.rotate(rot, np.broadcast_to(self.offsets, pos.shape))
+        return points.reshape((len(points),) + self.shape)
 
 
 def _contact(points, contact_sigma):
@@ -798,7 +803,7 @@ def foot_contact_root_motion(skeleton, world_rotations: np.ndarray, world_positi
     same point of each foot on both frames), and vertically so the lower foot touches the floor
     (y = 0). Returns (translations, the left foot's contact share per frame). FootContact does
     the same one frame at a time (live)."""
-    points = _foot_points(_foot_offsets(skeleton), world_rotations, world_positions)  # (F, 2, P, 3)
+    points = _FootPoints(skeleton)(world_rotations, world_positions)        # (F, 2, P, 3)
     lowest, height, share = _contact(points, contact_sigma)
     step = _contact_steps(points[:-1], points[1:], lowest[1:], share[1:])    # (F-1, 3)
     translations = np.zeros((len(points), 3), np.float32)
@@ -815,15 +820,7 @@ class FootContact:
     reset() starts again from the origin (after a calibration, say)."""
 
     def __init__(self, skeleton, contact_sigma: float = 0.01):
-        feet = _foot_offsets(skeleton)
-        # Every foot's points in one array (a foot with fewer repeats its joint), so a frame is
-        # one rotate call and a few small array operations (about 20 us, inside a live tick).
-        per_foot = max(len(offsets) for _, offsets in feet)
-        self.joints = np.repeat([j for j, _ in feet], per_foot)
-        self.offsets = np.concatenate([np.concatenate([o, np.zeros((per_foot - len(o), 3), np.float32)])
-                                       for _, o in feet])
-        self.shape = (len(feet), per_foot, 3)
-        self.feet_index = np.arange(len(feet))
+        self.points = _FootPoints(skeleton)
         self.contact_sigma = float(contact_sigma)
         self.reset()
 
@@ -832,16 +829,9 @@ class FootContact:
         self.horizontal = np.zeros(2, np.float64)
 
     def update(self, world_rotations, world_positions) -> np.ndarray:
-        rot = np.asarray(world_rotations, np.float32)[self.joints]
-        points = (np.asarray(world_positions, np.float32)[self.joints] +
-                  quat.rotate(rot, self.offsets)).reshape(self.shape)             # (feet, P, 3)
-        lowest = np.argmin(points[:, :, 1], axis=1)
-        now = points[self.feet_index, lowest]                                      # (feet, 3)
-        height = now[:, 1]
-        share = np.exp(-(height - height.min()) / self.contact_sigma)
-        share /= share.sum()
+        points = self.points(np.asarray(world_rotations)[None], np.asarray(world_positions)[None])
+        lowest, height, share = _contact(points, self.contact_sigma)
         if self.previous is not None:
-            step = share @ (now - self.previous[self.feet_index, lowest])
-            self.horizontal -= step[[0, 2]]
+            self.horizontal -= _contact_steps(self.previous, points, lowest, share)[0, [0, 2]]
         self.previous = points
         return np.array([self.horizontal[0], -height.min(), self.horizontal[1]], np.float32)
