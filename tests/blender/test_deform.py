@@ -185,19 +185,12 @@ def synthetic_motion(sk, frames=61, rate=60.0, seed=5, amplitude=0.6):
 
 def world_vertices(obj):
     """World positions (V, 3) of the evaluated object (modifiers and parents applied)."""
-    dg = bpy.context.evaluated_depsgraph_get()
-    ev = obj.evaluated_get(dg)
-    me = ev.to_mesh()
-    try:
-        co = np.empty(len(me.vertices) * 3, np.float32)
-        me.vertices.foreach_get("co", co)
-    finally:
-        ev.to_mesh_clear()
-    m = np.array(ev.matrix_world)
-    return co.reshape(-1, 3).astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+    m = np.array(obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).matrix_world)
+    return local_vertices(obj) @ m[:3, :3].T + m[:3, 3]
 
 
 def local_vertices(obj):
+    """Object-space positions (V, 3) of the evaluated mesh (modifiers applied)."""
     dg = bpy.context.evaluated_depsgraph_get()
     ev = obj.evaluated_get(dg)
     me = ev.to_mesh()
