@@ -270,6 +270,13 @@ class MICROCAP_OT_mapping_save(_MicroCapOperator, bpy.types.Operator):
         return f"saved mapping preset '{st.mapping}': {path}"
 
 
+def _skin_armature(context, name: str):
+    """The armature for the Deform buttons: as _armature, except that an active mesh (the one
+    to deform) leaves the panel's armature, or none, rather than standing for it."""
+    arm = _armature(context, name)
+    return _settings(context).armature if arm is not None and arm.type != "ARMATURE" else arm
+
+
 def _skinned_mesh(context, name: str, armature_obj):
     """The mesh named `name`, else the active object if it is a mesh, else the one mesh whose
     Armature modifier follows `armature_obj` (the deform functions check the object's type)."""
@@ -327,9 +334,7 @@ class MICROCAP_OT_split_polygon_groups(_MicroCapOperator, bpy.types.Operator):
     def run(self, context):
         from . import deform
         st = _settings(context)
-        arm = _armature(context, self.armature)
-        if arm is not None and arm.type != "ARMATURE":
-            arm = st.armature
+        arm = _skin_armature(context, self.armature)
         obj = _skinned_mesh(context, self.mesh, arm)
         pieces = deform.split_polygon_groups(obj, arm, mapping=self.mapping or st.mapping or "auto",
                                              threshold=self.threshold)
@@ -367,9 +372,7 @@ class MICROCAP_OT_export_mesh_cache(_MicroCapOperator, bpy.types.Operator):
             raise TakeNotFoundError("no take given: record one or choose a take file")
         if not os.path.exists(take):
             raise TakeNotFoundError(f"take '{take}' does not exist")
-        arm = _armature(context, self.armature)
-        if arm is not None and arm.type != "ARMATURE":
-            arm = st.armature
+        arm = _skin_armature(context, self.armature)
         obj = _skinned_mesh(context, self.mesh, arm)
         path = bpy.path.abspath(self.filepath) if self.filepath else (
             os.path.splitext(take)[0] + f".{obj.name}.{self.format}")
