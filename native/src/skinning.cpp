@@ -448,21 +448,20 @@ void SkinThreadPool::worker(std::size_t index) {
 #if defined(__linux__)
   pthread_setname_np(pthread_self(), "microcap-skin");
 #endif
-  std::uint64_t seen = 0;
+  std::uint64_t seen = 0;  // the number of the last run this worker looked at
   for (;;) {
-    auto moved = [&] { return stop_.load() || run_word_.load() != seen; };
+    auto moved = [&] { return stop_.load() || (state_.load() >> 32) != seen; };
     if (!spin_until(moved)) {
       std::unique_lock lock(mutex_);
       wake_.wait(lock, moved);
     }
     if (stop_.load()) return;
-    seen = run_word_.load();
-    if (index >= std::size_t(seen % kRunStep)) continue;  // not needed this time
-    // Join the run unless the caller has already closed it (or moved on to another).
-    const std::uint64_t number = (seen / kRunStep) & 0xffffffffu;
     std::uint64_t s = state_.load();
+    seen = s >> 32;
+    if (index >= helpers_.load()) continue;  // not needed this time
+    // Join the run unless the caller has already closed it (or moved on to another).
     bool joined = false;
-    while ((s >> 32) == number && (s & kOpen) != 0) {
+    while ((s >> 32) == seen && (s & kOpen) != 0) {
       if (state_.compare_exchange_weak(s, s + 1)) {
         joined = true;
         break;
@@ -480,18 +479,19 @@ void SkinThreadPool::worker(std::size_t index) {
 
 void SkinThreadPool::run(std::size_t tasks, std::size_t helpers, TaskFn fn, void* context) {
   std::lock_guard serial(run_mutex_);
-  helpers = std::min({helpers, threads_.size(), std::size_t(kRunStep - 1)});
+  helpers = std::min(helpers, threads_.size());
   if (helpers == 0) {
     for (std::size_t t = 0; t < tasks; ++t) fn(context, t);
     return;
   }
   fn_ = fn, context_ = context, tasks_ = tasks;
   next_.store(0);
-  const std::uint64_t number = run_word_.load() / kRunStep + 1;
-  state_.store(((number & 0xffffffffu) << 32) | kOpen);
+  helpers_.store(helpers);
   {
-    std::lock_guard lock(mutex_);  // a worker checks run_word_ under it before sleeping
-    run_word_.store(number * kRunStep + helpers);
+    std::lock_guard lock(mutex_);  // a worker checks state_ under it before sleeping
+    std::uint64_t number = ((state_.load() >> 32) + 1) & 0xffffffffu;
+    if (number == 0) number = 1;  // 0 is no run (a new worker has seen it)
+    state_.store((number << 32) | kOpen);
   }
   wake_.notify_all();
   drain();

@@ -181,15 +181,14 @@ class SkinThreadPool {
   std::mutex mutex_;      // for sleeping and waking only; the state below is atomic
   std::condition_variable wake_, done_;
   std::vector<std::thread> threads_;
-  // The wake-up word: a run's number times kRunStep plus its helper count, so a worker reads
-  // both from the same run.
-  static constexpr std::uint64_t kRunStep = 1u << 16;
-  std::atomic<std::uint64_t> run_word_{0};
-  // Who is inside the current run: its number (low 32 bits) << 32, kOpen while workers may
-  // still join, and the count of workers that joined and have not left.
+  // The current run: its number << 32 (a new number wakes the workers), kOpen while workers may
+  // still join, and the count of workers that joined and have not left. A worker joins only
+  // the run whose number it saw, while it is open, so one that reads helpers_ late (from the
+  // next run) cannot join anything with it.
   static constexpr std::uint64_t kOpen = 1ull << 31;
   static constexpr std::uint64_t kInside = kOpen - 1;
   std::atomic<std::uint64_t> state_{0};
+  std::atomic<std::size_t> helpers_{0};  // the run's helper count, stored before its number
   std::atomic<bool> stop_{false};
   std::size_t tasks_ = 0;  // written before the run opens, read by the workers that joined it
   TaskFn fn_ = nullptr;
