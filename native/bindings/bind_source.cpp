@@ -6,6 +6,7 @@
 #include <pybind11/stl.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -106,6 +107,41 @@ py::dict status_dict(const SourceStatus& st) {
     sensors.append(x);
   }
   d["sensors"] = sensors;
+  // The devices keeping a connection (SlimeVR trackers): each with its sensors (their ids as
+  // "sensors" has them), ages in seconds against now (-1 for never) and NaN as None.
+  const auto age_s = [&](std::int64_t at_ns) { return at_ns ? double(now_ns - at_ns) * 1e-9 : -1.0; };
+  const auto known = [](float v) -> py::object {
+    return std::isfinite(v) ? py::object(py::float_(v)) : py::object(py::none());
+  };
+  py::list connections;
+  for (const PeerStatus& p : st.peers) {
+    py::dict x;
+    x["origin"] = p.origin;
+    py::list ids;
+    for (const SensorStats& s : st.sensors) {
+      if (s.sensor_id >> 8 == p.origin) ids.append(s.sensor_id);
+    }
+    x["sensor_ids"] = ids;
+    x["connected"] = p.connected;
+    x["connects"] = p.connects;
+    x["reconnects"] = p.connects ? p.connects - 1 : 0;
+    x["connected_age_s"] = age_s(p.connected_ns);
+    x["last_heard_age_s"] = age_s(p.last_heard_ns);
+    x["battery_voltage"] = known(p.battery_voltage);
+    x["battery_level"] = known(p.battery_level);
+    x["firmware"] = p.firmware;
+    x["firmware_build"] = p.firmware_build;
+    x["mac"] = p.mac;
+    x["board"] = p.board;
+    x["mcu"] = p.mcu;
+    x["imu"] = p.imu;
+    x["features_answered"] = p.features_answered;
+    x["sensors_acknowledged"] = p.sensors_acknowledged;
+    x["ping_ms"] = p.ping_ms >= 0 ? py::object(py::float_(p.ping_ms)) : py::object(py::none());
+    x["messages_sent"] = p.messages_sent;
+    connections.append(x);
+  }
+  d["connections"] = connections;
   return d;
 }
 
@@ -241,7 +277,12 @@ void bind_decoders(py::module_& m) {
          "(N,) the UDP sender}. Empty unless the source keeps packets.")
       .def_property_readonly("keeps_packets", &Source::keeps_packets)
       .def("status", [](const Source& self) { return status_dict(self.status()); },
-           "State, decoder statistics and per-sensor rate, missing, duplicates, late, jitter, age.")
+           "State, decoder statistics, per-sensor rate, missing, duplicates, late, jitter, age, and "
+           "'connections': the devices that keep one with the source (SlimeVR trackers), each "
+           "{origin, sensor_ids, connected, connects, reconnects, connected_age_s (since the last "
+           "(re)connection), last_heard_age_s, battery_voltage, battery_level (0..1; None until "
+           "reported), firmware, firmware_build, mac, board, mcu, imu (the protocol's numbers, -1 "
+           "unknown), features_answered, sensors_acknowledged, ping_ms, messages_sent}.")
       .def_property_readonly("local_port", &Source::local_port)
       .def_property_readonly("url", [](const Source& self) { return self.url().text; })
       .def_property_readonly("protocol", &Source::protocol)

@@ -40,6 +40,7 @@ microcap_tests(microcap_protocols_tests LIBRARIES microcap_protocols SOURCES
   protocols/microcap_test.cpp
   protocols/bno08x_rvc_test.cpp
   protocols/slimevr_test.cpp
+  protocols/slimevr_server_test.cpp
   protocols/hid_orientation_test.cpp
 )
 

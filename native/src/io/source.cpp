@@ -109,6 +109,7 @@ struct Source::Shared {
   SourceState state = SourceState::streaming;
   std::string message;
   DecodeStats decode;
+  std::vector<PeerStatus> peers;
 };
 
 // Runs on the reader thread: orders each sensor's samples by counter, keeps the statistics, and
@@ -177,7 +178,15 @@ class Source::Sink final : public SampleSink {
     push(s);
   }
 
- void on_counter_only(std::uint32_t sensor_id, std::uint64_t counter) override {
+  // A sample of sender `held_origin` that the decoder held back: delivered as if it had come now.
+  void on_held_sample(std::uint32_t held_origin, const SensorSample& in) override {
+    const std::uint32_t fed = origin;
+    origin = held_origin;
+    on_sample(in);
+    origin = fed;
+  }
+
+  void on_counter_only(std::uint32_t sensor_id, std::uint64_t counter) override {
     const int slot = slot_of(sensor_key(sensor_id));
     if (slot < 0 || tracks_[std::size_t(slot)].data.stats.samples == 0) return;
     if (accept_counter(tracks_[std::size_t(slot)], counter)) publish(slot, tracks_[std::size_t(slot)]);
@@ -280,6 +289,18 @@ class Source::Sink final : public SampleSink {
 };
 
 namespace {
+
+// What a decoder owes a sender goes back through the transport, by the sender's number.
+class TransportMessages final : public MessageSink {
+ public:
+  explicit TransportMessages(Transport& transport) : transport_(transport) {}
+  bool send(std::uint32_t origin, std::span<const std::uint8_t> bytes) override {
+    return transport_.send_to(origin, bytes);
+  }
+
+ private:
+  Transport& transport_;
+};
 
 // A size option: a power of two (rounded up) between lo and hi; 0 and *error if it is not
 // a number in that range.
@@ -423,12 +444,34 @@ void Source::run() {
     shared_->message = std::move(message);
     shared_->decode = decoder_->stats();
   };
-  // Handshakes come as datagrams, and only those have a sender to answer.
-  const bool answer_handshakes = transport_->datagrams();
+  // Only datagrams have a sender to answer; the decoder's keep-alives go out on this thread's
+  // clock, which the read timeout wakes at least every 100 ms.
+  const bool datagrams = transport_->datagrams();
+  TransportMessages messages(*transport_);
+  std::int64_t peers_copied_ns = 0;
+  // The decoder's statistics and connections, when no consumer holds the lock. The connections
+  // change with every datagram (last heard), so they are copied at most every 10 ms.
+  const auto publish_stats = [&](std::int64_t now_ns) {
+    std::unique_lock lock(shared_->status_mutex, std::try_to_lock);
+    if (!lock) return;
+    shared_->decode = decoder_->stats();
+    const std::span<const PeerStatus> peers = decoder_->peers();
+    if (!peers.empty() && now_ns - peers_copied_ns >= 10'000'000) {
+      shared_->peers.assign(peers.begin(), peers.end());
+      peers_copied_ns = now_ns;
+    }
+  };
   std::string why;
   while (shared_->running.load(std::memory_order_relaxed)) {
     const Transport::Read r = transport_->read(buffer, 100, &why);
-    if (r.status == Transport::Status::timeout) continue;
+    if (r.status == Transport::Status::timeout) {
+      if (datagrams) {
+        sink.arrival_ns = steady_ns();
+        decoder_->tick(sink.arrival_ns, sink, messages);
+        if (!decoder_->peers().empty()) publish_stats(sink.arrival_ns);
+      }
+      continue;
+    }
     if (r.status == Transport::Status::end) {
       set_state(SourceState::finished, "end of " + url_.path);
       return;
@@ -455,15 +498,14 @@ void Source::run() {
     // Before decoding, so a consumer that drains samples and then packets has the packet of
     // every sample it got.
     if (keeps_packets()) keep_packet(bytes, sink.arrival_ns, sink.origin, sink.wait_for_consumer);
-    // Some devices say hello until a server answers (Decoder::handshake_reply()).
-    if (answer_handshakes) {
-      const std::span<const std::uint8_t> reply = decoder_->handshake_reply(bytes);
-      if (!reply.empty()) transport_->reply(reply);
+    if (datagrams) {
+      // Some devices say hello, and more, until a server answers (Decoder::feed_datagram()).
+      decoder_->feed_datagram(bytes, sink.origin, sink.arrival_ns, sink, messages);
+      decoder_->tick(sink.arrival_ns, sink, messages);
+    } else {
+      decoder_->feed(bytes, sink);
     }
-    decoder_->feed(bytes, sink);
-    if (std::unique_lock lock(shared_->status_mutex, std::try_to_lock); lock) {
-      shared_->decode = decoder_->stats();
-    }
+    publish_stats(sink.arrival_ns);
   }
 }
 
@@ -558,6 +600,7 @@ SourceStatus Source::status() const {
     s.state = shared_->state;
     s.message = shared_->message;
     s.decode = shared_->decode;
+    s.peers = shared_->peers;
   }
   s.missed_by_consumer = shared_->missed.load(std::memory_order_relaxed);
   s.packets_missed_by_consumer = shared_->packets_missed.load(std::memory_order_relaxed);

@@ -14,6 +14,7 @@
 #include <charconv>
 #include <cstring>
 #include <map>
+#include <vector>
 
 #include "io/usb_hid.h"
 #include "microcap/io/transport.h"
@@ -73,20 +74,24 @@ class UdpTransport final : public Transport {
     const int ready = wait_readable(fd_, timeout_ms);
     if (ready == 0) return {Status::timeout};
     if (ready < 0) return error(why);
-    peer_len_ = sizeof peer_;
+    sockaddr_in from{};
+    socklen_t from_len = sizeof from;
     const ssize_t n = ::recvfrom(fd_, buffer.data(), buffer.size(), 0,
-                                 reinterpret_cast<sockaddr*>(&peer_), &peer_len_);
+                                 reinterpret_cast<sockaddr*>(&from), &from_len);
     if (n < 0) return errno == EAGAIN || errno == EINTR ? Read{Status::timeout} : error(why);
-    const std::uint64_t peer = (std::uint64_t(peer_.sin_addr.s_addr) << 16) | peer_.sin_port;
+    const std::uint64_t peer = (std::uint64_t(from.sin_addr.s_addr) << 16) | from.sin_port;
     const auto [it, added] = origins_.emplace(peer, std::uint32_t(origins_.size()));
+    if (added) senders_.push_back(from);
     origin_ = it->second;
     return {Status::data, std::size_t(n)};
   }
   bool datagrams() const override { return true; }
-  bool reply(std::span<const std::uint8_t> bytes) override {
-    if (peer_len_ == 0) return false;
-    return ::sendto(fd_, bytes.data(), bytes.size(), 0, reinterpret_cast<sockaddr*>(&peer_),
-                    peer_len_) == ssize_t(bytes.size());
+  bool send_to(std::uint32_t origin, std::span<const std::uint8_t> bytes) override {
+    if (origin >= senders_.size()) return false;
+    // MSG_DONTWAIT: a full send buffer costs this datagram, never the reader's time.
+    return ::sendto(fd_, bytes.data(), bytes.size(), MSG_DONTWAIT,
+                    reinterpret_cast<const sockaddr*>(&senders_[origin]),
+                    sizeof(sockaddr_in)) == ssize_t(bytes.size());
   }
   int local_port() const override { return port_; }
   std::uint32_t origin() const override { return origin_; }
@@ -102,9 +107,8 @@ class UdpTransport final : public Transport {
   }
   int fd_ = -1;
   int port_ = 0;
-  sockaddr_in peer_{};
-  socklen_t peer_len_ = 0;
   std::map<std::uint64_t, std::uint32_t> origins_;  // sender address and port -> origin
+  std::vector<sockaddr_in> senders_;                // origin -> sender address and port
   std::uint32_t origin_ = 0;
 };
 

@@ -69,6 +69,15 @@ class UdpSender {
                        sizeof to_),
               ssize_t(bytes.size()));
   }
+  // The next datagram sent back to this sender, empty after `timeout`.
+  std::vector<std::uint8_t> receive(std::chrono::milliseconds timeout) {
+    timeval wait{timeout.count() / 1000, (timeout.count() % 1000) * 1000};
+    ::setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &wait, sizeof wait);
+    std::vector<std::uint8_t> out(2048);
+    const ssize_t n = ::recv(fd_, out.data(), out.size(), 0);
+    out.resize(n > 0 ? std::size_t(n) : 0);
+    return out;
+  }
 
  private:
   int fd_;
@@ -193,6 +202,62 @@ TEST(Source, AnswersASlimeVrTrackersHandshakeThenStreams) {
   EXPECT_EQ(samples[0].sensor_id, 1u);
   EXPECT_EQ(samples[0].orientation, Quat(1, 0, 0, 0));
   ::close(fd);
+}
+
+TEST(Source, KeepsEachSlimeVrTrackerAliveOnItsOwn) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=slimevr", &error);
+  ASSERT_TRUE(source) << error;
+  // Two trackers: handshakes (type 3, number 0, then a body of 7 zero ints, firmware "t<n>").
+  UdpSender first(source->local_port()), second(source->local_port());
+  const auto hello = [](char name) {
+    std::vector<std::uint8_t> h(12 + 28 + 3, 0);
+    h[3] = 3;
+    h[40] = 2;
+    h[41] = 't';
+    h[42] = std::uint8_t(name);
+    return h;
+  };
+  first.send(hello('1'));
+  second.send(hello('2'));
+  for (UdpSender* tracker : {&first, &second}) {
+    const std::vector<std::uint8_t> reply = tracker->receive(2s);
+    ASSERT_EQ(reply.size(), 13u);
+    EXPECT_EQ(reply[0], 3);
+  }
+  // Whatever else happens, each gets a heartbeat (type 1) and a ping (type 10) within 500 ms,
+  // the ping echoed back as a tracker does.
+  for (int round = 0; round < 3; ++round) {
+    for (UdpSender* tracker : {&first, &second}) {
+      const auto started = std::chrono::steady_clock::now();
+      std::vector<std::uint8_t> beat, ping;
+      while ((beat.empty() || ping.empty()) && std::chrono::steady_clock::now() - started < 1s) {
+        std::vector<std::uint8_t> got = tracker->receive(1s);
+        if (got.size() == 12 && got[3] == 1) beat = got;
+        if (got.size() == 16 && got[3] == 10) ping = got;
+      }
+      ASSERT_FALSE(beat.empty()) << "round " << round;
+      ASSERT_FALSE(ping.empty()) << "round " << round;
+      EXPECT_LT(std::chrono::steady_clock::now() - started, 600ms);
+      tracker->send(ping);
+    }
+  }
+  SourceStatus st;
+  const auto deadline = std::chrono::steady_clock::now() + 2s;
+  do {
+    std::this_thread::sleep_for(20ms);
+    st = source->status();
+  } while ((st.peers.size() < 2 || st.peers[1].ping_ms < 0) && std::chrono::steady_clock::now() < deadline);
+  ASSERT_EQ(st.peers.size(), 2u);
+  EXPECT_EQ(st.peers[0].firmware, "t1");
+  EXPECT_EQ(st.peers[1].firmware, "t2");
+  for (const PeerStatus& p : st.peers) {
+    EXPECT_TRUE(p.connected);
+    EXPECT_EQ(p.connects, 1u);
+    EXPECT_GE(p.ping_ms, 0.0);
+    EXPECT_GE(p.messages_sent, 7u);
+  }
+  EXPECT_NE(st.peers[0].origin, st.peers[1].origin);
 }
 
 TEST(Source, FollowsACounterThatStartsAgain) {

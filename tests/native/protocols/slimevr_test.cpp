@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include "decoder_support.h"
+#include "slimevr_bytes.h"
 
 #include <bit>
 #include <cmath>
@@ -18,55 +19,6 @@ namespace microcap::slimevr {
 namespace {
 
 using testing::Collector;
-
-using Bytes = std::vector<std::uint8_t>;
-
-// Big-endian writers, built here from the layout rather than shared with the decoder.
-void put16(Bytes& out, std::uint16_t v) {
-  out.push_back(std::uint8_t(v >> 8));
-  out.push_back(std::uint8_t(v));
-}
-void put32(Bytes& out, std::uint32_t v) {
-  put16(out, std::uint16_t(v >> 16));
-  put16(out, std::uint16_t(v));
-}
-void put64(Bytes& out, std::uint64_t v) {
-  put32(out, std::uint32_t(v >> 32));
-  put32(out, std::uint32_t(v));
-}
-void putf(Bytes& out, float v) { put32(out, std::bit_cast<std::uint32_t>(v)); }
-
-Bytes header(std::uint32_t type, std::uint64_t number) {
-  Bytes out;
-  put32(out, type);
-  put64(out, number);
-  return out;
-}
-
-// Rotation data body: sensor id, data type, x, y, z, w, accuracy.
-Bytes rotation_body(std::uint8_t sensor, float x, float y, float z, float w, std::uint8_t accuracy = 3) {
-  Bytes out = {sensor, 1};
-  for (float c : {x, y, z, w}) putf(out, c);
-  out.push_back(accuracy);
-  return out;
-}
-Bytes rotation_body(std::uint8_t sensor, const Quat& q, std::uint8_t accuracy = 3) {
-  return rotation_body(sensor, q.x, q.y, q.z, q.w, accuracy);
-}
-
-Bytes packet(std::uint32_t type, std::uint64_t number, const Bytes& body = {}) {
-  Bytes out = header(type, number);
-  out.insert(out.end(), body.begin(), body.end());
-  return out;
-}
-
-// An inner packet of a bundle: u16 length (of type + body), u32 type, body.
-void put_inner(Bytes& bundle, std::uint32_t type, const Bytes& body = {},
-               std::optional<std::uint16_t> length = std::nullopt) {
-  put16(bundle, length ? *length : std::uint16_t(4 + body.size()));
-  put32(bundle, type);
-  bundle.insert(bundle.end(), body.begin(), body.end());
-}
 
 struct Fed {
   Collector c;
@@ -287,12 +239,7 @@ TEST(SlimeVr, HandshakeReplyBytes) {
   const Bytes expected = {0x03, 'H', 'e', 'y', ' ', 'O', 'V', 'R', ' ', '=', 'D', ' ', '5'};
   EXPECT_EQ(handshake_reply(), expected);
   EXPECT_EQ(handshake_reply().size(), 13u) << "no terminating NUL";
-  // The decoder names it as the answer to a handshake, and to nothing else, for the source.
-  const SlimeVrDecoder decoder;
-  const std::span<const std::uint8_t> reply = decoder.handshake_reply(packet(kHandshake, 0));
-  EXPECT_EQ(Bytes(reply.begin(), reply.end()), expected);
-  EXPECT_TRUE(decoder.handshake_reply(packet(kHeartbeat, 3)).empty());
-  EXPECT_TRUE(decoder.wake_command().empty());
+  EXPECT_TRUE(SlimeVrDecoder().wake_command().empty());
 }
 
 TEST(SlimeVr, RecognisesHandshakes) {

@@ -93,7 +93,18 @@ TEST(Xbus, MakesTheReferenceFrames) {
             (std::vector<std::uint8_t>{0xFA, 0xFF, 0x10, 0x00, 0xF1}));
   // What the source sends a device after every open, so that MTData2 flows.
   EXPECT_EQ(XbusDecoder().wake_command(), make_frame(kMidGoToMeasurement));
-  EXPECT_TRUE(XbusDecoder().handshake_reply(make_frame(kMidGoToMeasurement)).empty());
+  // A datagram of Xbus is decoded as bytes and owes its sender nothing.
+  struct Messages : MessageSink {
+    int sent = 0;
+    bool send(std::uint32_t, std::span<const std::uint8_t>) override { return ++sent, true; }
+  } messages;
+  XbusDecoder decoder;
+  Collector c;
+  decoder.feed_datagram(make_frame(kMidGoToMeasurement), 3, 1000, c, messages);
+  decoder.tick(5'000'000'000, c, messages);
+  EXPECT_EQ(messages.sent, 0);
+  EXPECT_TRUE(decoder.peers().empty());
+  EXPECT_EQ(decoder.stats().frames, 1u);
 }
 
 TEST(Xbus, DecodesTheReferenceMti300Frame) {

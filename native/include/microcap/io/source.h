@@ -47,6 +47,9 @@ struct SourceStatus {
   std::uint64_t packets_missed_by_consumer = 0;
   std::uint64_t packet_bytes_missed_by_consumer = 0;
   std::vector<SensorStats> sensors;  // by order of first appearance
+  // The devices keeping a connection with the source (Decoder::peers(): SlimeVR trackers), by
+  // first contact; empty for protocols without connections.
+  std::vector<PeerStatus> peers;
 };
 
 // Transport reads as the reader thread got them: one UDP datagram, or one chunk of a serial,

@@ -2,7 +2,8 @@
 // Transports: bytes in from a socket, a tty, a file, a USB or a HID device, as a source URL names
 // them. They know nothing of protocols: what a decoder wants sent (its wake command) comes in,
 // what the device describes of itself (its report descriptor) goes out, through the
-// protocol-neutral types of protocols/decoder.h.
+// protocol-neutral types of protocols/decoder.h, and what a decoder owes a sender goes back to it
+// by its number (send_to).
 #pragma once
 
 #include <cstddef>
@@ -32,8 +33,13 @@ class Transport {
   virtual bool reopen(std::string* why) { (void)why; return false; }
   // True when each read returns exactly one packet (UDP), so decoders see whole datagrams.
   virtual bool datagrams() const { return false; }
-  // Sends to the peer the last read came from (UDP replies, e.g. a handshake); false if none.
-  virtual bool reply(std::span<const std::uint8_t> bytes) { (void)bytes; return false; }
+  // Sends one datagram to sender `origin` (as origin() numbers them): the answers and keep-alives
+  // a decoder owes the devices talking to it (Decoder::feed_datagram, Decoder::tick). False when
+  // there is no such sender or the send failed; transports without senders send nothing.
+  virtual bool send_to(std::uint32_t origin, std::span<const std::uint8_t> bytes) {
+    (void)origin, (void)bytes;
+    return false;
+  }
   virtual int local_port() const { return 0; }
   // Which sender the last read came from: 0 for the first, 1 for the next new one... (UDP, where
   // several boards or trackers may send to one port with the same sensor ids); 0 elsewhere.

@@ -1,12 +1,14 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The interface every sensor protocol's decoder implements, protocol-neutral: how decoders
-// report what they drop, where their samples go, what a device must be sent to start streaming
-// or answered when it says hello, and what a device describes of its reports for the decoders
-// that need it. The sources (io/) know decoders through this and the registry alone.
+// report what they drop, where their samples go, what a device must be sent to start streaming,
+// what a device that keeps a connection is owed (answers to its datagrams, keep-alives) and what
+// is known of it, and what a device describes of its reports for the decoders that need it. The
+// sources (io/) know decoders through this and the registry alone.
 #pragma once
 
 #include <array>
 #include <cstdint>
+#include <limits>
 #include <span>
 #include <string>
 #include <vector>
@@ -51,6 +53,42 @@ class SampleSink {
   virtual void on_counter_only(std::uint32_t sensor_id, std::uint64_t counter) {
     (void)sensor_id, (void)counter;
   }
+  // A sample a decoder held back (waiting for a message that completes it) and emits outside the
+  // feed of its sender's datagram, from Decoder::tick(): `origin` names the sender, as
+  // Transport::origin() numbers them, where on_sample() means the sender being fed.
+  virtual void on_held_sample(std::uint32_t origin, const SensorSample& sample) {
+    (void)origin;
+    on_sample(sample);
+  }
+};
+
+// Where a decoder sends what it owes the devices that talk to it: the source implements it with
+// its transport (Transport::send_to), so that a decoder needs no socket and io/ no protocol.
+class MessageSink {
+ public:
+  virtual ~MessageSink() = default;
+  // Sends one datagram to sender `origin` (Transport::origin()); false if it could not go.
+  virtual bool send(std::uint32_t origin, std::span<const std::uint8_t> bytes) = 0;
+};
+
+// What a decoder knows of one device that keeps a connection with the source (a SlimeVR
+// tracker), one per sender. Times are the steady clock the samples are stamped with.
+struct PeerStatus {
+  std::uint32_t origin = 0;        // Transport::origin() of the sender; its sensors are origin << 8 | id
+  bool connected = false;          // heard from within the protocol's timeout
+  std::uint64_t connects = 0;      // connections: 1 from the first contact, + 1 per reconnection
+  std::int64_t connected_ns = 0;   // when it last (re)connected
+  std::int64_t last_heard_ns = 0;  // its last valid datagram
+  // Volts, and the charge 0..1; NaN until it says.
+  float battery_voltage = std::numeric_limits<float>::quiet_NaN();
+  float battery_level = std::numeric_limits<float>::quiet_NaN();
+  std::string firmware;            // as the device names it ("" until it says)
+  std::string mac;                 // "AA:BB:CC:DD:EE:FF" ("" until it says)
+  std::int32_t board = -1, mcu = -1, imu = -1, firmware_build = -1;  // the protocol's numbers; -1 unknown
+  bool features_answered = false;  // it asked which features the source has and was told
+  std::uint32_t sensors_acknowledged = 0;  // its sensors whose description was acknowledged
+  double ping_ms = -1.0;           // the last keep-alive's round trip; -1 until one came back
+  std::uint64_t messages_sent = 0;  // answers and keep-alives sent to it
 };
 
 // What a device says about its own input reports, read by the transport when it opens the
@@ -75,14 +113,26 @@ class Decoder {
   // reads (an Xsens device may wake in configuration mode); empty for devices that stream on
   // their own.
   virtual std::vector<std::uint8_t> wake_command() const { return {}; }
-  // The answer the source owes the sender of `datagram` when it is a handshake this protocol
-  // expects a server to answer (a SlimeVR tracker says hello until one does); empty otherwise.
-  // Valid as long as the decoder.
-  virtual std::span<const std::uint8_t> handshake_reply(
-      std::span<const std::uint8_t> datagram) const {
-    (void)datagram;
-    return {};
+  // One datagram from sender `origin` (Transport::origin()) that arrived at `arrival_ns`: decoded
+  // as feed() decodes it, and answered through `replies` where the protocol owes its sender an
+  // answer (a SlimeVR tracker says hello, describes its sensors and asks for the server's
+  // features until answered). The source calls this instead of feed() on datagram transports.
+  // Decoders without connections decode it as feed() and answer nothing.
+  virtual void feed_datagram(std::span<const std::uint8_t> datagram, std::uint32_t origin,
+                             std::int64_t arrival_ns, SampleSink& sink, MessageSink& replies) {
+    (void)origin, (void)arrival_ns, (void)replies;
+    feed(datagram, sink);
   }
+  // The source's reader calls this after every datagram and at least every 100 ms when none
+  // comes (its read timeout): sends each known sender what is due by `now_ns` (keep-alives a
+  // device needs to keep its connection) and emits samples held back too long. Costs a compare
+  // when nothing is due, and nothing at all for protocols without connections.
+  virtual void tick(std::int64_t now_ns, SampleSink& sink, MessageSink& messages) {
+    (void)now_ns, (void)sink, (void)messages;
+  }
+  // The devices keeping a connection, by first contact (empty for protocols without
+  // connections). Changes on the thread that feeds the decoder; valid until it next feeds.
+  virtual std::span<const PeerStatus> peers() const { return {}; }
   const DecodeStats& stats() const { return stats_; }
 
  protected:
