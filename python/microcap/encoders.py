@@ -197,3 +197,68 @@ def slimevr_bundle(number: int, inner: Iterable[Tuple[int, bytes]]) -> bytes:
             raise EncodeError("slimevr: an inner packet holds at most 65535 bytes")
         body += struct.pack(">H", len(inner_packet)) + inner_packet
     return slimevr_packet(SLIMEVR_BUNDLE, number, body)
+
+
+# --- SlimeVR: the connection between a tracker and its server ------------------------------------
+# (../shared/reference/protocols.md; the layouts protocols.md does not give are the SlimeVR
+# server's and firmware's, as their packet definitions read them.)
+
+SLIMEVR_SERVER_HEARTBEAT = 1   # server -> tracker: u32 1 | u64 number; answered with type 0
+SLIMEVR_PING = 10              # server -> tracker: ... | i32 ping id; the tracker echoes it whole
+SLIMEVR_BATTERY = 12           # tracker -> server: f32 voltage, f32 level (0..1)
+SLIMEVR_SENSOR_INFO = 15       # tracker: u8 id, u8 state, u8 IMU type; server: u32 15 | u8 id | u8 state
+SLIMEVR_FEATURE_FLAGS = 22     # both ways: header, then flag bytes, bit n in byte n // 8
+SLIMEVR_SERVER_FEATURE_BUNDLES = 0  # the server's flag bit: it parses bundles (type 100)
+SLIMEVR_SENSOR_OK = 1          # sensor state: working
+
+
+def slimevr_feature_flags(number: int, flags: bytes = b"\x00") -> bytes:
+    """A tracker's feature flags (type 22): it repeats them until the server answers with its own."""
+    return slimevr_packet(SLIMEVR_FEATURE_FLAGS, number, bytes(flags))
+
+
+def slimevr_sensor_info(number: int, sensor_id: int, state: int = SLIMEVR_SENSOR_OK,
+                        imu_type: int = 0) -> bytes:
+    """A tracker's sensor info (type 15), repeated every second until the server acknowledges the
+    state."""
+    return slimevr_packet(SLIMEVR_SENSOR_INFO, number, struct.pack(">BBB", sensor_id, state, imu_type))
+
+
+def slimevr_battery(number: int, voltage: float, level: float) -> bytes:
+    """A tracker's battery (type 12): volts and the charge 0..1."""
+    return slimevr_packet(SLIMEVR_BATTERY, number, struct.pack(">ff", voltage, level))
+
+
+def slimevr_server_message(datagram: bytes) -> Tuple[int, Optional[int], bytes]:
+    """(type, packet number or None, body) of a datagram a server sends a tracker. The handshake
+    reply (first byte 3) and the sensor info acknowledgement (type 15) carry no packet number;
+    everything else is u32 type | u64 number | body. EncodeError when it is too short to be one."""
+    data = bytes(datagram)
+    if data[:1] == bytes([SLIMEVR_HANDSHAKE]):
+        return SLIMEVR_HANDSHAKE, None, data[1:]
+    if len(data) >= 6 and struct.unpack(">I", data[:4])[0] == SLIMEVR_SENSOR_INFO:
+        return SLIMEVR_SENSOR_INFO, None, data[4:]
+    if len(data) < 12:
+        raise EncodeError(f"slimevr: a server packet has a 12-byte header, got {len(data)} bytes")
+    packet_type, number = struct.unpack(">IQ", data[:12])
+    return packet_type, number, data[12:]
+
+
+def slimevr_has_flag(flags: bytes, bit: int) -> bool:
+    """Whether feature flag `bit` is set in flag bytes (bit n in byte n // 8, at 1 << n % 8)."""
+    return bit // 8 < len(flags) and bool(flags[bit // 8] & (1 << bit % 8))
+
+
+def slimevr_split_bundle(datagram: bytes) -> Optional[list]:
+    """A bundle's inner packets as packets of their own, each with the bundle's packet number (what
+    a tracker sends when its server does not take bundles); None if it is not a bundle."""
+    data = bytes(datagram)
+    if len(data) < 12 or struct.unpack(">I", data[:4])[0] != SLIMEVR_BUNDLE:
+        return None
+    header, pos, out = data[4:12], 12, []
+    while pos + 2 <= len(data):
+        (length,) = struct.unpack(">H", data[pos:pos + 2])
+        inner = data[pos + 2:pos + 2 + length]
+        out.append(inner[:4] + header + inner[4:])
+        pos += 2 + length
+    return out

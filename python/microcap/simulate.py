@@ -25,13 +25,18 @@ Protocols (SimulationOptions.protocol)
               be told apart: xbus takes exactly one sensor (`sensors` with one entry; on the
               command line --sensor JOINT), reported as sensor 0. File, serial or UDP sinks.
     slimevr   A SlimeVR tracker over UDP only (a datagram protocol: a file or a serial line keeps
-              no datagram boundaries). It sends handshakes (packet number 0) every 0.5 s until
+              no datagram boundaries). It sends handshakes (packet number 0) once a second until
               the server answers with 3 "Hey OVR =D 5" (or fails after handshake_timeout_s, naming
               the address), then from the same socket rotation data, one packet per sensor and
               instant, numbered 1, 2, 3, ... in the order generated (instant by instant, sensors in
               order), or with `bundle` one bundle per instant holding every sensor, numbered
               1 + sample index. Sensor ids 0, 1, ... in the order of `sensors`; a MicroCap
-              Source reports them as they are for the first tracker sending to its port.
+              Source reports them as they are for the first tracker sending to its port. The
+              connection is a real tracker's (slimevr_tracker.py): it drops a server silent for
+              3 s (what it makes meanwhile is lost) and looks for it again, sends bundles only
+              once the server's feature flags allow them (before, a bundle's packets go one by
+              one), and repeats its sensor info until acknowledged; run()'s summary has its
+              "tracker" counts (reconnects, timeouts, dropped_without_server, ...).
     The faults (loss, reorder, duplicate) act on what goes on the wire: frames, messages,
     datagrams (so for slimevr without bundles, single sensors' packets).
 
@@ -102,6 +107,7 @@ import numpy as np
 
 from . import _core
 from . import encoders
+from .slimevr_tracker import SlimeVrTracker
 from ._core import quat
 from .bvh import Bvh, BvhError, read_bvh
 
@@ -493,7 +499,7 @@ def run(motion_path, sink: str, options: SimulationOptions, realtime: bool = Tru
     if truth_path is None:
         truth_path = (sink[len("file://"):] + ".truth.npz") if sink.startswith("file://") \
             else "microcap-simulation-truth.npz"
-    send, close = _open_sink(sink, options, progress, handshake_timeout_s)
+    send, close, report = _open_sink(sink, options, progress, handshake_timeout_s)
     try:
         np.savez(truth_path, **truth)
         start = time.monotonic()
@@ -507,7 +513,7 @@ def run(motion_path, sink: str, options: SimulationOptions, realtime: bool = Tru
         close()
     return {"frames_sent": len(units), "frames_lost": len(truth["lost_counters"]),
             "sensors": len(truth["sensor_ids"]), "truth": truth_path,
-            "protocol": options.protocol}
+            "protocol": options.protocol, **report()}
 
 
 def _udp_address(sink: str) -> Tuple[str, int]:
@@ -522,31 +528,30 @@ def _udp_address(sink: str) -> Tuple[str, int]:
 
 
 def _open_sink(sink: str, options: SimulationOptions, progress, handshake_timeout_s: float):
+    """(send, close, report): report() is what the sink adds to run()'s summary."""
     if sink.startswith("udp://"):
         address = _udp_address(sink)
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if options.protocol != "slimevr":
-            return (lambda b: s.sendto(b, address)), s.close
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            return (lambda b: s.sendto(b, address)), s.close, dict
+        # A tracker's connection, as its firmware keeps it (slimevr_tracker.py); sensor ids are
+        # 0, 1, ... in the order of `sensors`, as _encode numbers them.
+        mac = bytes([0x02, 0x4D, 0x43]) + int(options.seed & 0xFFFFFF).to_bytes(3, "big")  # locally administered
+        tracker = SlimeVrTracker(address, range(len(options.sensors)), mac)
         try:
-            _slimevr_handshake(s, address, handshake_timeout_s, options.seed)
+            tracker.connect(handshake_timeout_s)
         except BaseException:
-            s.close()
+            tracker.close()
             raise
-
-        def send(datagram):
-            try:
-                s.send(datagram)
-            except ConnectionRefusedError:
-                pass  # the server went away for a moment: a tracker keeps sending
-        return send, s.close
+        return tracker.send, tracker.close, lambda: {"tracker": tracker.summary()}
     if sink.startswith("file://"):
         f = open(sink[len("file://"):], "wb")
-        return f.write, f.close
+        return f.write, f.close, dict
     if sink == "serial":
         pty = _PseudoTerminal(progress)
         if progress:
             progress(f"serial: streaming on {pty.name} (open serial://{pty.name}?protocol={options.protocol})")
-        return pty.write, pty.close
+        return pty.write, pty.close, dict
     raise SimulationError(f"sink '{sink}': expected udp://HOST:PORT, file://PATH or serial")
 
 
@@ -596,41 +601,6 @@ class _PseudoTerminal:
             os.close(self.slave)
         if self.dropped_bytes and self.progress:
             self.progress(f"serial: {self.dropped_bytes} bytes dropped: nobody read {self.name}")
-
-
-def _slimevr_handshake(s: socket.socket, address: Tuple[str, int], timeout_s: float, seed: int):
-    """Says hello every 0.5 s, as a tracker does, until the server answers; the socket stays
-    connected to the server, so every later packet comes from the same address and port."""
-    s.connect(address)
-    mac = bytes([0x02, 0x4D, 0x43]) + int(seed & 0xFFFFFF).to_bytes(3, "big")  # locally administered
-    hello = encoders.slimevr_handshake(0, mac=mac)
-    deadline = time.monotonic() + timeout_s
-    refused = False
-    while True:
-        try:
-            s.send(hello)
-        except ConnectionRefusedError:
-            refused = True
-        resend = min(deadline, time.monotonic() + 0.5)
-        while (left := resend - time.monotonic()) > 0:
-            s.settimeout(left)
-            try:
-                reply = s.recv(2048)
-            except socket.timeout:
-                break
-            except ConnectionRefusedError:
-                refused = True
-                time.sleep(min(0.05, max(0.0, resend - time.monotonic())))
-                continue
-            if encoders.is_slimevr_handshake_reply(reply):
-                s.settimeout(None)
-                return
-        if time.monotonic() >= deadline:
-            raise TimeoutError(
-                f"slimevr: no answer to the tracker handshake from udp://{address[0]}:{address[1]} "
-                f"within {timeout_s:g} s" + (" (the port refused: nothing listens there)" if refused else "")
-                + f"; start a SlimeVR server or a MicroCap source (udp://{address[0]}:{address[1]}"
-                f"?protocol=slimevr) there first")
 
 
 def simulate_to_take(motion_path, options: SimulationOptions, take_path: str) -> dict:

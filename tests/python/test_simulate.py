@@ -431,7 +431,7 @@ def test_slimevr_waits_for_the_server_and_names_it(short_motion, tmp_path):
         except BlockingIOError:
             break
     silent.close()
-    assert 2 <= len(hellos) <= 4  # repeated every 0.5 s
+    assert len(hellos) == 2  # repeated once a second, as the firmware does
     assert all(h[:12] == b"\0\0\0\x03" + bytes(8) for h in hellos)  # handshake, packet number 0
 
 
