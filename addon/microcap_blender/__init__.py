@@ -13,6 +13,7 @@ mode uses the same ones):
   deform        the native skin on a mesh: binding, polygon groups split off, point caches
   batch         many recordings converted in one Blender run (scripts/batch_convert.py)
   qmath         microcap.qmath, looked up on first use (these modules import without it)
+  connections   a live source's connected devices (SlimeVR trackers) as short rows for the panel
 
 On top of them (need bpy, imported by register()):
 

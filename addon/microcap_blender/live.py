@@ -47,7 +47,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from . import blender_frames, mapping as mapping_mod, retarget
+from . import blender_frames, connections, mapping as mapping_mod, retarget
 from .armature import require_armature
 from .core import require
 from .errors import LiveError, MicroCapBlenderError, NotAnArmatureError, SourceError
@@ -560,10 +560,12 @@ def _percentiles(values, scale):
 def live_status() -> dict:
     """The session's state for the panel and tests: url, armature, calibration, recording,
     countdown, and per sensor {sensor_id, segment, rate_hz, missing, age_s, latency_ms (now -
-    arrival of the sample last used), stillness_deg, quality}; latency_ms / work_ms statistics."""
+    arrival of the sample last used), stillness_deg, quality}; latency_ms / work_ms statistics;
+    per connected device (a SlimeVR tracker) its link, battery and last reconnect
+    (connections.describe)."""
     s = _session
     if s is None:
-        return {"running": False, "message": _last_message, "sensors": []}
+        return {"running": False, "message": _last_message, "sensors": [], "connections": []}
     st = s.source.status()
     calibration = s.solver.calibration
     cal = dict(zip(s.solver.sensor_ids, calibration.sensors)) if calibration is not None else {}
@@ -600,6 +602,7 @@ def live_status() -> dict:
         "recording": s.writer is not None, "take_path": s.take_path,
         "message": s.message, "warnings": list(s.warnings), "ticks": s.ticks,
         "posed_ticks": s.posed_ticks, "sensors": sorted(sensors, key=lambda d: d["sensor_id"]),
+        "connections": connections.describe_all(st["connections"], s.assignment),
         "latency_ms": _percentiles(s.latencies_ns, 1e-6), "work_ms": _percentiles(s.work_ns, 1e-6),
     }
 

@@ -2,7 +2,7 @@
 """The 3D view sidebar (N panel), tab "MicroCap": Live (source, armature, start / stop),
 Mapping (auto-detect or load a preset into a joint -> bone table, edit it, save it as a preset),
 Calibrate (pose, countdown, heading reset, nudge), Sensors (per sensor: rate, missing, age,
-latency, calibration quality), Record & Bake, and Deform (split polygon groups, export the
+latency, calibration quality; per SlimeVR tracker: link, battery, last reconnect, details), Record & Bake, and Deform (split polygon groups, export the
 take's deformed mesh as a point cache). Drawing only reads live.live_status() and the
 scene's settings; every button is an operator of operators.py."""
 from __future__ import annotations
@@ -132,6 +132,20 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
             grid.label(text=f"{s['age_s'] * 1000:.0f} ms" if s["age_s"] >= 0 else "-")
             grid.label(text=f"{s['latency_ms']:.1f} ms" if s["latency_ms"] is not None else "-")
             grid.label(text=s["quality"])
+        if status["connections"]:  # devices that keep a connection: SlimeVR trackers
+            box = self.layout.box()
+            table = box.grid_flow(columns=4, row_major=True, align=True)
+            for head in ("Tracker", "Link", "Battery", "Reconnect"):
+                table.label(text=head)
+            for c in status["connections"]:
+                table.label(text=c["name"], icon="LINKED" if c["connected"] else "UNLINKED")
+                table.label(text=c["link"])
+                table.label(text=c["battery"])
+                table.label(text=c["reconnect"])
+            details = box.column(align=True)
+            details.scale_y = 0.8
+            for c in status["connections"]:
+                details.label(text=f"{c['name']}: {c['details']}")
 
 
 class MICROCAP_PT_record(_Panel, bpy.types.Panel):

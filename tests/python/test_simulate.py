@@ -6,13 +6,14 @@ import json
 import math
 import os
 import socket
+import struct
 import time
 
 import numpy as np
 import pytest
 
 import microcap
-from microcap import cli, quat
+from microcap import cli, encoders, quat
 from microcap.bvh import BvhError, read_bvh
 from microcap.simulate import DEFAULT_SENSORS, SimulationError, SimulationOptions, run, simulate
 
@@ -410,6 +411,88 @@ def test_slimevr_tracker_streams_to_a_source(short_motion, tmp_path, bundle):
         np.testing.assert_array_equal(truth["counter"].ravel(), np.arange(n * len(DEFAULT_SENSORS)) + 1)
     arrival = got["arrival_ns"][got["sensor_id"] == 0] * 1e-9
     assert arrival[-1] - arrival[0] == pytest.approx(truth["time_s"][-1], abs=0.25)  # real time
+    # The connection held, the server's features were asked for and its answer used, and every
+    # sensor's info acknowledged.
+    tracker = summary["tracker"]
+    assert tracker["reconnects"] == 0 and tracker["timeouts"] == 0 and tracker["dropped_without_server"] == 0
+    assert tracker["bundles"] and tracker["feature_flags_sent"] == 1
+    assert tracker["bundles_split"] <= (2 if bundle else 0)
+    assert tracker["sensor_info_sent"] == len(DEFAULT_SENSORS)
+    [connection] = status["connections"]
+    assert connection["features_answered"] and connection["sensors_acknowledged"] == len(DEFAULT_SENSORS)
+    assert connection["reconnects"] == 0 and connection["firmware"] == encoders.SLIMEVR_FIRMWARE
+
+
+def test_slimevr_tracker_drops_a_silent_server_and_finds_it_again(short_motion, tmp_path):
+    """A server that answers for a while, then goes silent, then answers again: the simulated
+    tracker keeps sending for 3 s, then only looks for it, once a second, and comes back."""
+    import threading
+
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind(("127.0.0.1", 0))
+    server.settimeout(0.05)
+    heard, state = [], {"answer": True, "silent_at": None, "stop": False, "last_sent": 0.0}
+
+    def answer(data, tracker):
+        server.sendto(data, tracker)
+        state["last_sent"] = time.monotonic()
+
+    def serve():
+        last_beat = 0.0
+        while not state["stop"]:
+            try:
+                data, tracker = server.recvfrom(2048)
+                heard.append((time.monotonic(), struct.unpack(">I", data[:4])[0]))
+            except socket.timeout:
+                data = None
+            if not state["answer"]:
+                continue
+            kind = heard[-1][1] if data else None
+            if kind == encoders.SLIMEVR_HANDSHAKE:
+                answer(b"\x03Hey OVR =D 5", tracker)
+            elif kind == encoders.SLIMEVR_FEATURE_FLAGS:
+                answer(struct.pack(">IQB", 22, 1, 1), tracker)
+            elif kind == encoders.SLIMEVR_SENSOR_INFO:
+                answer(struct.pack(">IBB", 15, data[12], data[13]), tracker)
+            if heard and time.monotonic() - last_beat > 0.4:
+                last_beat = time.monotonic()
+                answer(struct.pack(">IQ", 1, 0), tracker)
+
+    worker = threading.Thread(target=serve)
+    worker.start()
+
+    def go_silent_then_answer():
+        time.sleep(1.5)
+        state["answer"], state["silent_at"] = False, time.monotonic()
+        time.sleep(0.1)  # the serving loop's last pass with answers is over
+        state["last_sent_while_answering"] = state["last_sent"]
+        time.sleep(4.6)
+        state["answer"] = True
+
+    switch = threading.Thread(target=go_silent_then_answer)
+    switch.start()
+    try:
+        options = SimulationOptions(protocol="slimevr", bundle=True, loop=8, seed=3)
+        summary = run(short_motion, f"udp://127.0.0.1:{server.getsockname()[1]}", options,
+                      realtime=True, truth_path=str(tmp_path / "truth.npz"))
+    finally:
+        switch.join()
+        state["stop"] = True
+        worker.join()
+        server.close()
+    tracker = summary["tracker"]
+    assert tracker["timeouts"] == 1 and tracker["connections"] == 2 and tracker["reconnects"] == 1
+    assert tracker["dropped_without_server"] > 50
+    silent_at = state["silent_at"]
+    data = [t - silent_at for t, kind in heard if kind == encoders.SLIMEVR_BUNDLE]
+    hellos = [t - silent_at for t, kind in heard if kind == encoders.SLIMEVR_HANDSHAKE and t > silent_at]
+    stopped = max(t for t in data if t < 4.0)
+    last_sent = state["last_sent_while_answering"] - silent_at
+    assert 2.95 < stopped - last_sent < 3.2, "kept sending for the 3 s the firmware waits"
+    assert not [t for t in data if stopped < t < 4.6], "nothing but handshakes while looking"
+    assert len(hellos) >= 2 and all(0.9 < d < 1.2 for d in np.diff(hellos[:-1]))
+    assert hellos[0] == pytest.approx(stopped, abs=0.15)
+    assert [t for t in data if t > 4.6], "streams again once answered"
 
 
 def test_slimevr_waits_for_the_server_and_names_it(short_motion, tmp_path):
