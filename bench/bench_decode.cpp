@@ -1,7 +1,8 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // Decode throughput of each protocol in MB/s, beside a memcpy of the same bytes in the same run.
 // SlimeVR, a datagram protocol, is fed one datagram per call as the UDP source does, beside a
-// memcpy and a bare recv() of the same datagrams.
+// memcpy and a bare recv() of the same datagrams, and served as the source serves trackers
+// (feed_datagram() and tick()).
 #include <arpa/inet.h>
 #include <benchmark/benchmark.h>
 #include <netinet/in.h>
@@ -176,6 +177,34 @@ void BM_DecodeDatagrams(benchmark::State& state) {
                                                      benchmark::Counter::kIsRate);
 }
 
+// What the UDP source does per datagram for SlimeVR: feed_datagram() (decoding, answering, the
+// tracker's status) and tick() (keep-alives due), from 4 trackers, the clock moving 1 ms a
+// datagram; the messages go to a sink that drops them.
+void BM_ServeDatagrams(benchmark::State& state) {
+  struct Drop : MessageSink {
+    std::uint64_t sent = 0;
+    bool send(std::uint32_t, std::span<const std::uint8_t>) override { return ++sent, true; }
+  };
+  const Datagrams d = slimevr_datagrams();
+  std::size_t samples = 0;
+  for (auto _ : state) {
+    auto decoder = make_decoder("slimevr", nullptr);
+    CountingSink sink;
+    Drop messages;
+    for (std::size_t i = 0; i < d.count(); ++i) {
+      const std::int64_t now_ns = std::int64_t(i) * 1'000'000;
+      decoder->feed_datagram(d[i], std::uint32_t(i & 3), now_ns, sink, messages);
+      decoder->tick(now_ns, sink, messages);
+    }
+    samples = sink.samples;
+    benchmark::DoNotOptimize(messages.sent);
+  }
+  if (samples == 0) state.SkipWithError("the benchmark datagrams do not all decode");
+  state.SetBytesProcessed(std::int64_t(state.iterations() * d.bytes.size()));
+  state.counters["datagrams/s"] = benchmark::Counter(double(state.iterations()) * double(d.count()),
+                                                     benchmark::Counter::kIsRate);
+}
+
 // The least a recv does per datagram: copy it into the reader's buffer.
 void BM_MemcpyDatagrams(benchmark::State& state) {
   const Datagrams d = slimevr_datagrams();
@@ -270,6 +299,7 @@ BENCHMARK_CAPTURE(BM_Decode, xbus, "xbus", xbus_stream);
 BENCHMARK_CAPTURE(BM_Decode, bno08x_rvc, "bno08x-rvc", bno_stream);
 BENCHMARK(BM_Memcpy);
 BENCHMARK(BM_DecodeDatagrams)->Name("BM_Decode/slimevr_datagrams");
+BENCHMARK(BM_ServeDatagrams)->Name("BM_Serve/slimevr_datagrams");
 BENCHMARK(BM_MemcpyDatagrams)->Name("BM_Memcpy/slimevr_datagrams");
 BENCHMARK(BM_RecvDatagrams)->Name("BM_Recv/slimevr_datagrams")->UseManualTime();
 
