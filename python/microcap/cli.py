@@ -282,6 +282,11 @@ def cmd_simulate(args) -> int:
           f"{'datagrams' if args.protocol == 'slimevr' else 'frames'} of {summary['sensors']} "
           f"sensors to {args.to} ({summary['frames_lost']} lost on purpose); ground truth in "
           f"{summary['truth']}", file=sys.stderr)
+    if "tracker" in summary:  # slimevr: the connection as the tracker kept it
+        t = summary["tracker"]
+        print(f"tracker: {t['reconnects']} reconnects after {t['timeouts']} server time-outs, "
+              f"{t['dropped_without_server']} datagrams dropped without a server, "
+              f"{'bundles' if t['bundles'] else 'no bundles (the server allowed none)'}", file=sys.stderr)
     return 0
 
 

@@ -518,6 +518,15 @@ def test_slimevr_waits_for_the_server_and_names_it(short_motion, tmp_path):
     assert all(h[:12] == b"\0\0\0\x03" + bytes(8) for h in hellos)  # handshake, packet number 0
 
 
+def test_slimevr_connection_from_the_command_line(short_motion, tmp_path, capsys):
+    with microcap.Source("udp://127.0.0.1:0?protocol=slimevr") as source:
+        assert cli.main(["simulate", "--motion", short_motion, "--protocol", "slimevr", "--bundle",
+                         "--to", f"udp://127.0.0.1:{source.local_port}",
+                         "--truth", str(tmp_path / "truth.npz")]) == 0
+    err = capsys.readouterr().err
+    assert "tracker: 0 reconnects after 0 server time-outs, 0 datagrams dropped without a server, bundles" in err
+
+
 def test_slimevr_refused_port_from_the_command_line(short_motion, capsys):
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
