@@ -110,3 +110,29 @@ def test_slimevr_handshake_layout():
     assert encoders.is_slimevr_handshake_reply(b"\x03Hey OVR =D 5")
     assert not encoders.is_slimevr_handshake_reply(b"\x03Hey")
     assert not encoders.is_slimevr_handshake_reply(hello)
+
+
+def test_slimevr_connection_packets():
+    """The tracker's side of the connection, byte for byte, and read by MicroCap's decoder as
+    valid packets; the server's side as a tracker parses it."""
+    assert encoders.slimevr_feature_flags(7, b"\x05") == struct.pack(">IQB", 22, 7, 5)
+    assert encoders.slimevr_sensor_info(8, 2) == struct.pack(">IQBBB", 15, 8, 2, 1, 0)
+    assert encoders.slimevr_battery(9, 3.9, 0.5) == struct.pack(">IQff", 12, 9, 3.9, 0.5)
+    d = microcap.Decoder("slimevr")
+    for packet in (encoders.slimevr_feature_flags(1), encoders.slimevr_sensor_info(2, 0),
+                   encoders.slimevr_battery(3, 4.1, 1.0)):
+        d.feed(packet)
+    assert d.stats["other_messages"] == 3 and sum(d.stats["dropped"].values()) == 0
+    assert encoders.slimevr_server_message(b"\x03Hey OVR =D 5") == (3, None, b"Hey OVR =D 5")
+    assert encoders.slimevr_server_message(struct.pack(">IBB", 15, 4, 1)) == (15, None, b"\x04\x01")
+    assert encoders.slimevr_server_message(struct.pack(">IQi", 10, 6, -1)) == (10, 6, struct.pack(">i", -1))
+    with pytest.raises(encoders.EncodeError, match="12-byte header"):
+        encoders.slimevr_server_message(struct.pack(">IB", 1, 0))
+    assert encoders.slimevr_has_flag(b"\x01", 0) and not encoders.slimevr_has_flag(b"\x02", 0)
+    assert encoders.slimevr_has_flag(b"\x00\x04", 10) and not encoders.slimevr_has_flag(b"\x01", 9)
+    # A bundle split into packets of their own keeps the bundle's number on each.
+    rotation = encoders.slimevr_rotation_body(3, (0, 0, 0, 1))
+    bundle = encoders.slimevr_bundle(42, [(encoders.SLIMEVR_ROTATION_DATA, rotation), (0, b"")])
+    assert encoders.slimevr_split_bundle(bundle) == [encoders.slimevr_rotation(42, 3, (0, 0, 0, 1)),
+                                                    encoders.slimevr_packet(0, 42)]
+    assert encoders.slimevr_split_bundle(encoders.slimevr_rotation(1, 0, (0, 0, 0, 1))) is None
