@@ -293,3 +293,26 @@ def test_malformed_control_packets_are_counted_drops():
         assert status["connections"][0]["battery_level"] is None
         assert tracker.connected and tracker.timeouts == 0
         assert len(source.drain()["sensor_id"]) == len(tracker.sent)
+
+
+def test_accelerations_go_into_takes(tmp_path):
+    with microcap.Source("udp://127.0.0.1:0?protocol=slimevr") as source:
+        tracker = Tracker(source.local_port, [0, 1], "t")
+        connect([tracker])
+        run_trackers([tracker], 1.0)
+        assert wait_for(lambda: source.status()["sensors"] and
+                        sum(s["samples"] for s in source.status()["sensors"]) == len(tracker.sent))
+        got = source.drain()
+        path = str(tmp_path / "slimevr.mctake")
+        with microcap.TakeWriter(path, {"source": "test"}) as take:
+            take.append(take.add_source(source.url, "slimevr"), got)
+    stored = microcap.read_take(path)["sensors"]
+    assert len(stored) == 2
+    for sensor in stored.values():
+        a = sensor["acceleration"]
+        assert len(a) > 90 and not np.isnan(a[1:]).any()
+        k = np.arange(len(a))
+        s = int(round(-2 * a[1, 1]))  # acceleration(k, s)[1] is -0.5 s: which sensor this is
+        want = np.array([acceleration(i, s) for i in k], np.float32)
+        ok = ~np.isnan(a[:, 0])
+        np.testing.assert_allclose(a[ok], want[ok], rtol=0, atol=1e-6)
