@@ -29,7 +29,7 @@ Protocols (SimulationOptions.protocol)
               be told apart: xbus takes exactly one sensor (`sensors` with one entry; on the
               command line --sensor JOINT), reported as sensor 0. File, serial or UDP sinks.
     slimevr   A SlimeVR tracker over UDP only (a datagram protocol: a file or a serial line keeps
-              no datagram boundaries). It sends handshakes (packet number 0) every 0.5 s until
+              no datagram boundaries). It sends handshakes (packet number 0) once a second until
               the server answers with 3 "Hey OVR =D 5" (or fails after handshake_timeout_s, naming
               the address), then from the same socket rotation data, one packet per sensor and
               instant, numbered 1, 2, 3, ... in the order generated (instant by instant, sensors in
@@ -37,7 +37,12 @@ Protocols (SimulationOptions.protocol)
               1 + sample index. With imu each rotation packet is followed by an accel packet of
               the same sensor (type 4, numbered next), or the bundle holds both. Sensor ids 0, 1,
               ... in the order of `sensors`; a MicroCap Source reports them as they are for the
-              first tracker sending to its port.
+              first tracker sending to its port. The connection is a real tracker's
+              (slimevr_tracker.py): it drops a server silent for 3 s (what it makes meanwhile is
+              lost) and looks for it again, sends bundles only once the server's feature flags
+              allow them (before, a bundle's packets go one by one), and repeats its sensor info
+              until acknowledged; run()'s summary has its "tracker" counts (reconnects, timeouts,
+              dropped_without_server, ...).
     bno08x-rvc  A BNO08x in UART-RVC mode (encoders.py): 19-byte frames of yaw, pitch, roll
               (0.01°) and acceleration (mg), index = sample index mod 256, no device clock and no
               sensor id, so one sensor (--sensor JOINT), reported as sensor 0. Its acceleration
@@ -606,7 +611,8 @@ def run(motion_path, sink: str, options: SimulationOptions, realtime: bool = Tru
     if truth_path is None:
         truth_path = (sink[len("file://"):] + ".truth.npz") if sink.startswith("file://") \
             else "microcap-simulation-truth.npz"
-    send, close = open_sink(sink, options.protocol, options.seed, progress, handshake_timeout_s)
+    send, close, report = open_sink(sink, options.protocol, options.seed, len(options.sensors),
+                                    progress, handshake_timeout_s)
     try:
         np.savez(truth_path, **truth)
         start = time.monotonic()
@@ -620,7 +626,7 @@ def run(motion_path, sink: str, options: SimulationOptions, realtime: bool = Tru
         close()
     return {"frames_sent": len(units), "frames_lost": len(truth["lost_counters"]),
             "sensors": len(truth["sensor_ids"]), "truth": truth_path,
-            "protocol": options.protocol}
+            "protocol": options.protocol, **report()}
 
 
 def simulate_to_take(motion_path, options: SimulationOptions, take_path: str) -> dict:

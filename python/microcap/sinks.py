@@ -1,6 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Where the simulator's bytes go: a UDP socket (for slimevr after the tracker's handshake), a
-file, or a pseudo-terminal standing in for a serial line."""
+"""Where the simulator's bytes go: a UDP socket (for slimevr a tracker's connection), a file, or a
+pseudo-terminal standing in for a serial line."""
 from __future__ import annotations
 
 import fcntl
@@ -12,7 +12,7 @@ import time
 import tty
 from typing import Tuple
 
-from . import encoders
+from .slimevr_tracker import SlimeVrTracker
 
 
 def udp_address(sink: str) -> Tuple[str, int]:
@@ -26,33 +26,32 @@ def udp_address(sink: str) -> Tuple[str, int]:
     return host or "127.0.0.1", number
 
 
-def open_sink(sink: str, protocol: str, seed: int, progress, handshake_timeout_s: float):
-    """(send, close) for the sink; slimevr over UDP shakes hands first."""
+def open_sink(sink: str, protocol: str, seed: int, sensor_count: int, progress,
+              handshake_timeout_s: float):
+    """(send, close, report) for the sink: report() is what the sink adds to run()'s summary.
+    slimevr over UDP is a tracker's connection, as its firmware keeps it (slimevr_tracker.py)."""
     if sink.startswith("udp://"):
         address = udp_address(sink)
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         if protocol != "slimevr":
-            return (lambda b: s.sendto(b, address)), s.close
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            return (lambda b: s.sendto(b, address)), s.close, dict
+        # Sensor ids are 0, 1, ... in the order of the sensors, as the simulator numbers them.
+        mac = bytes([0x02, 0x4D, 0x43]) + int(seed & 0xFFFFFF).to_bytes(3, "big")  # locally administered
+        tracker = SlimeVrTracker(address, range(sensor_count), mac)
         try:
-            shake_hands_with_server(s, address, handshake_timeout_s, seed)
+            tracker.connect(handshake_timeout_s)
         except BaseException:
-            s.close()
+            tracker.close()
             raise
-
-        def send(datagram):
-            try:
-                s.send(datagram)
-            except ConnectionRefusedError:
-                pass  # the server went away for a moment: a tracker keeps sending
-        return send, s.close
+        return tracker.send, tracker.close, lambda: {"tracker": tracker.summary()}
     if sink.startswith("file://"):
         f = open(sink[len("file://"):], "wb")
-        return f.write, f.close
+        return f.write, f.close, dict
     if sink == "serial":
         pty = PseudoTerminal(progress)
         if progress:
             progress(f"serial: streaming on {pty.name} (open serial://{pty.name}?protocol={protocol})")
-        return pty.write, pty.close
+        return pty.write, pty.close, dict
     raise ValueError(f"sink '{sink}': expected udp://HOST:PORT, file://PATH or serial")
 
 
@@ -102,38 +101,3 @@ class PseudoTerminal:
             os.close(self.slave)
         if self.dropped_bytes and self.progress:
             self.progress(f"serial: {self.dropped_bytes} bytes dropped: nobody read {self.name}")
-
-
-def shake_hands_with_server(s: socket.socket, address: Tuple[str, int], timeout_s: float, seed: int):
-    """Says hello every 0.5 s, as a tracker does, until the server answers; the socket stays
-    connected to the server, so every later packet comes from the same address and port."""
-    s.connect(address)
-    mac = bytes([0x02, 0x4D, 0x43]) + int(seed & 0xFFFFFF).to_bytes(3, "big")  # locally administered
-    hello = encoders.slimevr_handshake(0, mac=mac)
-    deadline = time.monotonic() + timeout_s
-    refused = False
-    while True:
-        try:
-            s.send(hello)
-        except ConnectionRefusedError:
-            refused = True
-        resend = min(deadline, time.monotonic() + 0.5)
-        while (left := resend - time.monotonic()) > 0:
-            s.settimeout(left)
-            try:
-                reply = s.recv(2048)
-            except socket.timeout:
-                break
-            except ConnectionRefusedError:
-                refused = True
-                time.sleep(min(0.05, max(0.0, resend - time.monotonic())))
-                continue
-            if encoders.is_slimevr_handshake_reply(reply):
-                s.settimeout(None)
-                return
-        if time.monotonic() >= deadline:
-            raise TimeoutError(
-                f"slimevr: no answer to the tracker handshake from udp://{address[0]}:{address[1]} "
-                f"within {timeout_s:g} s" + (" (the port refused: nothing listens there)" if refused else "")
-                + f"; start a SlimeVR server or a MicroCap source (udp://{address[0]}:{address[1]}"
-                f"?protocol=slimevr) there first")
