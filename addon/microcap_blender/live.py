@@ -26,7 +26,10 @@ of the ring are put on one clock (microcap.frames.frames_from_take) and the pose
 "tpose", "npose") is calibrated on them with the session's heading. A countdown is checked by
 the timer (no sleep). Heading reset turns the sensors' world about the vertical so that the
 performer's current facing (the root's forward axis) becomes the character's forward; nudge()
-turns one sensor's mounting by hand (Calibration.nudge). Root motion
+turns one sensor's mounting by hand (Calibration.nudge). Sensors without a shared world
+(worlds="per-sensor", or "auto" for SlimeVR, BNO08x-RVC and records flagged own-heading; chosen
+at each calibration) each get a heading offset: reset_headings() (a held pose of about a second)
+sets every offset and keeps the mountings (microcap.live_headings). Root motion
 (root_motion="foot-contact", the default): the bone taking the root moves as the bake moves it,
 from foot contact one frame at a time (root_motion.FootContact inside the LiveSolver, the same
 steps as the bake's foot_contact_root_motion), starting from where it stands at each
@@ -130,6 +133,7 @@ class _Session:
     last_arrival: np.ndarray = field(default_factory=lambda: np.zeros(MAX_SENSORS, np.int64))
     latency_sensor_ns: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
     pending: Optional[dict] = None                     # countdown: {"pose", "due_ns", "seconds"}
+    worlds: str = "auto"                               # the choice; the solver holds the resolved one
     writer: object = None
     writer_source_id: int = 0
     take_path: Optional[str] = None
@@ -161,13 +165,14 @@ def _scene_fps(scene) -> float:
 
 def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene=None,
                packets: bool = True, register_timer: bool = True, trace: bool = False,
-               root_motion: str = "foot-contact", restrict: bool = True) -> dict:
+               root_motion: str = "foot-contact", restrict: bool = True, worlds: str = "auto") -> dict:
     """Opens `url` (anything microcap.Source takes) and drives `armature_obj` through `mapping`
     (a mapping.Mapping, preset name or file, {joint: bone} dict, or "auto"). `assignment`: which
     segment each sensor id is on (parse_assignment). packets=True keeps raw packets so a take can
     be recorded. root_motion: "foot-contact" or "none" (module docstring). restrict: the dynamics
     model limits each joint's degrees of freedom (the default, as the bake); False poses every
-    joint as its segment's sensor says. The timer runs at
+    joint as its segment's sensor says. worlds: "auto", "shared" or "per-sensor" (module
+    docstring). The timer runs at
     the scene's frame rate. Raises NotAnArmatureError,
     MissingBonesError / MappingError, SourceError or LiveError before anything is changed.
     Returns live_status()."""
@@ -186,6 +191,8 @@ def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene
     sensors = parse_assignment(assignment)
     if root_motion not in ("foot-contact", "none"):
         raise LiveError(f"root_motion must be 'foot-contact' or 'none', got {root_motion!r}")
+    if worlds not in ("auto", "shared", "per-sensor"):
+        raise LiveError(f"worlds must be 'auto', 'shared' or 'per-sensor', got {worlds!r}")
     if not isinstance(url, str) or not url.strip():
         raise SourceError("no source URL given (udp://HOST:PORT, serial:///dev/tty..., file://PATH, "
                           "usb://VID:PID, hid://VID:PID)")
@@ -213,7 +220,7 @@ def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene
     _session = _Session(url=url.strip(), source=source, scene_name=scene.name, armature_name=obj.name,
                         mapping=resolved, plan=plan, frame_plan=retarget.frame_plan(plan),
                         assignment=sensors, fps=fps, bones=bones, old_pose=old_pose, solver=solver,
-                        trace=[] if trace else None, root_bone=root_bone)
+                        trace=[] if trace else None, root_bone=root_bone, worlds=worlds)
     if root_bone is not None:
         # retarget.root_location is linear in the translation: its rows for the unit vectors.
         _session.root_matrix = np.asarray(retarget.root_location(plan, np.eye(3)), np.float64)
@@ -425,6 +432,8 @@ def calibrate_now(pose: str = "tpose", seconds: float = 1.0) -> dict:
     s = _need_session()
     pose = pose.lower()
     frames = _ring_frames(s, seconds)
+    fields = np.concatenate([c["fields"] for c in s.ring])
+    s.solver.worlds = require().live_headings.live_worlds(s.worlds, s.source.protocol, fields)
     try:
         cal = s.solver.calibrate(frames, pose)
     except (ValueError, KeyError) as exc:
@@ -464,6 +473,30 @@ def heading_reset() -> float:
         raise LiveError(str(exc)) from None
     s.message = f"heading reset: turned {turned:.1f} deg"
     return turned
+
+
+def reset_headings(pose: Optional[str] = None, seconds: float = 1.0) -> dict:
+    """Reset Headings: the performer has held `pose` (default: the calibration's) for the last
+    `seconds`; every sensor's heading offset is set from it, the mountings kept
+    (LiveSolver.reset_headings). Only for sensors without a shared world. Returns live_status()."""
+    s = _need_session()
+    if not s.solver.calibrated:
+        raise LiveError("reset headings needs a calibrated session (calibrate first)")
+    if s.solver.worlds != "per-sensor":
+        raise LiveError("reset headings is for sensors without a shared world (worlds per-sensor); "
+                        "these share one: use Heading Reset to turn the performer's facing")
+    pose = (pose or s.solver.calibration.pose).lower()
+    frames = _ring_frames(s, seconds)
+    try:
+        change = s.solver.reset_headings(frames, pose)
+    except ValueError as exc:
+        raise LiveError(str(exc)) from None
+    names = s.solver.headings.names
+    done = np.flatnonzero(np.isfinite(change))
+    worst = int(done[np.argmax(np.abs(change[done]))])
+    s.message = (f"headings reset ({pose}): {len(done)} of {len(names)} sensors, the largest turn "
+                 f"{change[worst]:.1f} deg ({names[worst]})")
+    return live_status()
 
 
 def nudge(sensor: str, axis, degrees: float) -> None:
@@ -559,8 +592,10 @@ def _percentiles(values, scale):
 
 def live_status() -> dict:
     """The session's state for the panel and tests: url, armature, calibration, recording,
-    countdown, and per sensor {sensor_id, segment, rate_hz, missing, age_s, latency_ms (now -
-    arrival of the sample last used), stillness_deg, quality}; latency_ms / work_ms statistics;
+    countdown, worlds (the resolved choice once calibrated), and per sensor {sensor_id, segment,
+    rate_hz, missing, age_s, latency_ms (now - arrival of the sample last used), stillness_deg,
+    quality, heading_deg and drift_deg_per_min (per-sensor worlds, else None)}; latency_ms /
+    work_ms statistics;
     per connected device (a SlimeVR tracker) its link, battery and last reconnect
     (connections.describe)."""
     s = _session
@@ -569,6 +604,8 @@ def live_status() -> dict:
     st = s.source.status()
     calibration = s.solver.calibration
     cal = dict(zip(s.solver.sensor_ids, calibration.sensors)) if calibration is not None else {}
+    own = s.solver.worlds == "per-sensor" and calibration is not None
+    headings = dict(zip(s.solver.sensor_ids, s.solver.headings.describe())) if own else {}
     sensors = []
     seen = set()
     for x in st["sensors"]:
@@ -583,12 +620,14 @@ def live_status() -> dict:
             "stillness_deg": float(sc.stillness_deg) if sc is not None else None,
             "quality": _quality(sc) if sc is not None else ("not calibrated" if s.assignment.get(sid)
                                                              else "not assigned"),
+            "heading_deg": headings[sid]["offset_deg"] if sid in headings else None,
+            "drift_deg_per_min": headings[sid]["drift_deg_per_min"] if sid in headings else None,
         })
     for sid, seg in sorted(s.assignment.items()):
         if sid not in seen:
             sensors.append({"sensor_id": sid, "segment": seg, "rate_hz": 0.0, "missing": 0, "samples": 0,
                             "age_s": -1.0, "latency_ms": None, "stillness_deg": None,
-                            "quality": "no samples"})
+                            "quality": "no samples", "heading_deg": None, "drift_deg_per_min": None})
     countdown = None
     if s.pending is not None:
         countdown = max(0.0, (s.pending["due_ns"] - time.monotonic_ns()) * 1e-9)
@@ -598,6 +637,7 @@ def live_status() -> dict:
         "calibrated": calibration is not None,
         "pose": calibration.pose if calibration is not None else None,
         "heading_deg": s.solver.heading_deg, "countdown_s": countdown,
+        "worlds": s.solver.worlds if calibration is not None else s.worlds,
         "countdown_pose": s.pending["pose"] if s.pending else None,
         "recording": s.writer is not None, "take_path": s.take_path,
         "message": s.message, "warnings": list(s.warnings), "ticks": s.ticks,

@@ -66,7 +66,8 @@ class MICROCAP_OT_live_start(_MicroCapOperator, bpy.types.Operator):
         st = _settings(context)
         obj = _armature(context, self.armature)
         status = live.start_live(obj, self.url or st.url, self.mapping or st.mapping or "auto",
-                                 self.assignment or st.assignment or None, scene=context.scene)
+                                 self.assignment or st.assignment or None, scene=context.scene,
+                                 worlds=st.worlds)
         return f"live: {status['url']} driving '{status['armature']}' ({status['mapping']} mapping)"
 
 
@@ -117,6 +118,16 @@ class MICROCAP_OT_heading_reset(_MicroCapOperator, bpy.types.Operator):
 
     def run(self, context):
         return f"heading turned {live.heading_reset():.1f} degrees"
+
+
+class MICROCAP_OT_reset_headings(_MicroCapOperator, bpy.types.Operator):
+    """Re-align every sensor's own heading from the pose held for the last second, keeping the mountings"""
+    bl_idname = "microcap.reset_headings"
+    bl_label = "Reset Headings"
+    bl_options = {"REGISTER"}
+
+    def run(self, context):
+        return live.reset_headings()["message"]
 
 
 class MICROCAP_OT_nudge(_MicroCapOperator, bpy.types.Operator):
@@ -404,7 +415,7 @@ class MICROCAP_OT_add_hanim_armature(_MicroCapOperator, bpy.types.Operator):
 
 
 classes = (MICROCAP_OT_live_start, MICROCAP_OT_live_stop, MICROCAP_OT_calibrate,
-           MICROCAP_OT_calibrate_cancel, MICROCAP_OT_heading_reset, MICROCAP_OT_nudge,
+           MICROCAP_OT_calibrate_cancel, MICROCAP_OT_heading_reset, MICROCAP_OT_reset_headings, MICROCAP_OT_nudge,
            MICROCAP_OT_record_start, MICROCAP_OT_record_stop, MICROCAP_OT_bake,
            MICROCAP_OT_mapping_detect, MICROCAP_OT_mapping_load, MICROCAP_OT_mapping_save,
            MICROCAP_OT_split_polygon_groups, MICROCAP_OT_export_mesh_cache, MICROCAP_OT_add_hanim_armature)

@@ -9,6 +9,10 @@ from bpy.props import (CollectionProperty, EnumProperty, FloatProperty, FloatVec
 
 POSES = (("tpose", "T-pose", "Arms straight out to the sides, palms down"),
          ("npose", "N-pose", "Arms hanging at the sides, palms facing the thighs"))
+WORLDS = (("auto", "Auto", "Each sensor its own heading where the protocol or the sensor says it has no "
+                              "magnetometer (SlimeVR, BNO08x-RVC, flagged MicroCap records), else one shared world"),
+          ("shared", "Shared", "Every sensor reports in one world (magnetometers, e.g. Xsens)"),
+          ("per-sensor", "Per sensor", "Every sensor has its own heading (no magnetometer)"))
 BAKE_CALIBRATION = POSES + (("none", "None", "Use the calibration stored in the take"),)
 
 
@@ -59,6 +63,8 @@ class MicroCapSettings(bpy.types.PropertyGroup):
                                description="Which segment each sensor id is on: ID=SEGMENT, ... "
                                            "(empty: MicroCap's default suit order, ids 0-15)")
     pose: EnumProperty(name="Pose", items=POSES, default="tpose")
+    worlds: EnumProperty(name="Worlds", items=WORLDS, default="auto",
+                         description="Whether the sensors share one world or each has its own heading")
     countdown: FloatProperty(name="Countdown", default=3.0, min=0.0, max=30.0, unit="TIME_ABSOLUTE",
                              description="Seconds to get into the pose before calibrating")
     nudge_sensor: StringProperty(name="Segment", default="l_forearm",

@@ -1,8 +1,9 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """The 3D view sidebar (N panel), tab "MicroCap": Live (source, armature, start / stop),
 Mapping (auto-detect or load a preset into a joint -> bone table, edit it, save it as a preset),
-Calibrate (pose, countdown, heading reset, nudge), Sensors (per sensor: rate, missing, age,
-latency, calibration quality; per SlimeVR tracker: link, battery, last reconnect, details), Record & Bake, and Deform (split polygon groups, export the
+Calibrate (pose, countdown, heading reset, Reset Headings for sensors without a shared world,
+nudge), Sensors (per sensor: rate, missing, age, latency, calibration quality, and for per-sensor
+worlds heading offset and drift; per SlimeVR tracker: link, battery, last reconnect, details), Record & Bake, and Deform (split polygon groups, export the
 take's deformed mesh as a point cache). Drawing only reads live.live_status() and the
 scene's settings; every button is an operator of operators.py."""
 from __future__ import annotations
@@ -36,6 +37,7 @@ class MICROCAP_PT_live(_Panel, bpy.types.Panel):
         row.operator("microcap.add_hanim_armature", text="", icon="ARMATURE_DATA")
         col.prop(st, "mapping")
         col.prop(st, "assignment")
+        col.prop(st, "worlds")
         if status["running"]:
             layout.operator("microcap.live_stop", icon="PAUSE")
             box = layout.box()
@@ -95,6 +97,8 @@ class MICROCAP_PT_calibrate(_Panel, bpy.types.Panel):
         row = layout.row(align=True)
         row.prop(st, "pose", expand=True)
         layout.prop(st, "countdown")
+        if status.get("calibrated"):
+            layout.label(text=f"Worlds: {status['worlds']}")
         if status.get("countdown_s") is not None:
             layout.label(text=f"Hold the {status['countdown_pose']}: {status['countdown_s']:.1f} s", icon="TIME")
             layout.operator("microcap.calibrate_cancel", icon="CANCEL")
@@ -103,6 +107,8 @@ class MICROCAP_PT_calibrate(_Panel, bpy.types.Panel):
         sub = layout.column()
         sub.enabled = bool(status.get("calibrated"))
         sub.operator("microcap.heading_reset", icon="ORIENTATION_GIMBAL")
+        if status.get("worlds") == "per-sensor":
+            sub.operator("microcap.reset_headings", icon="DRIVER_ROTATIONAL_DIFFERENCE")
         box = sub.box()
         box.prop(st, "nudge_sensor")
         box.prop(st, "nudge_axis")
@@ -122,8 +128,10 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
         if not status["running"]:
             self.layout.label(text="Not live")
             return
-        grid = self.layout.grid_flow(columns=6, row_major=True, align=True)
-        for head in ("Sensor", "Rate", "Missing", "Age", "Latency", "Quality"):
+        own = status.get("worlds") == "per-sensor"
+        heads = ("Sensor", "Rate", "Missing", "Age", "Latency", "Quality") + (("Heading", "Drift") if own else ())
+        grid = self.layout.grid_flow(columns=len(heads), row_major=True, align=True)
+        for head in heads:
             grid.label(text=head)
         for s in status["sensors"]:
             grid.label(text=f"{s['sensor_id']} {s['segment'] or '-'}")
@@ -132,6 +140,9 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
             grid.label(text=f"{s['age_s'] * 1000:.0f} ms" if s["age_s"] >= 0 else "-")
             grid.label(text=f"{s['latency_ms']:.1f} ms" if s["latency_ms"] is not None else "-")
             grid.label(text=s["quality"])
+            if own:
+                grid.label(text=f"{s['heading_deg']:+.1f}°" if s["heading_deg"] is not None else "-")
+                grid.label(text=f"{s['drift_deg_per_min']:+.1f}°/min" if s["drift_deg_per_min"] is not None else "-")
         if status["connections"]:  # devices that keep a connection: SlimeVR trackers
             box = self.layout.box()
             table = box.grid_flow(columns=4, row_major=True, align=True)

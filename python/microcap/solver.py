@@ -29,6 +29,7 @@ from . import _core
 from . import qmath
 from .calibration import Calibration, calibrate
 from .frames import Frames
+from .live_headings import SensorHeadings, held_readings, pose_offsets, segment_joints
 from .root_motion import FootContact
 
 
@@ -88,12 +89,18 @@ class LiveSolver:
     each sensor, with a missing or stale sensor holding its joint from frame to frame (the
     native solver's `hold`). Carries the calibration (world alignment, segments, mountings), the
     heading the next calibration starts from, a reused reading buffer and, with root_motion, the
-    foot contact that walks the root (root_motion.FootContact, reset by every calibration).
+    foot contact that walks the root (root_motion.FootContact, reset by every calibration) and,
+    for sensors without a shared world (worlds="per-sensor"), each sensor's heading offset
+    (`headings`, live_headings.SensorHeadings: set by reset_headings() or an estimator).
     Nothing is solved before a calibration (calibrate() or use_calibration())."""
 
     def __init__(self, skeleton, restrict: bool = True, root_motion: bool = False,
-                 heading_deg: float = 0.0):
+                 heading_deg: float = 0.0, worlds: str = "shared"):
+        if worlds not in ("shared", "per-sensor"):
+            raise ValueError(f"worlds '{worlds}': expected shared or per-sensor")
         self.skeleton = skeleton
+        self.worlds = worlds
+        self.headings: Optional[SensorHeadings] = None  # per calibrated sensor, set by use_calibration
         self.restrict = bool(restrict)      # the dynamics model's joint limits
         self.heading_deg = float(heading_deg)
         self.foot_contact = FootContact(skeleton) if root_motion else None
@@ -117,6 +124,9 @@ class LiveSolver:
                         heading_deg=self.heading_deg, refine_twists=False)
         ids = dict(zip(frames.names, frames.sensor_ids))
         self.use_calibration(cal, [ids[s.name] for s in cal.sensors])
+        # The pose aligned every sensor: a later Reset Headings measures drift from here.
+        self.headings.set(np.zeros(len(cal.sensors)), float(frames.start_s + frames.times[-1]),
+                          measured_drift=False)
         return cal
 
     def use_calibration(self, calibration: Calibration, sensor_ids: Sequence[int]) -> None:
@@ -135,6 +145,10 @@ class LiveSolver:
             self._column_of[sensor_id] = column
         self._readings = np.full((1, len(self._segments), 4), np.nan, np.float32)
         self._hold = None
+        # The reference is the sensor nearest the root (joints run parents first).
+        self._joints = segment_joints(self.skeleton, self._segments)
+        self.headings = SensorHeadings([s.name for s in calibration.sensors],
+                                       reference=int(np.argmin(self._joints)) if self._joints else 0)
         if self.foot_contact is not None:
             self.foot_contact.reset()  # the performer walks on from where the character stands
 
@@ -149,6 +163,8 @@ class LiveSolver:
         readings = self._readings
         readings.fill(np.nan)
         readings[0, columns[used]] = orientations[used]
+        if self.worlds == "per-sensor":
+            self.headings.apply(readings, columns[used])
         out = _core.solve(self.skeleton, self._world_to_hanim, self._segments, self._mountings,
                           readings, hold=self._hold, restrict=self.restrict)
         self._hold = out["hold"]
@@ -175,6 +191,34 @@ class LiveSolver:
         self.heading_deg = cal.heading_deg
         self._world_to_hanim = np.ascontiguousarray(cal.world_to_hanim, np.float32)
         return -math.degrees(yaw)
+
+    def reset_headings(self, frames: Frames, pose: str) -> np.ndarray:
+        """Reset Headings: the performer holds `pose` (a rig pose) over `frames` (about a second,
+        sensor ids as the readings carry them). Each calibrated sensor's heading offset becomes the
+        turn about its world's vertical that maps its held reading, through its mounting (kept),
+        onto the pose's segment orientation; the reference sensor keeps its offset, so the
+        performer faces as before. A sensor absent from `frames` keeps its offset. Returns the
+        change per calibrated sensor in degrees (NaN: kept). ValueError before a calibration, for
+        an unknown pose, or when the reference sensor did not read."""
+        if self.calibration is None:
+            raise ValueError("reset headings needs a calibration (calibrate first)")
+        if pose not in self.skeleton.pose_names:
+            raise ValueError(f"no pose '{pose}' (poses: {', '.join(self.skeleton.pose_names)})")
+        column = {sid: k for k, sid in enumerate(frames.sensor_ids)}
+        held = np.full((len(self.sensor_ids), 4), np.nan)
+        found = [i for i, sid in enumerate(self.sensor_ids) if sid in column]
+        if found:
+            held[found] = held_readings(frames.readings[:, [column[self.sensor_ids[i]] for i in found]])
+        ref = self.headings.reference
+        if not np.isfinite(held[ref, 0]):
+            raise ValueError(f"reset headings: the reference sensor '{self.headings.names[ref]}' "
+                             f"({self._segments[ref]}) sent nothing in the held pose")
+        segments = np.asarray(self.skeleton.pose_world_rotations(pose), np.float64)[self._joints]
+        raw = pose_offsets(self.calibration.world_to_hanim, self.calibration.mountings, segments, held)
+        before = self.headings.offsets.copy()
+        self.headings.set(raw - raw[ref] + before[ref], float(frames.start_s + frames.times[-1]))
+        change = np.degrees((self.headings.offsets - before + math.pi) % (2 * math.pi) - math.pi)
+        return np.where(np.isfinite(raw), change, np.nan)
 
     def nudge(self, sensor: str, axis, degrees: float) -> None:
         """Turns one sensor's mounting (by segment or sensor name) by `degrees` about `axis` in

@@ -14,6 +14,7 @@ from bake_support import SceneGuard
 MODULE = "microcap_blender"
 CLASSES = ("MicroCapJointBone", "MicroCapSettings", "MicroCapPreferences", "MICROCAP_OT_live_start", "MICROCAP_OT_live_stop",
            "MICROCAP_OT_calibrate", "MICROCAP_OT_calibrate_cancel", "MICROCAP_OT_heading_reset",
+           "MICROCAP_OT_reset_headings",
            "MICROCAP_OT_nudge", "MICROCAP_OT_record_start", "MICROCAP_OT_record_stop", "MICROCAP_OT_bake",
            "MICROCAP_OT_mapping_detect", "MICROCAP_OT_mapping_load", "MICROCAP_OT_mapping_save",
            "MICROCAP_OT_split_polygon_groups", "MICROCAP_OT_export_mesh_cache",
