@@ -52,6 +52,11 @@ class SensorCalibration:
     deviation_deg: float          # angle between the mounting and the expected one
     warnings: List[str] = field(default_factory=list)
     twist_deg: float = 0.0        # twist about the segment's axis added by refine_mounting_twists
+    # With --worlds per-sensor (worlds.py): the sensor's own heading at calibration against the
+    # reference sensor's, how well the motion pinned it (1 sigma), and its drift (NaN: shared).
+    world_heading_deg: float = float("nan")
+    world_sigma_deg: float = float("nan")
+    drift_deg_per_min: float = float("nan")
 
 
 @dataclass
@@ -63,6 +68,7 @@ class Calibration:
     window: tuple                 # (first frame, end frame) of the static window
     sensors: List[SensorCalibration]
     warnings: List[str] = field(default_factory=list)
+    worlds: str = "shared"        # or "per-sensor": the readings were turned by worlds.Worlds
 
     @property
     def segments(self) -> List[str]:
@@ -93,11 +99,14 @@ class Calibration:
             "pose": self.pose, "heading_deg": num(self.heading_deg),
             "heading_observable": self.heading_observable,
             "world_to_hanim": [float(v) for v in self.world_to_hanim], "window": list(self.window),
-            "warnings": self.warnings,
+            "warnings": self.warnings, "worlds": self.worlds,
             "sensors": [{"name": s.name, "segment": s.segment,
                          "mounting_xyzw": [float(v) for v in s.mounting],
                          "stillness_deg": num(s.stillness_deg), "samples": s.samples,
                          "deviation_deg": num(s.deviation_deg), "twist_deg": num(s.twist_deg),
+                         "world_heading_deg": num(s.world_heading_deg),
+                         "world_sigma_deg": num(s.world_sigma_deg),
+                         "drift_deg_per_min": num(s.drift_deg_per_min),
                          "warnings": s.warnings}
                         for s in self.sensors]}, indent=1)
 
@@ -108,8 +117,10 @@ class Calibration:
                    np.float32(d["world_to_hanim"]), tuple(d["window"]),
                    [SensorCalibration(s["name"], s["segment"], np.float32(s["mounting_xyzw"]),
                                       _nan(s["stillness_deg"]), s["samples"], _nan(s["deviation_deg"]),
-                                      s["warnings"], _nan(s.get("twist_deg", 0.0)))
-                    for s in d["sensors"]], d["warnings"])
+                                      s["warnings"], _nan(s.get("twist_deg", 0.0)),
+                                      _nan(s.get("world_heading_deg")), _nan(s.get("world_sigma_deg")),
+                                      _nan(s.get("drift_deg_per_min")))
+                    for s in d["sensors"]], d["warnings"], d.get("worlds", "shared"))
 
 
 def _nan(v):

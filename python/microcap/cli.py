@@ -222,7 +222,8 @@ def cmd_convert(args) -> int:
                              restrict=not args.no_limits, heading_deg=args.heading,
                              height=args.height, assignment=parse_assignments(args.assign or []),
                              segment_lengths=lengths, nudges=nudges,
-                             save_calibration=args.save_calibration, calibration_window_s=window)
+                             save_calibration=args.save_calibration, calibration_window_s=window,
+                             worlds=args.worlds)
     interactive = sys.stderr.isatty()
     try:
         result = convert(args.input, args.out, options,
@@ -483,6 +484,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--heading", type=float, metavar="DEG",
                    help="the performer's heading in the sensors' world at calibration, if known "
                         "(default: estimated from the knees' motion)")
+    c.add_argument("--worlds", default="auto", choices=["auto", "shared", "per-sensor"],
+                   help="shared: the sensors share one north (a magnetometer in their fusion: "
+                        "Xsens); per-sensor: each has its own heading, found at calibration and "
+                        "followed through the take (SlimeVR, BNO08x); auto (default): per-sensor "
+                        "where the protocol or the sensor says it has no magnetometer")
     c.add_argument("--height", type=float, metavar="M", help="the subject's height: scale the rig to it")
     c.add_argument("--segment-length", action="append", metavar="SEGMENT=METRES",
                    help="a measured segment length (l_thigh=0.43; repeatable), after --height")

@@ -32,6 +32,7 @@ from .rig import load_skeleton
 from .root_motion import foot_contact_root_motion
 from .solver import SolveFlags, solve
 from .take import TakeError, read_take
+from .worlds import WORLDS, Worlds, estimate_worlds, resolve_worlds, shared_world_warning
 
 CALIBRATIONS = ("tpose", "npose", "none")
 ROOT_MOTIONS = ("none", "foot-contact")
@@ -60,6 +61,7 @@ class ConvertOptions:
     nudges: List[tuple] = field(default_factory=list)
     save_calibration: bool = False    # a take as input: store the calibration in it
     calibration_window_s: Optional[tuple] = None  # (start, end) seconds of the held pose
+    worlds: str = "auto"              # auto, shared or per-sensor (worlds.py)
 
 
 @dataclass
@@ -69,6 +71,7 @@ class ConvertResult:
     warnings: List[str]
     frames_with_missing_sensors: int
     frames_limited: int
+    worlds: Optional[Worlds] = None   # per-sensor headings, when the sensors have their own
 
 
 def _input_kind(path: str) -> str:
@@ -147,11 +150,14 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
         raise ConvertError(f"root motion '{options.root_motion}': expected {' or '.join(ROOT_MOTIONS)}")
     if options.filter_mode not in FILTERS:
         raise ConvertError(f"filter '{options.filter_mode}': expected {', '.join(FILTERS)}")
+    if options.worlds not in WORLDS:
+        raise ConvertError(f"worlds '{options.worlds}': expected {', '.join(WORLDS)}")
     if output_path is not None and not output_path.lower().endswith((".bvh", ".csv")):
         raise ConvertError(f"{output_path}: the output must end in .bvh or .csv")
     kind = _input_kind(input_path)
     warnings: List[str] = []
     calibration = None
+    worlds = None
     try:
         if kind == "mvnx" and options.source in ("auto", "segments"):
             say(f"{input_path}: the file's own solved segments (use --from sensors to solve its sensors)")
@@ -163,6 +169,15 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
                 frames = load_frames(input_path, options, workdir)
             say(f"{input_path}: {len(frames.times)} frames at {1 / frames.frame_time:.1f} Hz from "
                 f"{sum(1 for s in frames.segments if s)} assigned sensors")
+            mode = resolve_worlds(options.worlds, frames)
+            if mode == "per-sensor" and options.calibrate == "none":
+                if options.worlds == "per-sensor":
+                    raise ConvertError(f"{input_path}: --worlds per-sensor finds each sensor's "
+                                       f"heading from a calibration pose; give one (--calibrate "
+                                       f"tpose or npose)")
+                mode = "shared"
+            if mode == "shared":
+                warnings += shared_world_warning(frames)
             if options.calibrate == "none":
                 calibration = _uncalibrated(skeleton, frames.assigned(skeleton), options.heading_deg or 0.0)
                 warnings += frames.warnings
@@ -172,8 +187,16 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
                     start, end = options.calibration_window_s
                     window = (int(round(start / frames.frame_time)),
                               min(len(frames.times), int(round(end / frames.frame_time))))
-                calibration = calibrate(skeleton, frames, options.calibrate,
-                                        heading_deg=options.heading_deg, window=window)
+                if mode == "per-sensor":
+                    say(f"{input_path}: each sensor's own heading, from the {options.calibrate} "
+                        f"pose and the motion after it")
+                    worlds = estimate_worlds(skeleton, frames, options.calibrate, window=window,
+                                             heading_deg=options.heading_deg)
+                    frames = worlds.apply(frames)
+                    calibration = worlds.calibration
+                else:
+                    calibration = calibrate(skeleton, frames, options.calibrate,
+                                            heading_deg=options.heading_deg, window=window)
                 say(f"calibrated in the {options.calibrate} pose over frames {calibration.window[0]}-"
                     f"{calibration.window[1]}, heading {calibration.heading_deg:.1f} deg")
             for sensor, axis, degrees in options.nudges:
@@ -211,4 +234,4 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
             write_bvh(motion, output_path, progress=report)
         else:
             write_csv(motion, output_path)
-    return ConvertResult(motion, calibration, warnings, missing, limited)
+    return ConvertResult(motion, calibration, warnings, missing, limited, worlds)

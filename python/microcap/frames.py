@@ -29,6 +29,12 @@ class Frames:
     protocols: List[str] = field(default_factory=list)  # per sensor, where known
     start_s: float = 0.0              # times[0] on the recording clock (seconds)
     warnings: List[str] = field(default_factory=list)   # what resampling had to work around
+    # per sensor: its samples say their heading is the sensor's own (no magnetometer)
+    own_heading: List[bool] = field(default_factory=list)
+    # (F, S, 3) float32 specific force (m/s²) and angular rate (rad/s) in the sensor frame, NaN
+    # where a sensor sends none; None when no sensor of the take sends any
+    accelerations: Optional[np.ndarray] = None
+    angular_rates: Optional[np.ndarray] = None
 
     @property
     def frame_time(self) -> float:
@@ -36,11 +42,18 @@ class Frames:
 
     def select(self, keep: Sequence[int]) -> "Frames":
         """The same frames with only the sensors `keep` (indices)."""
-        return Frames(self.times, np.ascontiguousarray(self.readings[:, list(keep)]),
+        keep = list(keep)
+
+        def columns(values):
+            return None if values is None else np.ascontiguousarray(values[:, keep])
+
+        return Frames(self.times, np.ascontiguousarray(self.readings[:, keep]),
                       [self.names[i] for i in keep], [self.segments[i] for i in keep],
                       [self.sensor_ids[i] for i in keep] if self.sensor_ids else [],
                       [self.protocols[i] for i in keep] if self.protocols else [],
-                      self.start_s, list(self.warnings))
+                      self.start_s, list(self.warnings),
+                      [self.own_heading[i] for i in keep] if self.own_heading else [],
+                      columns(self.accelerations), columns(self.angular_rates))
 
     def assigned(self, skeleton=None) -> "Frames":
         """Only the sensors that have a segment (of the skeleton's, when one is given)."""
@@ -160,16 +173,20 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
     series = []
     for s, label in zip(sensors, labels):
         q = np.asarray(s["orientation"], np.float32)
+        n = len(q)
+        # Acceleration and rate ride along with the orientation (NaN where a sample has none).
+        extra = np.concatenate([np.asarray(s.get(k, np.full((n, 3), np.nan)), np.float32).reshape(n, 3)
+                                for k in ("acceleration", "angular_rate")], axis=1)
         t = _sensor_times(s, label, warnings, rate_hz)
         ok = np.all(np.isfinite(q), axis=1) & np.isfinite(t)
-        t, q = t[ok], q[ok]
+        t, q, extra = t[ok], q[ok], extra[ok]
         order = np.argsort(t, kind="stable")   # reordered packets: back in time order
-        t, q = t[order], q[order]
+        t, q, extra = t[order], q[order], extra[order]
         if len(t) > 1:
             keep = np.concatenate([[True], np.diff(t) > 0])   # duplicates: the first one counts
-            t, q = t[keep], q[keep]
-        series.append((t, q))
-    valid = [t for t, _ in series if len(t) > 1]
+            t, q, extra = t[keep], q[keep], extra[keep]
+        series.append((t, q, extra))
+    valid = [t for t, _, _ in series if len(t) > 1]
     if not valid:
         raise ValueError("no sensor of the take has two samples at different times")
     start = min(t[0] for t in valid)
@@ -185,8 +202,10 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
         raise ValueError(f"{count} frames at {rate_hz} Hz is more than this converter handles at once")
     grid = np.arange(count) / rate_hz
     out = np.full((len(grid), len(sensors), 4), np.nan, np.float32)
+    with_extra = any(np.isfinite(extra).any() for _, _, extra in series)
+    motion = np.full((len(grid), len(sensors), 6), np.nan, np.float32) if with_extra else None
     tolerance = 1e-6
-    for k, (t, q) in enumerate(series):
+    for k, (t, q, extra) in enumerate(series):
         if len(t) == 0:
             continue
         t = t - start
@@ -206,6 +225,8 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
         exact = (np.abs(grid - t0) <= tolerance) | (np.abs(grid - t1) <= tolerance)
         use = within & (bridged | exact)
         out[use, k] = mixed[use]
+        if motion is not None:
+            motion[use, k] = ((1 - a) * extra[i0] + a * extra[i1])[use]
     segments = [s["segment"] for s in sensors]
     for i, segment in _resolve_assignment(sensors, assignment or {}).items():
         segments[i] = segment
@@ -213,7 +234,11 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
     shared = sorted({p for p, g in zip(protocols, segments) if g and p in NO_SHARED_HEADING})
     if shared:
         warnings.append(f"{', '.join(shared)} sensors fuse without a magnetometer, so each has its "
-                        f"own heading; the solve assumes they share one world (docs/calibration.md)")
+                        f"own heading (--worlds auto or per-sensor finds each one's; "
+                        f"docs/calibration.md)")
+    own = [bool(np.any(np.asarray(s.get("own_heading", False)))) for s in sensors]
     return Frames(grid, out, labels, segments, [int(s["sensor_key"]) for s in sensors], protocols,
-                  float(start), warnings)
+                  float(start), warnings, own,
+                  None if motion is None else np.ascontiguousarray(motion[..., :3]),
+                  None if motion is None else np.ascontiguousarray(motion[..., 3:]))
 

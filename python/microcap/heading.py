@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from . import _core
+from . import _core, qmath
 from ._core import quat
 from .frames import Frames
 
@@ -35,21 +35,33 @@ def world_to_hanim(heading_deg: float) -> np.ndarray:
 HINGE_JOINTS = (("l_knee", "r_knee"), ("l_elbow", "r_elbow"))
 
 
-def _joint_frame_components(local: np.ndarray, joint_frame: np.ndarray) -> np.ndarray:
-    """(N, 3) twist angle about X and the swing's rotation-vector Y, Z of local rotations (N, 4)
-    seen in a joint frame: the coordinates the dynamics model limits (docs/dynamics.md)."""
-    jf = np.broadcast_to(joint_frame, local.shape)
-    q = quat.multiply(quat.multiply(quat.conjugate(jf), local), jf)
-    q = np.where(q[:, 3:4] < 0, -q, q)
-    tn = np.sqrt(q[:, 3] ** 2 + q[:, 0] ** 2)
+def _twist_and_swing(q: np.ndarray) -> np.ndarray:
+    """(..., 3) twist angle about X and the swing's rotation-vector Y, Z of rotations q (..., 4)
+    already in the joint frame, in q's own precision."""
+    q = np.where(q[..., 3:4] < 0, -q, q)
+    tn = np.sqrt(q[..., 3] ** 2 + q[..., 0] ** 2)
     tn = np.where(tn > 1e-9, tn, 1.0)
-    tw, tx = q[:, 3] / tn, q[:, 0] / tn
-    sw = q[:, 3] * tw + q[:, 0] * tx
-    sy = q[:, 1] * tw - q[:, 2] * tx   # swing = q twist*, whose x part is zero
-    sz = q[:, 2] * tw + q[:, 1] * tx
+    tw, tx = q[..., 3] / tn, q[..., 0] / tn
+    sw = q[..., 3] * tw + q[..., 0] * tx
+    sy = q[..., 1] * tw - q[..., 2] * tx   # swing = q twist*, whose x part is zero
+    sz = q[..., 2] * tw + q[..., 1] * tx
     s = np.sqrt(sy * sy + sz * sz)
     scale = np.where(s > 1e-7, 2 * np.arctan2(s, sw) / np.where(s > 1e-7, s, 1), 2.0)
-    return np.stack([2 * np.arctan2(tx, tw), sy * scale, sz * scale], axis=1)
+    return np.stack([2 * np.arctan2(tx, tw), sy * scale, sz * scale], axis=-1)
+
+
+def _joint_frame_components(local: np.ndarray, joint_frame: np.ndarray) -> np.ndarray:
+    """(N, 3) twist angle about X and the swing's rotation-vector Y, Z of local rotations (N, 4)
+    seen in a joint frame: the coordinates the dynamics model limits (docs/dynamics.md). float32,
+    as estimate_heading has always read them (a shared-world solve stays bit for bit what it was)."""
+    jf = np.broadcast_to(joint_frame, local.shape)
+    return _twist_and_swing(quat.multiply(quat.multiply(quat.conjugate(jf), local), jf))
+
+
+def joint_frame_components(local: np.ndarray, joint_frame: np.ndarray) -> np.ndarray:
+    """The same for local rotations (..., 4) against one joint frame (4,), in float64."""
+    jf = np.asarray(joint_frame, np.float64)
+    return _twist_and_swing(qmath.mul(qmath.mul(qmath.conj(jf), np.asarray(local, np.float64)), jf))
 
 
 def estimate_heading(skeleton, frames: Frames, pose: str, window: tuple, max_frames: int = 1500,
