@@ -42,7 +42,6 @@ duration. Both kept in bounded rings (live_status()["latency_ms"], ["work_ms"]).
 from __future__ import annotations
 
 import collections
-import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -54,62 +53,15 @@ from . import blender_frames, connections, mapping as mapping_mod, retarget
 from .armature import require_armature
 from .core import require
 from .errors import LiveError, MicroCapBlenderError, NotAnArmatureError, SourceError
+from .sensor_assignment import MAX_SENSORS, default_assignment, parse_assignment  # noqa: F401 (public here too)
 
-RING_S = 5.0               # seconds of drained samples kept for calibration
+RING_S = 40.0              # seconds of drained samples kept for calibration (pose + motion)
+FIND_HEADINGS_S = 20.0     # seconds of motion after the pose that find each sensor's own heading
 STALE_S = 0.2              # a sensor whose latest sample is older than this counts as missing
 STATS_KEPT = 200_000       # latency samples kept (about 60 s of 17 sensors at 100 Hz, plus)
 TICKS_KEPT = 20_000
 REDRAW_EVERY_S = 0.25      # how often the sidebar is asked to redraw while live
-MAX_SENSORS = 256          # microcap.Source's kMaxSensors
 DRAIN_MAX = 4096           # samples taken per tick (the rest waits for the next)
-
-
-def default_assignment() -> Dict[int, str]:
-    """Sensor id -> H-Anim segment in the order MicroCap's simulator (and the frame protocol's
-    reference suit) numbers its sensors: microcap.simulate.DEFAULT_SENSORS' segments, ids 0..15."""
-    return {i: seg for i, seg in enumerate(require().simulate.DEFAULT_SENSORS.values())}
-
-
-def parse_assignment(assignment) -> Dict[int, str]:
-    """An assignment {sensor id: segment} from a dict, a JSON object text, "ID=SEGMENT, ..."
-    text, or None / "" / "default" (default_assignment()). LiveError naming what is wrong."""
-    if assignment is None or (isinstance(assignment, str) and assignment.strip() in ("", "default")):
-        return default_assignment()
-    if isinstance(assignment, str):
-        text = assignment.strip()
-        if text.startswith("{"):
-            try:
-                assignment = json.loads(text)
-            except json.JSONDecodeError as exc:
-                raise LiveError(f"sensor assignment: not valid JSON ({exc})") from None
-        else:
-            pairs = {}
-            for item in text.replace(";", ",").split(","):
-                if not item.strip():
-                    continue
-                key, sep, seg = item.partition("=")
-                if not sep:
-                    raise LiveError(f"sensor assignment: '{item.strip()}' is not ID=SEGMENT")
-                pairs[key.strip()] = seg.strip()
-            assignment = pairs
-    if not isinstance(assignment, dict):
-        raise LiveError(f"sensor assignment: expected {{sensor id: segment}}, got {type(assignment).__name__}")
-    segments = set(require().load_skeleton().segment_names)
-    out: Dict[int, str] = {}
-    for key, seg in assignment.items():
-        try:
-            sid = int(key)
-        except (TypeError, ValueError):
-            raise LiveError(f"sensor assignment: sensor id '{key}' is not a number") from None
-        if not 0 <= sid < MAX_SENSORS:
-            raise LiveError(f"sensor assignment: sensor id {sid} is not in 0..{MAX_SENSORS - 1}")
-        if seg not in segments:
-            raise LiveError(f"sensor assignment: '{seg}' (sensor {sid}) is not a segment of H-Anim "
-                            f"LOA-1 ({', '.join(sorted(segments))})")
-        out[sid] = str(seg)
-    if len(set(out.values())) != len(out):
-        raise LiveError("sensor assignment: two sensors on one segment")
-    return out
 
 
 @dataclass
@@ -134,6 +86,8 @@ class _Session:
     latency_sensor_ns: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
     pending: Optional[dict] = None                     # countdown: {"pose", "due_ns", "seconds"}
     worlds: str = "auto"                               # the choice; the solver holds the resolved one
+    finding: Optional[dict] = None                     # per-sensor worlds after the pose: {"pose",
+                                                       # "since_ns", "pose_ns": (first, end), "due_ns"}
     writer: object = None
     writer_source_id: int = 0
     take_path: Optional[str] = None
@@ -307,6 +261,12 @@ def _tick(s: _Session) -> None:
             calibrate_now(pending["pose"], pending["seconds"])
         except MicroCapBlenderError as exc:
             s.message = f"calibration failed: {exc}"
+    if s.finding is not None and time.monotonic_ns() >= s.finding["due_ns"]:
+        finding, s.finding = s.finding, None
+        try:
+            _find_headings(s, finding)
+        except MicroCapBlenderError as exc:
+            s.message = f"finding the sensors' headings failed: {exc}"
     if s.solver.calibrated:
         _pose(s, obj)
     now_s = time.monotonic()
@@ -399,48 +359,61 @@ def _need_session() -> _Session:
 
 def _ring_frames(s: _Session, seconds: float):
     """The last `seconds` of the ring as microcap.frames.Frames (assigned sensors only)."""
-    frames = require().frames
     if not s.ring:
         raise LiveError("no samples have arrived from the source yet: nothing to calibrate on")
-    keys = ("sensor_id", "arrival_ns", "device_time_s", "counter", "orientation")
-    cat = {k: np.concatenate([c[k] for c in s.ring]) for k in keys}
-    start = cat["arrival_ns"][-1] - int(seconds * 1e9)
-    keep = cat["arrival_ns"] >= start
-    sensors = {}
-    for sid, seg in s.assignment.items():
-        m = keep & (cat["sensor_id"] == sid)
-        if m.sum() < 2:
-            continue
-        device = cat["device_time_s"][m]
-        sensors[sid] = {"name": f"sensor {sid}", "segment": seg, "sensor_key": sid,
-                        "arrival_ns": cat["arrival_ns"][m], "device_time_s": device,
-                        "counter": cat["counter"][m].astype(np.int64),
-                        "orientation": cat["orientation"][m], "protocol": s.source.protocol}
-    if not sensors:
-        raise LiveError(f"no assigned sensor sent samples in the last {seconds:g} s "
-                        f"(assigned ids: {', '.join(str(i) for i in sorted(s.assignment))})")
+    samples = {k: np.concatenate([c[k] for c in s.ring]) for k in s.ring[0]}
+    since = samples["arrival_ns"][-1] - int(seconds * 1e9)
     try:
-        return frames.frames_from_take({"sensors": sensors})
+        return require().frames.frames_from_samples(samples, s.assignment, s.source.protocol, since)
     except ValueError as exc:
-        raise LiveError(f"cannot put the last {seconds:g} s of samples on one clock: {exc}") from None
+        raise LiveError(f"the last {seconds:g} s of samples: {exc}") from None
 
 
-def calibrate_now(pose: str = "tpose", seconds: float = 1.0) -> dict:
+def calibrate_now(pose: str = "tpose", seconds: float = 1.0,
+                  find_headings_s: float = FIND_HEADINGS_S) -> dict:
     """Calibrates on the last `seconds` of live samples, the performer holding `pose` (a rig
     pose: "tpose" or "npose"). Replaces the session's calibration; the heading stays the
-    session's (heading_reset() changes it). Returns live_status()."""
+    session's (heading_reset() changes it). With per-sensor worlds the pose alone cannot tell a
+    sensor's heading from its mounting: the performer then moves (walks, swings the arms) for
+    find_headings_s, after which the timer finds every sensor's heading from the pose and that
+    motion (LiveSolver.find_headings; the pose's calibration poses meanwhile). Returns
+    live_status()."""
     s = _need_session()
     pose = pose.lower()
     frames = _ring_frames(s, seconds)
-    fields = np.concatenate([c["fields"] for c in s.ring])
-    s.solver.worlds = require().live_headings.live_worlds(s.worlds, s.source.protocol, fields)
     try:
+        s.solver.worlds = require().worlds.resolve_worlds(s.worlds, frames)
         cal = s.solver.calibrate(frames, pose)
     except (ValueError, KeyError) as exc:
         raise LiveError(f"calibration ({pose}) failed: {exc}") from None
     s.warnings = list(cal.warnings)
     s.message = f"calibrated ({pose}) on {len(frames.times)} frames of {len(cal.sensors)} sensors"
+    s.finding = None
+    if s.solver.worlds == "per-sensor":
+        end = int(s.ring[-1]["arrival_ns"][-1])
+        s.finding = {"pose": pose, "since_ns": end - int(seconds * 1e9), "pose_end_ns": end,
+                     "due_ns": time.monotonic_ns() + int(find_headings_s * 1e9)}
+        s.message += (f"; now move (walk, swing the arms) for {find_headings_s:g} s: each sensor's "
+                      f"own heading is found from it")
     return live_status()
+
+
+def _find_headings(s: _Session, finding: dict) -> None:
+    """Per-sensor worlds: the pose and the motion since, into each sensor's heading and the
+    calibration that goes with it (LiveSolver.find_headings)."""
+    newest = int(s.ring[-1]["arrival_ns"][-1])
+    frames = _ring_frames(s, (newest - finding["since_ns"]) * 1e-9)
+    clock = frames.start_s + frames.times
+    window = tuple(int(i) for i in np.searchsorted(clock, [finding["since_ns"] * 1e-9,
+                                                           finding["pose_end_ns"] * 1e-9]))
+    try:
+        worlds = s.solver.find_headings(frames, finding["pose"], window)
+    except (ValueError, KeyError) as exc:
+        raise LiveError(str(exc)) from None
+    s.warnings = list(worlds.calibration.warnings)
+    pinned = sum(1 for w in worlds.sensors if not w.warnings)
+    s.message = (f"found each sensor's own heading ({finding['pose']} and {clock[-1] - clock[window[1] - 1]:.0f} s "
+                 f"of motion): {pinned} of {len(worlds.sensors)} pinned")
 
 
 def start_calibration(pose: str = "tpose", countdown_s: float = 3.0, seconds: float = 1.0) -> dict:
@@ -461,6 +434,7 @@ def start_calibration(pose: str = "tpose", countdown_s: float = 3.0, seconds: fl
 def cancel_calibration() -> None:
     if _session is not None:
         _session.pending = None
+        _session.finding = None
 
 
 def heading_reset() -> float:
@@ -639,6 +613,8 @@ def live_status() -> dict:
         "heading_deg": s.solver.heading_deg, "countdown_s": countdown,
         "worlds": s.solver.worlds if calibration is not None else s.worlds,
         "countdown_pose": s.pending["pose"] if s.pending else None,
+        "finding_headings_s": (max(0.0, (s.finding["due_ns"] - time.monotonic_ns()) * 1e-9)
+                               if s.finding is not None else None),
         "recording": s.writer is not None, "take_path": s.take_path,
         "message": s.message, "warnings": list(s.warnings), "ticks": s.ticks,
         "posed_ticks": s.posed_ticks, "sensors": sorted(sensors, key=lambda d: d["sensor_id"]),

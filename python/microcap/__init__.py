@@ -9,6 +9,7 @@ format, each imported when first used (microcap.solver works after `import micro
   frames       sensor readings on one clock (frames_from_take)
   calibration  mounting offsets from a held pose (calibrate)
   heading      the performer's heading and the sensor world's alignment (world_to_hanim)
+  worlds       each sensor's own world: headings without a magnetometer (estimate_worlds)
   live_headings  each sensor's own heading in a live session (Reset Headings)
   solver       readings -> pose: solve() for a whole take, LiveSolver frame by frame, SolveFlags
   root_motion  the root's path from foot contact
@@ -50,7 +51,7 @@ NATIVE_MODULE_PATH = _core.__file__
 # `microcap.bvh`... work after a plain `import microcap`, which stays quick.
 SUBMODULES = ("bvh", "calibration", "cli", "convert", "encoders", "evaluate", "frames", "heading",
               "importers", "live_headings", "motion", "performance", "pointcache", "qmath", "rig", "root_motion",
-              "simulate", "skin", "solver", "take")
+              "simulate", "skin", "solver", "take", "worlds")
 
 __all__ = [
     "Decoder",

@@ -242,3 +242,35 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
                   None if motion is None else np.ascontiguousarray(motion[..., :3]),
                   None if motion is None else np.ascontiguousarray(motion[..., 3:]))
 
+
+
+# SensorSample field bits (native/include/microcap/protocols/sample.h; take.py names them too).
+_HAS_ACCEL, _HAS_RATE, _OWN_HEADING = 4, 8, 32
+
+
+def frames_from_samples(samples: Dict[str, np.ndarray], assignment: Dict[int, str], protocol: str,
+                        since_ns: Optional[int] = None) -> Frames:
+    """Frames from the columns a Source drains (Source.drain(), several drains concatenated):
+    the assigned sensor ids ({sensor id: segment}), from arrival since_ns on. Acceleration and
+    angular rate count only where the sample's fields say it carries them; own_heading where one
+    says its heading is its own. ValueError when no assigned sensor has two samples there, or as
+    frames_from_take."""
+    keep = np.ones(len(samples["sensor_id"]), bool) if since_ns is None else samples["arrival_ns"] >= since_ns
+    fields = samples["fields"]
+    sensors = {}
+    for sid, segment in assignment.items():
+        m = keep & (samples["sensor_id"] == sid)
+        if m.sum() < 2:
+            continue
+        bits = fields[m]
+        sensors[sid] = {
+            "name": f"sensor {sid}", "segment": segment, "sensor_key": sid, "protocol": protocol,
+            "arrival_ns": samples["arrival_ns"][m], "device_time_s": samples["device_time_s"][m],
+            "counter": samples["counter"][m].astype(np.int64), "orientation": samples["orientation"][m],
+            "acceleration": np.where((bits & _HAS_ACCEL)[:, None] > 0, samples["acceleration"][m], np.nan),
+            "angular_rate": np.where((bits & _HAS_RATE)[:, None] > 0, samples["angular_rate"][m], np.nan),
+            "own_heading": (bits & _OWN_HEADING) > 0}
+    if not sensors:
+        raise ValueError(f"no assigned sensor sent two samples (assigned ids: "
+                         f"{', '.join(str(i) for i in sorted(assignment))})")
+    return frames_from_take({"sensors": sensors})

@@ -9,45 +9,18 @@ offset, so the performer's facing is the reference's, as before the reset.
 """
 from __future__ import annotations
 
-import math
 from typing import List, Optional, Sequence
 
 import numpy as np
 
 from . import _core
 from . import qmath
-from .frames import NO_SHARED_HEADING
-from .take import OWN_HEADING
+from .joint_constraints import turn_about_z, wrap
 
 
-def _turns_about_z(angles: np.ndarray) -> np.ndarray:
-    """(S, 4) float32 Z(-angle): what takes a reading back into the reference's world."""
-    half = -0.5 * np.asarray(angles, np.float64)
-    z = np.zeros_like(half)
-    return np.ascontiguousarray(np.stack([z, z, np.sin(half), np.cos(half)], -1), np.float32)
-
-
-def _wrap(angle):
-    return (np.asarray(angle, np.float64) + math.pi) % (2 * math.pi) - math.pi
-
-
-def segment_joints(skeleton, segments: Sequence[str]) -> List[int]:
-    """The joint index of each segment (a segment or joint name)."""
-    joints, names = list(skeleton.joint_names), list(skeleton.segment_names)
-    return [joints.index(s) if s in joints else names.index(s) for s in segments]
-
-
-def held_readings(readings: np.ndarray) -> np.ndarray:
-    """(S, 4) float64 mean orientation per sensor over (F, S, 4) readings (NaN rows ignored; NaN
-    for a sensor with none), each frame's sign matched to the sensor's first reading."""
-    q = np.asarray(readings, np.float64)
-    ok = np.isfinite(q[..., 0])
-    first = np.take_along_axis(q, np.argmax(ok, axis=0)[None, :, None], axis=0)[0]
-    sign = np.where(np.nansum(q * first, axis=-1) < 0, -1.0, 1.0)
-    total = np.sum(np.where(ok[..., None], q * sign[..., None], 0.0), axis=0)
-    norm = np.linalg.norm(total, axis=-1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(norm > 1e-9, total / norm, np.nan)
+def _turns(offsets: np.ndarray) -> np.ndarray:
+    """(S, 4) float32 Z(-δ): what takes a reading back into the reference's world."""
+    return np.ascontiguousarray(turn_about_z(-np.asarray(offsets, np.float64)), np.float32)
 
 
 def pose_offsets(world_to_hanim: np.ndarray, mountings: np.ndarray, pose_segments: np.ndarray,
@@ -72,7 +45,7 @@ class SensorHeadings:
         self.reference = int(reference)
         count = len(self.names)
         self.offsets = np.zeros(count, np.float64)
-        self.turns = _turns_about_z(self.offsets)
+        self.turns = _turns(self.offsets)
         self.drift_deg_per_min = np.full(count, np.nan)
         self.changed_s: Optional[float] = None     # recording-clock time of the last change
         self.active = False                         # any offset set yet
@@ -81,12 +54,12 @@ class SensorHeadings:
         """New offsets (S,) radians at time_s; NaN keeps a sensor's old one. With measured_drift
         the change since the previous offsets (which left every sensor aligned then) gives each
         sensor's drift rate."""
-        new = np.where(np.isfinite(offsets), _wrap(offsets), self.offsets)
+        new = np.where(np.isfinite(offsets), wrap(offsets), self.offsets)
         if measured_drift and self.active and self.changed_s is not None and time_s > self.changed_s:
-            rate = np.degrees(_wrap(new - self.offsets)) * 60.0 / (time_s - self.changed_s)
+            rate = np.degrees(wrap(new - self.offsets)) * 60.0 / (time_s - self.changed_s)
             self.drift_deg_per_min = np.where(np.isfinite(offsets), rate, self.drift_deg_per_min)
         self.offsets = new
-        self.turns = _turns_about_z(new)
+        self.turns = _turns(new)
         self.changed_s = float(time_s)
         self.active = True
 
@@ -105,17 +78,3 @@ class SensorHeadings:
                  "reference": i == self.reference}
                 for i, (n, o, d) in enumerate(zip(self.names, self.offsets, self.drift_deg_per_min))]
 
-
-WORLDS = ("auto", "shared", "per-sensor")
-
-
-def live_worlds(mode: str, protocol: str, fields: np.ndarray) -> str:
-    """"shared" or "per-sensor" for a live session's --worlds choice: auto is per-sensor when the
-    protocol's fusion has no magnetometer (frames.NO_SHARED_HEADING) or any received sample
-    (`fields`, the Source's per-sample field bits) says its heading is the sensor's own."""
-    if mode not in WORLDS:
-        raise ValueError(f"worlds '{mode}': expected {', '.join(WORLDS)}")
-    if mode != "auto":
-        return mode
-    own = bool(np.any(np.asarray(fields, np.uint32) & np.uint32(OWN_HEADING)))
-    return "per-sensor" if protocol in NO_SHARED_HEADING or own else "shared"

@@ -29,7 +29,10 @@ from . import _core
 from . import qmath
 from .calibration import Calibration, calibrate
 from .frames import Frames
-from .live_headings import SensorHeadings, held_readings, pose_offsets, segment_joints
+from .calibration_headings import mean_rotation
+from .joint_constraints import sensor_joints
+from .live_headings import SensorHeadings, pose_offsets
+from .worlds import estimate_worlds
 from .root_motion import FootContact
 
 
@@ -146,7 +149,7 @@ class LiveSolver:
         self._readings = np.full((1, len(self._segments), 4), np.nan, np.float32)
         self._hold = None
         # The reference is the sensor nearest the root (joints run parents first).
-        self._joints = segment_joints(self.skeleton, self._segments)
+        self._joints = sensor_joints(self.skeleton, self._segments)
         self.headings = SensorHeadings([s.name for s in calibration.sensors],
                                        reference=int(np.argmin(self._joints)) if self._joints else 0)
         if self.foot_contact is not None:
@@ -192,6 +195,30 @@ class LiveSolver:
         self._world_to_hanim = np.ascontiguousarray(cal.world_to_hanim, np.float32)
         return -math.degrees(yaw)
 
+    def find_headings(self, frames: Frames, pose: str, window: tuple):
+        """Calibrates sensors without a shared world on a held pose and the motion after it
+        (worlds.estimate_worlds: each sensor's heading from hinges, ranges of motion and, where
+        the protocol sends them, accelerations): `frames` hold the pose over `window` (first, end)
+        and then ordinary motion (walking, arm swings: 20 s or more); sensor ids as the readings
+        carry them. The performer's facing is found from the motion too (and becomes this
+        solver's heading). Solves with that calibration from the next frame on, each sensor's
+        heading offset as at the end of `frames`. Returns the worlds.Worlds (its warnings name every
+        sensor it could not pin, with what to do). ValueError (with the reason) when the motion
+        pins too few."""
+        # The motion also tells which way the performer faced (calibration.estimate_heading).
+        worlds = estimate_worlds(self.skeleton, frames, pose, window=window)
+        cal = worlds.calibration
+        self.heading_deg = float(cal.heading_deg)
+        ids = dict(zip(frames.names, frames.sensor_ids))
+        self.use_calibration(cal, [ids[s.name] for s in cal.sensors])
+        column = {segment: k for k, segment in enumerate(worlds.segments)}
+        latest = worlds.offsets[-1, [column[s.segment] for s in cal.sensors]]
+        self.headings.reference = [s.segment for s in cal.sensors].index(worlds.segments[worlds.reference])
+        self.headings.set(latest, float(frames.start_s + frames.times[-1]), measured_drift=False)
+        self.headings.drift_deg_per_min = np.array(
+            [next(w.drift_deg_per_min for w in worlds.sensors if w.segment == s.segment) for s in cal.sensors])
+        return worlds
+
     def reset_headings(self, frames: Frames, pose: str) -> np.ndarray:
         """Reset Headings: the performer holds `pose` (a rig pose) over `frames` (about a second,
         sensor ids as the readings carry them). Each calibrated sensor's heading offset becomes the
@@ -208,7 +235,7 @@ class LiveSolver:
         held = np.full((len(self.sensor_ids), 4), np.nan)
         found = [i for i, sid in enumerate(self.sensor_ids) if sid in column]
         if found:
-            held[found] = held_readings(frames.readings[:, [column[self.sensor_ids[i]] for i in found]])
+            held[found] = mean_rotation(frames.readings[:, [column[self.sensor_ids[i]] for i in found]])
         ref = self.headings.reference
         if not np.isfinite(held[ref, 0]):
             raise ValueError(f"reset headings: the reference sensor '{self.headings.names[ref]}' "

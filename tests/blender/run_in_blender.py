@@ -26,6 +26,8 @@ except ImportError as exc:
     sys.exit(2)
 
 pytest_args = ["-q", "-rs", "-p", "no:cacheprovider", *args.paths]
+if os.environ.get("MICROCAP_TEST_OUTPUT"):  # print what the tests print (their figures)
+    pytest_args.append("-s")
 if args.junitxml:
     pytest_args.append(f"--junitxml={args.junitxml}")
 code = int(pytest.main(pytest_args))

@@ -5,8 +5,11 @@ worlds "auto" solve per sensor; Reset Headings re-aligns them from a held pose, 
 panel shows each one's heading and drift. (The accuracy of a reset, frame by frame against the
 truth, is tests/python/test_live_headings.py's.)"""
 import bpy
+import numpy as np
 import pytest
 
+import microcap
+from microcap import evaluate
 from microcap_blender import armature, live, ui
 from microcap_blender.errors import LiveError
 
@@ -25,21 +28,54 @@ def scene():
     guard.cleanup()
 
 
-def _held_pose(tmp_path, worlds, **options):
+def _held_pose(tmp_path, worlds, find_headings_s=20.0, **options):
     """A live session on a sender holding the T-pose (2 s prelude), calibrated on its first
     second. Returns the sender (the caller kills it)."""
     walk = need_walk()
     if python_for_microcap() is None:
         pytest.skip("no Python interpreter of Blender's version with numpy to run the simulator in")
     arm = armature.create_hanim_armature()
-    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", worlds=worlds)
+    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", worlds=worlds,
+                             trace=True, restrict=False)
     assert status["worlds"] == worlds
     sender = start_sender(walk, status["local_port"], tmp_path / "truth.npz", rate_hz=100,
                           prelude="tpose:2", prelude_rig="hanim/loa1", seed=5, **options)
     drive(live.tick, 5.0, FPS, until=lambda: live.live_status()["sensors"]
           and min(s["samples"] for s in live.live_status()["sensors"]) > 100)
-    live.calibrate_now("tpose", 0.9)
+    live.calibrate_now("tpose", 0.9, find_headings_s=find_headings_s)
     return sender
+
+
+def test_live_finds_each_sensors_heading_from_the_walk_after_the_pose(scene, tmp_path):
+    """A first calibration of a magnetometer-free suit, live over UDP: the T-pose, then 14 s of
+    the walk (with accelerometers), then each sensor's heading is found and the pose follows the
+    truth."""
+    sender = _held_pose(tmp_path, "auto", find_headings_s=14.0, heading_spread_deg=180, imu=True,
+                        loop=3)
+    try:
+        assert "now move" in live.live_status()["message"]
+        drive(live.tick, 20.0, FPS, until=lambda: live.live_status()["finding_headings_s"] is None)
+        st = live.live_status()
+        assert st["message"].startswith("found each sensor's own heading"), st["message"]
+        session = live._session
+        session.trace.clear()
+        drive(live.tick, 3.0, FPS)
+        ticks = list(session.trace)
+    finally:
+        sender.kill()
+        sender.wait()
+    with np.load(tmp_path / "truth.npz") as f:
+        truth = {k: f[k] for k in f.files}
+    pelvis = int(truth["sensor_ids"][list(truth["segments"]).index("pelvis")])
+    rows = {c: k for k, c in enumerate(truth["counter"][:, 0].tolist())}
+    used = [dict(zip(t["sensor_id"].tolist(), t["counter"].tolist())).get(pelvis) for t in ticks]
+    keep = [k for k, c in enumerate(used) if c in rows]
+    world = np.stack([ticks[k]["world"] for k in keep])
+    times = truth["time_s"][[rows[used[k]] for k in keep]]
+    s = evaluate.summary(evaluate.bone_direction_errors(microcap.load_skeleton(), world, truth, times=times))
+    print(f"\nlive, ±180° own headings found from 14 s of walking: {len(keep)} ticks, mean "
+          f"{s['mean']:.2f}°, worst {s['worst']:.1f}°")
+    assert s["mean"] < 2.5 and s["worst"] < 15.0
 
 
 def test_auto_solves_own_headings_per_sensor_and_reset_headings_shows_them(scene, tmp_path):

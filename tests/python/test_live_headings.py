@@ -17,7 +17,7 @@ from microcap.take import read_take
 
 
 def _take(tmp_path_factory, name, **options):
-    opts = SimulationOptions(rate_hz=60, prelude="tpose:2", prelude_rig="hanim/loa1", mount_deg=20,
+    opts = SimulationOptions(rate_hz=100, prelude="tpose:2", prelude_rig="hanim/loa1", mount_deg=20,
                              noise_deg=0.5, seed=11, **options)
     path = str(tmp_path_factory.mktemp("headings") / f"{name}.mctake")
     truth = simulate_to_take(performance_bvh(), opts, path)
@@ -27,10 +27,11 @@ def _take(tmp_path_factory, name, **options):
 @pytest.fixture(scope="module")
 def takes(tmp_path_factory):
     """The same performer, mounts and noise; once in one shared world, once with every sensor's
-    world turned by its own angle in ±180° and drifting at its own rate (±2°/min)."""
+    world turned by its own angle in ±180° and drifting at its own rate (±2°/min), with
+    accelerometers and gyroscopes."""
     return (_take(tmp_path_factory, "shared"),
             _take(tmp_path_factory, "own", heading_spread_deg=180, drift_deg_per_min=2,
-                  drift_per_sensor=True))
+                  drift_per_sensor=True, imu=True))
 
 
 def _live_errors(loa1, solver, frames, truth):
@@ -115,3 +116,22 @@ def test_reset_headings_refuses_what_it_cannot_do(takes, loa1):
         solver.reset_headings(without_pelvis, "tpose")
     with pytest.raises(ValueError, match="expected shared or per-sensor"):
         LiveSolver(loa1, worlds="auto")
+
+
+def test_find_headings_calibrates_own_worlds_from_the_pose_and_the_motion_after(takes, loa1):
+    """A first calibration of a magnetometer-free suit: the pose alone cannot tell a sensor's
+    heading from its mounting; the pose and the motion after it can (worlds.estimate_worlds),
+    here with accelerations."""
+    _, (own, own_truth) = takes
+    pose_only = LiveSolver(loa1, restrict=False, worlds="per-sensor")
+    pose_only.calibrate(_pose(own), "tpose")
+    solver = LiveSolver(loa1, restrict=False, worlds="per-sensor")
+    worlds = solver.find_headings(own, "tpose", find_still_window(own))
+    absorbed, found = (_live_errors(loa1, s, own, own_truth) for s in (pose_only, solver))
+    print(f"\nlive first calibration, ±180° own headings, with accelerations: the pose alone "
+          f"{absorbed[0]:.1f} / {absorbed[1]:.0f}°, with the motion after it {found[0]:.2f} / "
+          f"{found[1]:.1f}° (mean / worst)")
+    assert found[0] < 3.0 and found[0] < absorbed[0] / 3
+    assert solver.calibration.worlds == "per-sensor" and worlds.calibration is solver.calibration
+    assert solver.headings.describe()[solver.headings.reference]["name"] \
+        == worlds.names[worlds.reference]
