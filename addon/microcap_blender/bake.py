@@ -354,16 +354,20 @@ def _escape(name: str) -> str:
     return name.replace("\\", "\\\\").replace('"', '\\"')
 
 
-def solve_take(take_path: str, calibrate: str = "tpose", options=None, progress=None):
+def solve_take(take_path: str, calibrate: str = "tpose", options=None, progress=None,
+               worlds: Optional[str] = None):
     """microcap.convert's pipeline on a take (calibrate + solve, no file written): the
-    ConvertResult. TakeNotFoundError when the file does not exist, BakeError when it cannot be
-    solved."""
+    ConvertResult. worlds: "auto", "shared" or "per-sensor" (convert --worlds; None: the
+    options', auto by default). TakeNotFoundError when the file does not exist, BakeError when it
+    cannot be solved."""
     convert_mod = require().convert
     path = os.fspath(take_path)
     if not path.startswith("file://") and not os.path.exists(path):
         raise TakeNotFoundError(f"take '{path}' does not exist")
     opts = dataclasses.replace(options) if options is not None else convert_mod.ConvertOptions()
     opts.calibrate = calibrate
+    if worlds is not None:
+        opts.worlds = worlds
     say = progress or (lambda message: None)
     try:
         return convert_mod.convert(path, None, opts, progress=say)
@@ -372,17 +376,19 @@ def solve_take(take_path: str, calibrate: str = "tpose", options=None, progress=
 
 
 def bake_take(armature_obj, take_path: str, mapping="auto", calibrate: str = "tpose",
-              options=None, action_name: Optional[str] = None, **bake_options) -> BakeResult:
+              options=None, action_name: Optional[str] = None, worlds: Optional[str] = None,
+              **bake_options) -> BakeResult:
     """Calibrates and solves a take with microcap.convert's pipeline (ConvertOptions `options`,
-    calibrate as there: "tpose", "npose" or "none") and bakes the motion (bake_motion's
-    options). The armature and mapping are checked before the take is solved."""
+    calibrate as there: "tpose", "npose" or "none"; worlds as solve_take's: each sensor's own
+    heading found and followed for suits without a magnetometer) and bakes the motion
+    (bake_motion's options). The armature and mapping are checked before the take is solved."""
     obj = require_armature(armature_obj, animated=True)
     if not (isinstance(mapping, str) and mapping == "auto") and mapping is not None:
         mapping_mod.check(mapping, obj)
     path = os.fspath(take_path)
     if not os.path.exists(path):
         raise TakeNotFoundError(f"take '{path}' does not exist")
-    result = solve_take(path, calibrate, options)
+    result = solve_take(path, calibrate, options, worlds=worlds)
     microcap = require()
     opts = options
     skeleton = microcap.load_skeleton(opts.rig if opts else "hanim/loa1",

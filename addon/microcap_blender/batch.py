@@ -177,12 +177,14 @@ def write_point_cache(mesh_obj, armature_obj, motion, baked, path: str, fmt: str
                                      fps=baked.fps, frame_start=baked.frame_start)
 
 
-def solve(item: str, calibrate: str = "tpose", root_motion: str = "foot-contact", progress=None):
-    """microcap.convert on one input without an output file: the ConvertResult."""
+def solve(item: str, calibrate: str = "tpose", root_motion: str = "foot-contact", progress=None,
+          worlds: str = "auto"):
+    """microcap.convert on one input without an output file (worlds: convert --worlds): the
+    ConvertResult."""
     convert_mod = require().convert
     if not item.startswith("file://") and not os.path.exists(item):
         raise ConvertFileError(f"{item}: no such file or folder")
-    options = convert_mod.ConvertOptions(calibrate=calibrate, root_motion=root_motion)
+    options = convert_mod.ConvertOptions(calibrate=calibrate, root_motion=root_motion, worlds=worlds)
     try:
         return convert_mod.convert(item, None, options, progress=progress)
     except (convert_mod.ConvertError, ValueError, OSError) as exc:
@@ -194,11 +196,12 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
                  formats: Sequence[str] = ("blend", "bvh"), force: bool = False,
                  root_motion: str = "foot-contact", stem: Optional[str] = None,
                  progress: Optional[Callable[[str], None]] = None,
-                 skins: Optional[dict] = None) -> FileResult:
+                 skins: Optional[dict] = None, worlds: str = "auto") -> FileResult:
     """Converts one input onto `armature_obj` and writes `formats` into `out_dir` (module
     docstring). Returns a FileResult; raises ConvertFileError when the input cannot be solved,
     baked or written (nothing is left in the scene). skins: a dict to keep the meshes bound
-    for the point caches across calls (write_point_cache)."""
+    for the point caches across calls (write_point_cache). worlds: convert --worlds (auto,
+    shared, per-sensor)."""
     import bpy
 
     say = progress or (lambda message: None)
@@ -220,7 +223,7 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
         result.message = "outputs are newer than the input (use --force to convert again)"
         return result
     say("solving")
-    solved = solve(item, calibrate, root_motion, progress=None)
+    solved = solve(item, calibrate, root_motion, progress=None, worlds=worlds)
     motion = solved.motion
     result.frames = motion.frame_count
     result.warnings = list(solved.warnings)

@@ -361,3 +361,35 @@ def test_a_failure_while_writing_leaves_nothing_behind(scene, monkeypatch):
         bake.bake_motion(arm, small_motion(), "hanim", action_name="half made")
     assert "half made" not in bpy.data.actions
     assert _state(arm) == before
+
+
+def test_a_take_without_a_shared_north_bakes_right_with_its_own_headings(scene, tmp_path):
+    """A suit without a magnetometer (every sensor's world turned by its own angle in +-180,
+    with accelerometers and gyros): bake_take(worlds="per-sensor") finds each sensor's heading
+    and bakes the walk onto the truth; the same take baked as one world (worlds="shared") is far
+    off it."""
+    from microcap.convert import ConvertOptions
+    from microcap.simulate import SimulationOptions, simulate_to_take
+    take = str(tmp_path / "own.mctake")
+    truth = simulate_to_take(need_walk(), SimulationOptions(
+        rate_hz=100, prelude="tpose:2", prelude_rig="hanim/loa1", seed=7, loop=3, imu=True,
+        heading_spread_deg=180, noise_deg=0.5), take)
+    sk = microcap.load_skeleton()
+    errors = {}
+    for worlds in ("per-sensor", "shared"):
+        arm = armature.create_hanim_armature(sk)
+        options = ConvertOptions(restrict=False)
+        result = bake.bake_take(arm, take, "hanim", calibrate="tpose", options=options, worlds=worlds,
+                                action_name=f"own headings, {worlds}")
+        motion = bake.solve_take(take, "tpose", options, worlds=worlds).motion
+        if worlds == "per-sensor":
+            check_directions(arm, result, motion, sk, "per-sensor worlds, against the solve")
+            assert not any("worlds shared" in w for w in result.warnings), result.warnings
+        else:
+            assert any("worlds shared" in w for w in result.warnings), result.warnings
+        errors[worlds], _ = truth_errors(arm, result, motion, truth, sk)
+    own, shared = errors["per-sensor"], errors["shared"]
+    print(f"\nown headings against the truth: per-sensor mean {own.mean():.2f} deg, 99th "
+          f"percentile {np.percentile(own, 99):.1f}; shared mean {shared.mean():.2f} deg")
+    assert own.mean() < 2.0 and np.percentile(own, 99) < 6.0
+    assert shared.mean() > 5 * own.mean()
