@@ -417,7 +417,7 @@ def _valley(model: _Model, a: np.ndarray, tau: np.ndarray, reach_deg: float = 20
     return a + g, tau - model.upright * g
 
 
-def _motion_after(frames: Frames, window: tuple, seconds: float, max_frames: int):
+def motion_after(frames: Frames, window: tuple, seconds: float, max_frames: int):
     """(rows (F,) of frames after the pose where every sensor reads, thinned; seconds spanned)."""
     end = min(len(frames.times), window[1] + int(round(seconds / frames.frame_time)))
     rows = window[1] + np.flatnonzero(np.all(np.isfinite(frames.readings[window[1]:end, :, 0]), axis=1))
@@ -430,7 +430,7 @@ def calibration_headings(skeleton, frames: Frames, pose: str, window: tuple,
     """Each sensor's heading at calibration against the performer's facing, and its segment's
     twist (module docstring), from the `seconds` of motion after the pose's `window`. frames:
     assigned sensors only. None when fewer than 10 frames follow the pose."""
-    rows, span = _motion_after(frames, window, seconds, CAL_FRAMES)
+    rows, span = motion_after(frames, window, seconds, CAL_FRAMES)
     if len(rows) < 10:
         return None
     model = _Model(skeleton, frames, pose, window, rows, span)
@@ -450,7 +450,15 @@ def calibration_headings(skeleton, frames: Frames, pose: str, window: tuple,
                 model.scales[k].locked_sigma = model.locked_scatter(k, a[e.parent], a[e.child],
                                                                     tau[e.parent], tau[e.child])
     a, tau, information = _refine(model, a, tau)
-    covariance = np.linalg.pinv(information)[0::2, 0::2]
+    # Only differences of headings matter: the reference's is held (its row and column out), so
+    # the performer's facing, which only the weak priors see, does not swamp the differences
+    # (their variances are small differences of huge numbers otherwise).
+    keep = np.ones(len(information), bool)
+    keep[2 * model.reference] = False
+    keep[1::2] &= np.array([x is not None for x in model.axes])
+    full = np.zeros_like(information)
+    full[np.ix_(keep, keep)] = np.linalg.pinv(information[np.ix_(keep, keep)])
+    covariance = full[0::2, 0::2]
     # Each sensor against the one above it: what its own joint pinned (the reference: 0).
     variance = np.zeros(model.count)
     for e in model.edges:

@@ -28,7 +28,7 @@ import numpy as np
 
 from . import qmath
 from .calibration import calibrate, find_still_window
-from .calibration_headings import calibration_headings, mean_rotation
+from .calibration_headings import CAL_FRAMES, CAL_SECONDS, calibration_headings, mean_rotation, motion_after
 from .drift import SUB_HZ, smooth_drift, subsample_step
 from .joint_accel import EdgeAccel, centre_terms
 from .frames import NO_SHARED_HEADING, Frames
@@ -37,6 +37,11 @@ from .joint_constraints import CORR_S, edge_components, turn_about_z, wrap
 WORLDS = ("auto", "shared", "per-sensor")
 # A heading pinned worse than this (1 sigma, degrees) is reported, with what to do.
 UNPINNED_DEG = 10.0
+# A sensor whose turn since the pose differs from its parent's by less than this (degrees, in 95 %
+# of the motion read) moved too little against it to pin anything: the priors alone (the twist's)
+# would otherwise give it a sigma it has not earned.
+STILL_JOINT_DEG = 3.0
+MIN_MOTION_S = 10.0     # of motion after the pose, at least
 
 
 def resolve_worlds(mode: str, frames: Frames) -> str:
@@ -107,7 +112,7 @@ def calibrated_orientations(calibration, frames: Frames) -> np.ndarray:
     return q
 
 
-def _pose_components(edges, orientations: np.ndarray, window: tuple) -> List[np.ndarray]:
+def pose_components(edges, orientations: np.ndarray, window: tuple) -> List[np.ndarray]:
     """Each edge's joint-frame components in the held pose, as solved."""
     held = mean_rotation(orientations[window[0]:window[1]])
     return [edge_components(e, held[e.parent], held[e.child]) for e in edges]
@@ -162,16 +167,36 @@ def _what_to_do(skeleton, stage, i: int, frames: Frames) -> str:
             f"calibrate again")
 
 
-def estimate_worlds(skeleton, frames: Frames, pose: str, window: Optional[tuple] = None,
-                    heading_deg: Optional[float] = None, drift: bool = True) -> Worlds:
-    """Each assigned sensor's heading over the take (module docstring), relative to the
-    reference sensor, and the calibration that goes with it (Worlds.calibration: mountings
-    from the pose with every sensor's reading turned into the reference's world, each sensor's
-    heading, sigma and drift in its report). window: (first, end) frames of the calibration pose
-    (default: the stillest second of the first 10 s); heading_deg: the performer's heading in the
-    reference sensor's world, if known. A sensor pinned worse than UNPINNED_DEG is named with what
-    to do; ValueError when the motion after the pose pins too few to solve."""
-    frames = frames.assigned(skeleton)
+@dataclass
+class HeadingsAtCalibration:
+    """Stage one on a take (headings_at_calibration): each sensor's heading against the
+    reference's at calibration, the calibration on the readings turned by them, and which
+    sensors it could not pin."""
+    stage: object                   # calibration_headings.CalibrationHeadings
+    relative: np.ndarray            # (S,) radians, δ_i - δ_reference at calibration
+    turned: Frames                  # the readings turned by them
+    calibration: object             # calibration.Calibration of `turned`
+    unpinned: List[int]             # pinned worse than UNPINNED_DEG, or still
+    window: tuple
+    still: List[int] = field(default_factory=list)   # hardly moved against the sensor above
+
+
+def _still_joints(frames: Frames, stage) -> List[int]:
+    """The sensors that hardly turned against the sensor above them after the pose (the
+    difference of the two turns' angles since the pose, a lower bound of the joint's motion
+    whatever the headings, under STILL_JOINT_DEG in 95 % of the motion read)."""
+    rows, _ = motion_after(frames, stage.window, CAL_SECONDS, CAL_FRAMES)
+    held = mean_rotation(frames.readings[stage.window[0]:stage.window[1]])
+    turn = qmath.mul(frames.readings[rows].astype(np.float64), qmath.conj(held)[None])
+    angle = np.degrees(2 * np.arccos(np.clip(np.abs(turn[..., 3]), 0.0, 1.0)))
+    return [e.child for e in stage.edges if e.constrained and np.percentile(
+        np.abs(angle[:, e.child] - angle[:, e.parent]), 95) < STILL_JOINT_DEG]
+
+
+def headings_at_calibration(skeleton, frames: Frames, pose: str, window: Optional[tuple] = None,
+                            heading_deg: Optional[float] = None) -> HeadingsAtCalibration:
+    """Stage one of estimate_worlds on assigned frames (its arguments); ValueError with the reason
+    and what to do when the motion after the pose pins too few sensors."""
     if window is None:
         window = find_still_window(frames)
     stage = calibration_headings(skeleton, frames, pose, window)
@@ -182,50 +207,84 @@ def estimate_worlds(skeleton, frames: Frames, pose: str, window: Optional[tuple]
     r = stage.reference
     sigma = np.degrees(stage.sigma)
     others = [i for i in range(len(sigma)) if i != r]
-    unpinned = [i for i in others if not sigma[i] <= UNPINNED_DEG]
-    if others and len(unpinned) > len(others) / 2:
+    still = _still_joints(frames, stage)
+    unpinned = [i for i in others if not sigma[i] <= UNPINNED_DEG or i in still]
+    # Too little motion: too short a stretch after the pose, or most joints held still in it. A
+    # sensor merely pinned loosely (a 3-DOF joint without accelerations, which only its range of
+    # motion bounds) is named, not refused.
+    if stage.seconds < MIN_MOTION_S or (others and len(still) > len(others) / 2):
         raise ValueError(
             f"worlds per-sensor: too little motion after the calibration pose to find the sensors' "
-            f"own headings ({len(unpinned)} of {len(others)} pinned worse than {UNPINNED_DEG:g} deg, "
-            f"in {stage.seconds:.0f} s of motion read); after the pose, walk and swing the arms for "
-            f"half a minute, then convert again (or --worlds shared for sensors that share a north)")
+            f"own headings ({stage.seconds:.0f} s of motion read, {len(still)} of {len(others)} "
+            f"joints hardly moved; {MIN_MOTION_S:g} s of motion at least); after the pose, walk "
+            f"and swing the arms for half a minute, then convert again (or --worlds shared for "
+            f"sensors that share a north)")
     relative = wrap(stage.headings - stage.headings[r])
-    count, frame_count = len(relative), len(frames.times)
     at_calibration = Worlds(list(frames.names), list(frames.segments), r,
-                            np.broadcast_to(relative, (frame_count, count)), [], window)
+                            np.broadcast_to(relative, (len(frames.times), len(relative))), [], window)
     turned = at_calibration.apply(frames)
     # The performer's facing in the reference's world as a shared-world take finds it (the knees,
     # calibration.estimate_heading), and the mountings' twists refined as there.
     cal = calibrate(skeleton, turned, pose, window=window, heading_deg=heading_deg)
-    offsets = np.broadcast_to(relative, (frame_count, count)).astype(np.float64)
-    drift_rates, drift_sigma = np.zeros(count), np.zeros(count)
-    if drift:
-        orientations = calibrated_orientations(cal, turned)
-        start = float(frames.times[(window[0] + window[1]) // 2])
-        result = smooth_drift(stage.edges, stage.scales, orientations,
-                              _pose_components(stage.edges, orientations, window), frames.times,
-                              start, accel=_drift_accel(stage, turned, cal),
-                              start_sigma=np.array([stage.sigma[e.child] for e in stage.edges]))
-        offsets = offsets + result.offsets
-        drift_rates, drift_sigma = result.rates, result.sigma.max(axis=0)
-    sensors, warnings = [], []
+    return HeadingsAtCalibration(stage, relative, turned, cal, unpinned, window, still)
+
+
+def sensor_reports(skeleton, frames: Frames, found: HeadingsAtCalibration, drift_rates,
+                   drift_sigma) -> List[SensorWorld]:
+    """Each sensor's SensorWorld (drift rates in radians per second, sigma in radians), also
+    written into the calibration's report (found.calibration): its heading, sigma, drift and
+    what to do where it could not be pinned."""
+    stage, cal = found.stage, found.calibration
+    sigma = np.degrees(stage.sigma)
+    sensors = []
     by_segment = {s.segment: s for s in cal.sensors}
     for i, (n, g) in enumerate(zip(frames.names, frames.segments)):
-        world = SensorWorld(n, g, math.degrees(relative[i]), float(sigma[i]),
+        world = SensorWorld(n, g, math.degrees(found.relative[i]), float(sigma[i]),
                             math.degrees(drift_rates[i]) * 60.0,
                             math.hypot(float(sigma[i]), math.degrees(drift_sigma[i])))
-        if i in unpinned:
-            world.warnings.append(f"sensor '{n}' ({g}): its own heading is pinned only to "
-                                  f"{sigma[i]:.0f} deg; {_what_to_do(skeleton, stage, i, frames)}")
+        if i in found.unpinned:
+            how = ("it hardly moved against the sensor above it" if i in found.still
+                   else f"its own heading is pinned only to {sigma[i]:.0f} deg" if sigma[i] < 90
+                   else "its own heading is hardly pinned by the motion (only its joint's range)")
+            world.warnings.append(f"sensor '{n}' ({g}): {how}; "
+                                  f"{_what_to_do(skeleton, stage, i, frames)}")
         sensors.append(world)
-        warnings += world.warnings
         report = by_segment.get(g)
         if report is not None:
             report.world_heading_deg, report.world_sigma_deg = world.heading_deg, world.sigma_deg
             report.drift_deg_per_min = world.drift_deg_per_min
             report.warnings += world.warnings
     cal.worlds = "per-sensor"
-    cal.warnings += warnings
-    out = Worlds(list(frames.names), list(frames.segments), r, offsets, sensors, window, warnings)
+    cal.warnings += [w for s in sensors for w in s.warnings]
+    return sensors
+
+
+def estimate_worlds(skeleton, frames: Frames, pose: str, window: Optional[tuple] = None,
+                    heading_deg: Optional[float] = None, drift: bool = True) -> Worlds:
+    """Each assigned sensor's heading over the take (module docstring), relative to the
+    reference sensor, and the calibration that goes with it (Worlds.calibration: mountings
+    from the pose with every sensor's reading turned into the reference's world, each sensor's
+    heading, sigma and drift in its report). window: (first, end) frames of the calibration pose
+    (default: the stillest second of the first 10 s); heading_deg: the performer's heading in the
+    reference sensor's world, if known. A sensor pinned worse than UNPINNED_DEG is named with what
+    to do; ValueError when the motion after the pose pins too few to solve."""
+    frames = frames.assigned(skeleton)
+    found = headings_at_calibration(skeleton, frames, pose, window, heading_deg)
+    stage, cal, window = found.stage, found.calibration, found.window
+    count, frame_count = len(found.relative), len(frames.times)
+    offsets = np.broadcast_to(found.relative, (frame_count, count)).astype(np.float64)
+    drift_rates, drift_sigma = np.zeros(count), np.zeros(count)
+    if drift:
+        orientations = calibrated_orientations(cal, found.turned)
+        start = float(frames.times[(window[0] + window[1]) // 2])
+        result = smooth_drift(stage.edges, stage.scales, orientations,
+                              pose_components(stage.edges, orientations, window), frames.times,
+                              start, accel=_drift_accel(stage, found.turned, cal),
+                              start_sigma=np.array([stage.sigma[e.child] for e in stage.edges]))
+        offsets = offsets + result.offsets
+        drift_rates, drift_sigma = result.rates, result.sigma.max(axis=0)
+    sensors = sensor_reports(skeleton, frames, found, drift_rates, drift_sigma)
+    out = Worlds(list(frames.names), list(frames.segments), stage.reference, offsets, sensors, window,
+                 [w for s in sensors for w in s.warnings])
     out.calibration = cal
     return out

@@ -9,8 +9,9 @@ import os
 import numpy as np
 import pytest
 
-from microcap import evaluate
+from microcap import evaluate, qmath
 from microcap.calibration import calibrate
+from microcap.causal_worlds import CausalWorlds
 from microcap.convert import ConvertError, ConvertOptions, convert
 from microcap.frames import Frames, frames_from_take
 from microcap.performance import performance_bvh
@@ -158,6 +159,17 @@ def test_too_little_motion_is_refused_and_an_unpinnable_sensor_is_named(tmp_path
     # The pose is the take's first second (the frozen tail would be stiller still).
     with pytest.raises(ValueError, match="too little motion after the calibration pose"):
         estimate_worlds(loa1, short, "tpose", window=(0, 100))
+    # A wrist held rigid to the forearm after the pose (its turn since the pose is the forearm's):
+    # its heading is named as unpinned, with what to do.
+    rigid = frames.select(range(len(frames.segments)))
+    f, c = frames.segments.index("l_forearm"), frames.segments.index("l_carpal")
+    held = frames.readings[50].astype(np.float64)
+    rigid.readings[:, c] = qmath.mul(qmath.mul(frames.readings[:, f].astype(np.float64),
+                                               qmath.conj(held[f])), held[c])
+    worlds = estimate_worlds(loa1, rigid, "tpose", window=(0, 100), drift=False)
+    named = [w for w in worlds.warnings if "l_carpal" in w]
+    assert named and "hardly moved" in named[0] and "l_radiocarpal" in named[0], worlds.warnings
+    assert not any("l_forearm" in w.split(":")[0] for w in worlds.warnings), worlds.warnings
     # Without the thigh's sensor the calf hangs from the pelvis through an unsensed segment.
     no_thigh = frames.select(range(len(frames.segments)))
     no_thigh.segments = [None if s == "l_thigh" else s for s in frames.segments]
@@ -180,3 +192,40 @@ def test_auto_is_per_sensor_where_the_protocol_or_the_sensor_says_so():
     assert resolve_worlds("shared", frames(["slimevr"])) == "shared"
     with pytest.raises(ValueError, match="expected auto, shared, per-sensor"):
         resolve_worlds("magnetic", frames(["xbus"]))
+
+
+def test_the_causal_estimator_frame_by_frame(walk_with_drift, loa1):
+    """worlds' forward-only twin (causal_worlds.CausalWorlds), fed one frame at a time as a live
+    session would: the same take's last minute within the live goal, its drift rates near the
+    truth's, nothing turned before it has calibrated."""
+    (own_path, truth), _ = walk_with_drift
+    frames = frames_from_take(read_take(own_path)).assigned(loa1)
+    live = CausalWorlds(loa1, frames.segments, "tpose", rate_hz=1 / frames.frame_time,
+                        names=frames.names)
+    first = live.update(frames.times[0], frames.readings[0], frames.accelerations[0],
+                        frames.angular_rates[0])
+    np.testing.assert_array_equal(first, frames.readings[0])
+    assert not live.calibrated and np.all(live.offsets_deg == 0)
+    live.reset()
+    corrected = frames.select(range(len(frames.segments)))
+    corrected.readings = live.run(frames)
+    assert live.calibrated and not live.error
+    free = _solve_errors(loa1, corrected, live.calibration, truth, restrict=False, last_s=60)
+    _print("causal, frame by frame, last minute", free)
+    assert free["mean"] <= 2.5 and free["worst"] <= 15.0
+    rates = truth["drift_rates_deg_per_min"]
+    reference = frames.segments.index("pelvis")
+    assert np.abs(live.drift_deg_per_min - (rates - rates[reference])).max() < 1.0
+    assert all(math.isfinite(s.sigma_deg) for s in live.sensors)
+
+
+def test_the_causal_estimator_refuses_a_take_without_motion(loa1):
+    """Frames that never move after the pose: calibration is refused with the reason and the
+    readings pass through unturned."""
+    segments = ["pelvis", "l_thigh", "l_calf"]
+    live = CausalWorlds(loa1, segments, "tpose", rate_hz=50, pose_window_s=(0.0, 1.0), motion_s=2.0)
+    still = np.tile(np.float32([0, 0, 0, 1]), (3, 1))
+    for f in range(200):
+        out = live.update(f / 50, still)
+    assert not live.calibrated and "too little motion" in live.error
+    np.testing.assert_array_equal(out, still)

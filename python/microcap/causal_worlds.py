@@ -1,0 +1,254 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Each sensor's own heading, forward only, for a live session (docs/calibration.md, "Sensors
+without a shared north"): the same model as worlds.estimate_worlds, fed one frame at a time and
+never looking ahead. Headings at calibration come from the pose and the first motion_s seconds
+of motion after it (worlds.headings_at_calibration on what was buffered, once); from then on
+each edge's drift is followed by the Kalman filter forward alone (drift.py's model and
+measurements, no RTS pass), one measurement per BIN_S of motion, extrapolated at its rate
+between them.
+
+    live = CausalWorlds(skeleton, segments, "tpose", rate_hz=100.0)
+    for t, readings, accelerations, rates in stream:         # one frame per tick
+        corrected = live.update(t, readings, accelerations, rates)
+        # corrected: (S, 4) x, y, z, w readings in the reference sensor's world (the input,
+        # unchanged, until live.calibrated); live.calibration: the mountings from the pose on
+        # the turned readings (solver.LiveSolver's input), None before.
+
+API
+- CausalWorlds(skeleton, segments, pose="tpose", rate_hz=100.0, names=None, pose_window_s=None,
+  motion_s=worlds.CAL_SECONDS, heading_deg=None, edges_per_tick=2)
+  segments: the sensors' H-Anim segments, one per column of the readings (every one assigned);
+  pose_window_s: (start, end) seconds, on update's clock from the first frame, of the held pose
+  (None: the stillest second of the first 10 s, as offline); rate_hz: the rate frames come at.
+- update(time_s, readings, accelerations=None, angular_rates=None) -> (S, 4) float32.
+  readings (S, 4) x, y, z, w in each sensor's own world (NaN rows: no sample); accelerations,
+  angular_rates (S, 3) in the sensor frame (m/s², rad/s) or None. A frame costs a few numpy
+  operations; the one-off calibration fit runs inside the update that completes the buffer
+  (about a second: call calibrate_now() from a worker thread instead, with auto_calibrate=False,
+  to keep it off the tick); each bin's drift measurement is spread over the following ticks,
+  edges_per_tick edges at a time.
+- calibrated (bool), calibration (calibration.Calibration or None), error (str: why calibration
+  was refused, the reason worlds.headings_at_calibration gave, or ""), offsets_deg (S,) each
+  sensor's current heading correction against the reference, drift_deg_per_min (S,) its
+  filtered drift rate, sigma_deg (S,) the filter's 1 sigma, sensors (List[worlds.SensorWorld]),
+  reset(): start again (buffer, calibration and filter).
+- run(frames) -> (F, S, 4): update over a whole Frames, frame by frame (the tests and the bench
+  run the live path this way).
+"""
+from __future__ import annotations
+
+import math
+from typing import List, Optional, Sequence
+
+import numpy as np
+
+from . import drift, qmath
+from .calibration import find_still_window
+from .calibration_headings import CAL_SECONDS
+from .frames import Frames
+from .joint_accel import LOWPASS_FRAMES, EdgeAccel, centre_terms
+from .joint_constraints import CORR_S, turn_about_z
+from .worlds import (calibrated_orientations, headings_at_calibration, pose_components,
+                     sensor_reports)
+
+SEARCH_S = 10.0        # the held pose is looked for in the first this many seconds
+
+
+class CausalWorlds:
+    """Per-sensor headings, forward only (module docstring for the API)."""
+
+    def __init__(self, skeleton, segments: Sequence[str], pose: str = "tpose", rate_hz: float = 100.0,
+                 names: Optional[Sequence[str]] = None, pose_window_s: Optional[tuple] = None,
+                 motion_s: float = CAL_SECONDS, heading_deg: Optional[float] = None,
+                 edges_per_tick: int = 2, auto_calibrate: bool = True):
+        self.skeleton, self.pose = skeleton, pose
+        self.segments = list(segments)
+        self.names = list(names) if names is not None else [f"sensor {i}" for i in range(len(segments))]
+        self.rate_hz = float(rate_hz)
+        self.pose_window_s, self.motion_s, self.heading_deg = pose_window_s, motion_s, heading_deg
+        self.edges_per_tick = max(1, int(edges_per_tick))
+        self.auto_calibrate = auto_calibrate
+        self.reset()
+
+    def reset(self) -> None:
+        self.calibrated, self.calibration, self.error, self.sensors = False, None, "", []
+        self._buffer: List[tuple] = []
+        self._t0: Optional[float] = None
+        self._last_t = 0.0
+        self._window_found: Optional[tuple] = None
+        self._window_searched = False
+        self._relative = np.zeros(len(self.segments))
+        self._edges: list = []
+        self._state = None
+        self._recent: List[tuple] = []     # full-rate frames of the bin being filled (+ history)
+        self._pending: List[tuple] = []    # (edge index, measurement inputs) still to measure
+        self._bin_start = 0.0
+
+    # ------------------------------------------------------------------------------------------
+
+    @property
+    def offsets_deg(self) -> np.ndarray:
+        return np.degrees(self._offsets(self._last_t if self.calibrated else 0.0))
+
+    @property
+    def drift_deg_per_min(self) -> np.ndarray:
+        if not self.calibrated:
+            return np.zeros(len(self.segments))
+        return np.degrees(drift.sensor_drift(self._edges, self._state[0][:, 1], len(self.segments))) * 60.0
+
+    @property
+    def sigma_deg(self) -> np.ndarray:
+        if not self.calibrated:
+            return np.full(len(self.segments), np.inf)
+        variance = drift.sensor_drift(self._edges, self._state[1][:, 0, 0], len(self.segments))
+        return np.degrees(np.sqrt(np.maximum(variance, 0.0)))
+
+    def _offsets(self, t: float) -> np.ndarray:
+        if not self.calibrated:
+            return np.zeros(len(self.segments))
+        x, _ = self._state
+        edge = x[:, 0] + x[:, 1] * (t - self._state_t)
+        return self._relative + drift.sensor_drift(self._edges, edge, len(self.segments))
+
+    def update(self, time_s: float, readings, accelerations=None, angular_rates=None) -> np.ndarray:
+        readings = np.asarray(readings, np.float32).reshape(len(self.segments), 4)
+        nan3 = np.full((len(self.segments), 3), np.nan, np.float32)
+        acc = nan3 if accelerations is None else np.asarray(accelerations, np.float32).reshape(-1, 3)
+        rate = nan3 if angular_rates is None else np.asarray(angular_rates, np.float32).reshape(-1, 3)
+        if self._t0 is None:
+            self._t0 = float(time_s)
+        t = float(time_s) - self._t0
+        self._last_t = t
+        if not self.calibrated:
+            if not self.error:
+                self._buffer.append((t, readings, acc, rate))
+                if self.auto_calibrate and self._ready():
+                    self.calibrate_now()
+            return readings
+        turned = qmath.mul(turn_about_z(-self._offsets(t)), readings.astype(np.float64)).astype(np.float32)
+        self._track(t, readings, acc, rate)
+        return turned
+
+    def run(self, frames: Frames) -> np.ndarray:
+        """update over every frame of `frames` (its sensors in this object's order): (F, S, 4)."""
+        out = np.empty_like(frames.readings)
+        acc, rate = frames.accelerations, frames.angular_rates
+        for f, t in enumerate(frames.times):
+            out[f] = self.update(t, frames.readings[f], None if acc is None else acc[f],
+                                 None if rate is None else rate[f])
+        return out
+
+    # ------------------------------------------------------------------------------------------
+    # Calibration: once, on the buffered frames
+
+    def _window(self, times: np.ndarray) -> Optional[tuple]:
+        if self.pose_window_s is not None:
+            first, end = (int(np.searchsorted(times, s)) for s in self.pose_window_s)
+            return (first, end) if end > first else None
+        if times[-1] < SEARCH_S:
+            return None
+        return find_still_window(self._frames(), search_s=SEARCH_S)
+
+    def _ready(self) -> bool:
+        t = self._buffer[-1][0]
+        if t < (self.pose_window_s[1] if self.pose_window_s is not None else SEARCH_S):
+            return False
+        if not self._window_searched:
+            self._window_found = self._window(np.array([b[0] for b in self._buffer]))
+            self._window_searched = True
+        if self._window_found is None:
+            return False
+        end = self._buffer[self._window_found[1] - 1][0]
+        return t >= end + self.motion_s
+
+    def _frames(self) -> Frames:
+        times = np.array([b[0] for b in self._buffer])
+        stack = [np.stack([b[k] for b in self._buffer]) for k in (1, 2, 3)]
+        has_imu = bool(np.isfinite(stack[1]).any())
+        count = len(self.segments)
+        return Frames(times, stack[0], list(self.names), list(self.segments), list(range(count)), [],
+                      0.0, [], [True] * count, stack[1] if has_imu else None,
+                      stack[2] if has_imu else None)
+
+    def calibrate_now(self) -> bool:
+        """Stage one on what has been buffered (the pose and the motion after it); True when the
+        headings were found. On refusal `error` says why and the buffer is dropped."""
+        frames = self._frames()
+        window = self._window_found or self._window(frames.times)
+        if window is None:
+            self.error = "no calibration pose in the frames buffered so far"
+            return False
+        try:
+            found = headings_at_calibration(self.skeleton, frames, self.pose, window, self.heading_deg)
+        except ValueError as exc:
+            self.error, self._buffer = str(exc), []
+            return False
+        stage = found.stage
+        self._relative, self._edges, self._scales = found.relative, stage.edges, stage.scales
+        self.calibration = found.calibration
+        orientations = calibrated_orientations(self.calibration, found.turned)
+        self._pose = pose_components(self._edges, orientations, window)
+        self._levers = stage.levers
+        self._state = drift.initial_state(len(self._edges), np.array([stage.sigma[e.child] for e in self._edges]))
+        self._state_t = float(frames.times[(window[0] + window[1]) // 2])
+        self.sensors = sensor_reports(self.skeleton, frames, found, np.zeros(len(self.segments)),
+                                      np.zeros(len(self.segments)))
+        self._step = max(1, int(round(self.rate_hz / drift.SUB_HZ)))
+        self._bin_start = float(frames.times[-1])
+        self._buffer = []
+        self.calibrated = True
+        return True
+
+    # ------------------------------------------------------------------------------------------
+    # Drift: one measurement per bin, spread over the ticks after it
+
+    def _track(self, t, readings, acc, rate) -> None:
+        if self._pending:
+            for _ in range(self.edges_per_tick):
+                if not self._pending:
+                    break
+                self._measure(*self._pending.pop())
+        self._recent.append((t, readings, acc, rate))
+        if t - self._bin_start < drift.BIN_S:
+            return
+        history = 2 * LOWPASS_FRAMES + 2
+        frames = self._recent
+        times = np.array([b[0] for b in frames])
+        rows = np.flatnonzero(times >= self._bin_start)[::self._step]
+        self._recent = frames[-history:]
+        self._bin_start = t
+        self._queue(times, [np.stack([b[k] for b in frames]) for k in (1, 2, 3)], rows)
+
+    def _queue(self, times, columns, rows) -> None:
+        """The bin's inputs: calibrated orientations (and joint-centre terms) at `rows`."""
+        readings, acc, rate = columns
+        turned = qmath.mul(turn_about_z(-self._relative)[None], readings.astype(np.float64))
+        view = Frames(times, turned.astype(np.float32), list(self.names), list(self.segments))
+        orientations = calibrated_orientations(self.calibration, view)[rows]
+        terms = None
+        if any(lever is not None for lever in self._levers) and np.isfinite(acc).any():
+            world = qmath.mul(np.asarray(self.calibration.world_to_hanim, np.float64), turned)
+            a, b = centre_terms(world, acc, rate, 1.0 / self.rate_hz)
+            terms = (a[rows], b[rows])
+        centre = float(times[rows].mean())
+        self._pending = [(k, orientations, terms, times[rows], centre)
+                         for k in range(len(self._edges)) if self._edges[k].constrained]
+
+    def _measure(self, k, orientations, terms, times, centre) -> None:
+        e = self._edges[k]
+        x, p = self._state
+        predicted = x[k, 0] + x[k, 1] * (centre - self._state_t)
+        accel = None
+        if terms is not None and self._levers[k] is not None:
+            a, b = terms
+            accel = [EdgeAccel(a[:, e.parent], b[:, e.parent], a[:, e.child], b[:, e.child],
+                               self._levers[k], correlated=max(CORR_S * drift.SUB_HZ, 1.0))]
+        bins = drift.bin_measurements([e], [self._scales[k]], orientations, [self._pose[k]], times,
+                                      np.full((len(times), 1), predicted), bin_s=2 * drift.BIN_S + 1,
+                                      accel=accel)
+        xk, pk = drift.predict(x[k:k + 1], p[k:k + 1], centre - self._state_t)
+        xk, pk = drift.update(xk, pk, bins.z[0], bins.information[0])
+        # Each edge keeps its own time: bring the others to it (the state is per edge).
+        x, p = drift.predict(x, p, centre - self._state_t)
+        x[k], p[k] = xk[0], pk[0]
+        self._state, self._state_t = (x, p), centre
