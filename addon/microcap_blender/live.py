@@ -86,8 +86,7 @@ class _Session:
     latency_sensor_ns: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
     pending: Optional[dict] = None                     # countdown: {"pose", "due_ns", "seconds"}
     worlds: str = "auto"                               # the choice; the solver holds the resolved one
-    finding: Optional[dict] = None                     # per-sensor worlds after the pose: {"pose",
-                                                       # "since_ns", "pose_ns": (first, end), "due_ns"}
+    finding_due_ns: Optional[int] = None               # per-sensor worlds: when the headings are due
     writer: object = None
     writer_source_id: int = 0
     take_path: Optional[str] = None
@@ -261,12 +260,8 @@ def _tick(s: _Session) -> None:
             calibrate_now(pending["pose"], pending["seconds"])
         except MicroCapBlenderError as exc:
             s.message = f"calibration failed: {exc}"
-    if s.finding is not None and time.monotonic_ns() >= s.finding["due_ns"]:
-        finding, s.finding = s.finding, None
-        try:
-            _find_headings(s, finding)
-        except MicroCapBlenderError as exc:
-            s.message = f"finding the sensors' headings failed: {exc}"
+    if s.solver.tracker is not None:
+        _track_headings(s, fresh)
     if s.solver.calibrated:
         _pose(s, obj)
     now_s = time.monotonic()
@@ -375,9 +370,9 @@ def calibrate_now(pose: str = "tpose", seconds: float = 1.0,
     pose: "tpose" or "npose"). Replaces the session's calibration; the heading stays the
     session's (heading_reset() changes it). With per-sensor worlds the pose alone cannot tell a
     sensor's heading from its mounting: the performer then moves (walks, swings the arms) for
-    find_headings_s, after which the timer finds every sensor's heading from the pose and that
-    motion (LiveSolver.find_headings; the pose's calibration poses meanwhile). Returns
-    live_status()."""
+    find_headings_s, after which the heading estimator, fed every tick, finds every sensor's
+    heading from the pose and that motion and follows each one's drift from then on
+    (LiveSolver.track_headings; the pose's calibration poses meanwhile). Returns live_status()."""
     s = _need_session()
     pose = pose.lower()
     frames = _ring_frames(s, seconds)
@@ -388,32 +383,36 @@ def calibrate_now(pose: str = "tpose", seconds: float = 1.0,
         raise LiveError(f"calibration ({pose}) failed: {exc}") from None
     s.warnings = list(cal.warnings)
     s.message = f"calibrated ({pose}) on {len(frames.times)} frames of {len(cal.sensors)} sensors"
-    s.finding = None
+    s.finding_due_ns = None
     if s.solver.worlds == "per-sensor":
         end = int(s.ring[-1]["arrival_ns"][-1])
-        s.finding = {"pose": pose, "since_ns": end - int(seconds * 1e9), "pose_end_ns": end,
-                     "due_ns": time.monotonic_ns() + int(find_headings_s * 1e9)}
+        since = end - int(seconds * 1e9)
+        samples = {k: np.concatenate([c[k] for c in s.ring]) for k in s.ring[0]}
+        keep = samples["arrival_ns"] >= since
+        s.solver.track_headings({k: v[keep] for k, v in samples.items()}, since, end, pose,
+                                find_headings_s)
+        s.finding_due_ns = time.monotonic_ns() + int(find_headings_s * 1e9)
         s.message += (f"; now move (walk, swing the arms) for {find_headings_s:g} s: each sensor's "
                       f"own heading is found from it")
     return live_status()
 
 
-def _find_headings(s: _Session, finding: dict) -> None:
-    """Per-sensor worlds: the pose and the motion since, into each sensor's heading and the
-    calibration that goes with it (LiveSolver.find_headings)."""
-    newest = int(s.ring[-1]["arrival_ns"][-1])
-    frames = _ring_frames(s, (newest - finding["since_ns"]) * 1e-9)
-    clock = frames.start_s + frames.times
-    window = tuple(int(i) for i in np.searchsorted(clock, [finding["since_ns"] * 1e-9,
-                                                           finding["pose_end_ns"] * 1e-9]))
+def _track_headings(s: _Session, fresh: dict) -> None:
+    """Per-sensor worlds: this tick's samples into the heading estimator (LiveSolver.feed_headings);
+    says when it found the headings or why it could not."""
     try:
-        worlds = s.solver.find_headings(frames, finding["pose"], window)
+        result = s.solver.feed_headings(fresh)
     except (ValueError, KeyError) as exc:
-        raise LiveError(str(exc)) from None
-    s.warnings = list(worlds.calibration.warnings)
-    pinned = sum(1 for w in worlds.sensors if not w.warnings)
-    s.message = (f"found each sensor's own heading ({finding['pose']} and {clock[-1] - clock[window[1] - 1]:.0f} s "
-                 f"of motion): {pinned} of {len(worlds.sensors)} pinned")
+        s.solver.tracker, result = None, f"{type(exc).__name__}: {exc}"
+    if result == "calibrated":
+        s.finding_due_ns = None
+        cal = s.solver.calibration
+        s.warnings = list(cal.warnings)
+        s.message = (f"found each sensor's own heading ({cal.pose} and the motion after it); "
+                     f"drift followed from now on")
+    elif result:
+        s.finding_due_ns = None
+        s.message = f"finding the sensors' own headings failed: {result}"
 
 
 def start_calibration(pose: str = "tpose", countdown_s: float = 3.0, seconds: float = 1.0) -> dict:
@@ -434,7 +433,6 @@ def start_calibration(pose: str = "tpose", countdown_s: float = 3.0, seconds: fl
 def cancel_calibration() -> None:
     if _session is not None:
         _session.pending = None
-        _session.finding = None
 
 
 def heading_reset() -> float:
@@ -613,8 +611,8 @@ def live_status() -> dict:
         "heading_deg": s.solver.heading_deg, "countdown_s": countdown,
         "worlds": s.solver.worlds if calibration is not None else s.worlds,
         "countdown_pose": s.pending["pose"] if s.pending else None,
-        "finding_headings_s": (max(0.0, (s.finding["due_ns"] - time.monotonic_ns()) * 1e-9)
-                               if s.finding is not None else None),
+        "finding_headings_s": (max(0.0, (s.finding_due_ns - time.monotonic_ns()) * 1e-9)
+                               if s.finding_due_ns is not None else None),
         "recording": s.writer is not None, "take_path": s.take_path,
         "message": s.message, "warnings": list(s.warnings), "ticks": s.ticks,
         "posed_ticks": s.posed_ticks, "sensors": sorted(sensors, key=lambda d: d["sensor_id"]),

@@ -78,3 +78,105 @@ class SensorHeadings:
                  "reference": i == self.reference}
                 for i, (n, o, d) in enumerate(zip(self.names, self.offsets, self.drift_deg_per_min))]
 
+
+
+# SensorSample field bits (native/include/microcap/protocols/sample.h).
+_HAS_ACCEL, _HAS_RATE = 4, 8
+MAX_IDS = 256  # sensor ids a source reports: 0..255
+
+
+class LiveWorlds:
+    """The forward-only heading estimator (causal_worlds.CausalWorlds) fed from a live source:
+    the samples a Source drains, whenever they come, put on a regular grid of `rate_hz` on the
+    arrival clock (each sensor's latest sample at each grid instant; an instant is taken once
+    `lag_s` has passed, so every sensor's sample for it has arrived), one update per instant.
+
+    sensor_ids[k] is the id of the sensor on segments[k]. The first feed() starts at
+    `since_ns`, the start of the held pose, which ends at pose_end_ns; after motion_s of motion
+    the estimator calibrates (once, inside that feed: about a second), then follows each
+    sensor's drift. `offsets` (S,) radians, `drift_deg_per_min` (S,), `calibration`, `error`
+    are the estimator's, in this object's sensor order."""
+
+    def __init__(self, skeleton, sensor_ids: Sequence[int], segments: Sequence[str],
+                 names: Sequence[str], pose: str, since_ns: int, pose_end_ns: int,
+                 motion_s: float, rate_hz: float = 100.0, lag_s: float = 0.03):
+        from .causal_worlds import CausalWorlds  # heavy: only per-sensor sessions need it
+        self.sensor_ids = np.asarray(sensor_ids, np.int64)
+        self._column_of = np.full(MAX_IDS, -1, np.int64)     # sensor id -> column
+        self._column_of[self.sensor_ids] = np.arange(len(self.sensor_ids))
+        self.step_ns = int(round(1e9 / rate_hz))
+        self.lag_ns = int(lag_s * 1e9)
+        self.next_ns = int(since_ns)
+        self.since_ns = int(since_ns)
+        count = len(self.sensor_ids)
+        self.last = [np.full((count, w), np.nan, np.float32) for w in (4, 3, 3)]
+        self._tail: Optional[dict] = None
+        self.estimator = CausalWorlds(skeleton, segments, pose, rate_hz=rate_hz, names=names,
+                                      pose_window_s=(0.0, (pose_end_ns - since_ns) * 1e-9),
+                                      motion_s=motion_s)
+
+    @property
+    def calibrated(self) -> bool:
+        return self.estimator.calibrated
+
+    @property
+    def error(self) -> str:
+        return self.estimator.error
+
+    @property
+    def calibration(self):
+        return self.estimator.calibration
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return np.radians(self.estimator.offsets_deg)
+
+    @property
+    def drift_deg_per_min(self) -> np.ndarray:
+        return self.estimator.drift_deg_per_min
+
+    def feed(self, samples: dict) -> int:
+        """Drained columns (Source.drain(), one or several concatenated, in arrival order).
+        Returns the grid instants updated. Samples newer than the last instant taken wait for
+        the next feed."""
+        keys = ("sensor_id", "arrival_ns", "fields", "orientation", "acceleration", "angular_rate")
+        if self._tail is not None:
+            samples = {k: np.concatenate([self._tail[k], samples[k]]) for k in keys}
+        arrival = np.asarray(samples["arrival_ns"], np.int64)
+        if not len(arrival):
+            return 0
+        due = np.arange(self.next_ns, int(arrival.max()) - self.lag_ns + 1, self.step_ns, dtype=np.int64)
+        if not len(due):
+            self._tail = {k: samples[k] for k in keys}
+            return 0
+        # Each sensor's latest sample at each instant, all at once: the samples sorted by
+        # (column, arrival), searched for (column, instant) keys.
+        column = self._column_of[np.clip(np.asarray(samples["sensor_id"], np.int64), 0, MAX_IDS - 1)]
+        ours = np.flatnonzero(column >= 0)
+        span = int(max(due[-1], arrival.max()) - min(due[0], arrival.min())) + 1
+        base = min(int(due[0]), int(arrival.min()))
+        ordered = column[ours] * span + (arrival[ours] - base)
+        order = np.argsort(ordered, kind="stable")
+        ordered, rows = ordered[order], ours[order]
+        count = len(self.sensor_ids)
+        wanted = np.arange(count)[None, :] * span + (due[:, None] - base)          # (G, S)
+        at = np.searchsorted(ordered, wanted, side="right") - 1
+        found = (at >= 0) & (ordered[np.maximum(at, 0)] // span == np.arange(count)[None, :]) \
+            if len(ordered) else np.zeros(wanted.shape, bool)
+        pick = rows[np.maximum(at, 0)] if len(rows) else None
+        fields = np.asarray(samples["fields"], np.uint32)
+        columns = (samples["orientation"],
+                   np.where((fields & _HAS_ACCEL)[:, None] > 0, samples["acceleration"], np.nan),
+                   np.where((fields & _HAS_RATE)[:, None] > 0, samples["angular_rate"], np.nan))
+        grid = []
+        for source, last in zip(columns, self.last):
+            taken = np.asarray(source, np.float32)[pick] if pick is not None else last[None]
+            out = np.where(found[..., None], taken, last[None])
+            last[:] = out[-1]
+            grid.append(out)
+        for g, t in enumerate(due):
+            self.estimator.update((t - self.since_ns) * 1e-9, grid[0][g], grid[1][g], grid[2][g])
+        self.next_ns = int(due[-1]) + self.step_ns
+        later = arrival > due[-1]
+        self._tail = {k: np.asarray(samples[k])[later] for k in keys}
+        return len(due)

@@ -31,8 +31,7 @@ from .calibration import Calibration, calibrate
 from .frames import Frames
 from .calibration_headings import mean_rotation
 from .joint_constraints import sensor_joints
-from .live_headings import SensorHeadings, pose_offsets
-from .worlds import estimate_worlds
+from .live_headings import LiveWorlds, SensorHeadings, pose_offsets
 from .root_motion import FootContact
 
 
@@ -104,6 +103,7 @@ class LiveSolver:
         self.skeleton = skeleton
         self.worlds = worlds
         self.headings: Optional[SensorHeadings] = None  # per calibrated sensor, set by use_calibration
+        self.tracker: Optional[LiveWorlds] = None       # per-sensor worlds: the heading estimator
         self.restrict = bool(restrict)      # the dynamics model's joint limits
         self.heading_deg = float(heading_deg)
         self.foot_contact = FootContact(skeleton) if root_motion else None
@@ -125,6 +125,7 @@ class LiveSolver:
         readings carry. ValueError / KeyError as calibration.calibrate."""
         cal = calibrate(self.skeleton, frames, pose, window=(0, len(frames.times)),
                         heading_deg=self.heading_deg, refine_twists=False)
+        self.tracker = None  # a new pose starts the headings again (track_headings)
         ids = dict(zip(frames.names, frames.sensor_ids))
         self.use_calibration(cal, [ids[s.name] for s in cal.sensors])
         # The pose aligned every sensor: a later Reset Headings measures drift from here.
@@ -195,29 +196,48 @@ class LiveSolver:
         self._world_to_hanim = np.ascontiguousarray(cal.world_to_hanim, np.float32)
         return -math.degrees(yaw)
 
-    def find_headings(self, frames: Frames, pose: str, window: tuple):
-        """Calibrates sensors without a shared world on a held pose and the motion after it
-        (worlds.estimate_worlds: each sensor's heading from hinges, ranges of motion and, where
-        the protocol sends them, accelerations): `frames` hold the pose over `window` (first, end)
-        and then ordinary motion (walking, arm swings: 20 s or more); sensor ids as the readings
-        carry them. The performer's facing is found from the motion too (and becomes this
-        solver's heading). Solves with that calibration from the next frame on, each sensor's
-        heading offset as at the end of `frames`. Returns the worlds.Worlds (its warnings name every
-        sensor it could not pin, with what to do). ValueError (with the reason) when the motion
-        pins too few."""
-        # The motion also tells which way the performer faced (calibration.estimate_heading).
-        worlds = estimate_worlds(self.skeleton, frames, pose, window=window)
-        cal = worlds.calibration
-        self.heading_deg = float(cal.heading_deg)
-        ids = dict(zip(frames.names, frames.sensor_ids))
-        self.use_calibration(cal, [ids[s.name] for s in cal.sensors])
-        column = {segment: k for k, segment in enumerate(worlds.segments)}
-        latest = worlds.offsets[-1, [column[s.segment] for s in cal.sensors]]
-        self.headings.reference = [s.segment for s in cal.sensors].index(worlds.segments[worlds.reference])
-        self.headings.set(latest, float(frames.start_s + frames.times[-1]), measured_drift=False)
-        self.headings.drift_deg_per_min = np.array(
-            [next(w.drift_deg_per_min for w in worlds.sensors if w.segment == s.segment) for s in cal.sensors])
-        return worlds
+    def track_headings(self, samples: dict, since_ns: int, pose_end_ns: int, pose: str,
+                       motion_s: float, rate_hz: float = 100.0) -> None:
+        """Per-sensor worlds, after calibrate() on a held pose: the pose alone cannot tell a
+        sensor's heading from its mounting, so the forward-only estimator
+        (live_headings.LiveWorlds over causal_worlds.CausalWorlds) takes the samples from the
+        pose's start (since_ns, on the arrival clock; it ends at pose_end_ns) and motion_s of
+        ordinary motion after it (walking, arm swings), then calibrates (mountings, every sensor's
+        heading, the performer's facing) and follows each sensor's drift. `samples`: drained
+        columns from since_ns on; feed_headings() gives it the rest, tick by tick."""
+        cal = self.calibration
+        self.tracker = LiveWorlds(self.skeleton, self.sensor_ids, cal.segments,
+                                  [x.name for x in cal.sensors], pose, since_ns, pose_end_ns,
+                                  motion_s, rate_hz)
+        self._tracker_segments = list(cal.segments)
+        self._reset_bias = np.zeros(len(cal.segments))
+        self.feed_headings(samples)
+
+    def feed_headings(self, samples: dict) -> str:
+        """The drained samples since the last call into the heading estimator (track_headings).
+        Returns "calibrated" on the call that found the headings (the solve then uses its
+        calibration), the estimator's reason when it refused (tracking stops; the pose's
+        calibration stays), else "". From then on each sensor's offset and drift follow it."""
+        tracker = self.tracker
+        if tracker is None:
+            return ""
+        was = tracker.calibrated
+        tracker.feed(samples)
+        if tracker.error:
+            self.tracker = None
+            return tracker.error
+        if not tracker.calibrated:
+            return ""
+        if not was:
+            ids = dict(zip(self._tracker_segments, self.sensor_ids))
+            cal = tracker.calibration
+            self.use_calibration(cal, [ids[x.segment] for x in cal.sensors])
+            self.heading_deg = float(cal.heading_deg)
+        order = [self._tracker_segments.index(seg) for seg in self._segments]
+        self.headings.set((tracker.offsets + self._reset_bias)[order], tracker.next_ns * 1e-9,
+                          measured_drift=False)
+        self.headings.drift_deg_per_min = tracker.drift_deg_per_min[order]
+        return "" if was else "calibrated"
 
     def reset_headings(self, frames: Frames, pose: str) -> np.ndarray:
         """Reset Headings: the performer holds `pose` (a rig pose) over `frames` (about a second,
@@ -244,6 +264,10 @@ class LiveSolver:
         raw = pose_offsets(self.calibration.world_to_hanim, self.calibration.mountings, segments, held)
         before = self.headings.offsets.copy()
         self.headings.set(raw - raw[ref] + before[ref], float(frames.start_s + frames.times[-1]))
+        if self.tracker is not None and self.tracker.calibrated:
+            # The estimator goes on following each sensor's drift from the reset's offsets.
+            order = [self._segments.index(seg) for seg in self._tracker_segments]
+            self._reset_bias = self.headings.offsets[order] - self.tracker.offsets
         change = np.degrees((self.headings.offsets - before + math.pi) % (2 * math.pi) - math.pi)
         return np.where(np.isfinite(raw), change, np.nan)
 

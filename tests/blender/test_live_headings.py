@@ -59,8 +59,10 @@ def test_live_finds_each_sensors_heading_from_the_walk_after_the_pose(scene, tmp
         assert st["message"].startswith("found each sensor's own heading"), st["message"]
         session = live._session
         session.trace.clear()
+        session.work_ns.clear()
         drive(live.tick, 3.0, FPS)
         ticks = list(session.trace)
+        work = live.live_status()["work_ms"]
     finally:
         sender.kill()
         sender.wait()
@@ -74,7 +76,8 @@ def test_live_finds_each_sensors_heading_from_the_walk_after_the_pose(scene, tmp
     times = truth["time_s"][[rows[used[k]] for k in keep]]
     s = evaluate.summary(evaluate.bone_direction_errors(microcap.load_skeleton(), world, truth, times=times))
     print(f"\nlive, ±180° own headings found from 14 s of walking: {len(keep)} ticks, mean "
-          f"{s['mean']:.2f}°, worst {s['worst']:.1f}°")
+          f"{s['mean']:.2f}°, worst {s['worst']:.1f}°; work per tick while following the drift: "
+          f"median {work['median']:.2f} ms, p99 {work['p99']:.2f} ms")
     assert s["mean"] < 2.5 and s["worst"] < 15.0
 
 

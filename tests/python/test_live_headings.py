@@ -21,7 +21,9 @@ def _take(tmp_path_factory, name, **options):
                              noise_deg=0.5, seed=11, **options)
     path = str(tmp_path_factory.mktemp("headings") / f"{name}.mctake")
     truth = simulate_to_take(performance_bvh(), opts, path)
-    return frames_from_take(read_take(path)).assigned(), truth
+    frames = frames_from_take(read_take(path)).assigned()
+    frames.path = path
+    return frames, truth
 
 
 @pytest.fixture(scope="module")
@@ -118,20 +120,58 @@ def test_reset_headings_refuses_what_it_cannot_do(takes, loa1):
         LiveSolver(loa1, worlds="auto")
 
 
-def test_find_headings_calibrates_own_worlds_from_the_pose_and_the_motion_after(takes, loa1):
-    """A first calibration of a magnetometer-free suit: the pose alone cannot tell a sensor's
-    heading from its mounting; the pose and the motion after it can (worlds.estimate_worlds),
-    here with accelerations."""
+def _drained(path):
+    """A take's samples as one Source.drain() would give them, in arrival order."""
+    sensors = read_take(path)["sensors"]
+    cols = {"sensor_id": [], "arrival_ns": [], "orientation": [], "acceleration": [], "angular_rate": []}
+    for x in sensors.values():
+        cols["sensor_id"].append(np.full(len(x["arrival_ns"]), int(x["sensor_key"]), np.int64))
+        for k in ("arrival_ns", "orientation", "acceleration", "angular_rate"):
+            cols[k].append(np.asarray(x[k]))
+    out = {k: np.concatenate(v) for k, v in cols.items()}
+    order = np.argsort(out["arrival_ns"], kind="stable")
+    out = {k: v[order] for k, v in out.items()}
+    out["fields"] = np.where(np.isfinite(out["acceleration"][:, 0]), 4 | 8, 0).astype(np.uint32)
+    return out
+
+
+def test_live_heading_estimator_calibrates_own_worlds_from_the_pose_and_the_motion_after(takes, loa1):
+    """A first calibration of a magnetometer-free suit, as a live session makes it: the pose
+    alone cannot tell a sensor's heading from its mounting; the estimator, fed tick by tick (30 per
+    second) with what a source drains, finds them from the pose and the motion after it and then
+    follows the drift; each tick solves the latest readings. With accelerations."""
     _, (own, own_truth) = takes
+    samples = _drained(own.path)
+    arrival = samples["arrival_ns"]
+    first, end = find_still_window(own)
+    pose_s = own.start_s + own.times[[first, end - 1]]
     pose_only = LiveSolver(loa1, restrict=False, worlds="per-sensor")
     pose_only.calibrate(_pose(own), "tpose")
     solver = LiveSolver(loa1, restrict=False, worlds="per-sensor")
-    worlds = solver.find_headings(own, "tpose", find_still_window(own))
-    absorbed, found = (_live_errors(loa1, s, own, own_truth) for s in (pose_only, solver))
-    print(f"\nlive first calibration, ±180° own headings, with accelerations: the pose alone "
-          f"{absorbed[0]:.1f} / {absorbed[1]:.0f}°, with the motion after it {found[0]:.2f} / "
-          f"{found[1]:.1f}° (mean / worst)")
-    assert found[0] < 3.0 and found[0] < absorbed[0] / 3
-    assert solver.calibration.worlds == "per-sensor" and worlds.calibration is solver.calibration
-    assert solver.headings.describe()[solver.headings.reference]["name"] \
-        == worlds.names[worlds.reference]
+    solver.calibrate(_pose(own), "tpose")
+    since, pose_end = (int(t * 1e9) for t in pose_s)
+    ticks = np.arange(pose_end, arrival[-1], int(1e9 / 30))
+    cut = np.searchsorted(arrival, ticks, side="right")
+    solver.track_headings({k: v[:cut[0]] for k, v in samples.items()}, since, pose_end, "tpose", 12.0)
+    ids = np.asarray(own.sensor_ids, np.int64)
+    fresh = np.ones(len(ids), bool)
+    found_at, world, times, plain = None, [], [], []
+    for k in range(1, len(ticks)):
+        result = solver.feed_headings({key: v[cut[k - 1]:cut[k]] for key, v in samples.items()})
+        assert result in ("", "calibrated"), result
+        if result == "calibrated":
+            found_at = k
+        if found_at is not None:
+            f = min(np.searchsorted(own.start_s + own.times, ticks[k] * 1e-9), len(own.times) - 1)
+            world.append(solver.solve(ids, own.readings[f], fresh).world_rotations.copy())
+            plain.append(pose_only.solve(ids, own.readings[f], fresh).world_rotations.copy())
+            times.append(own.start_s + own.times[f])
+    assert found_at is not None and solver.tracker.calibrated
+    found = evaluate.summary(evaluate.bone_direction_errors(loa1, np.stack(world), own_truth, times=times))
+    absorbed = evaluate.summary(evaluate.bone_direction_errors(loa1, np.stack(plain), own_truth, times=times))
+    print(f"\nlive, ±180° own headings found tick by tick ({(ticks[found_at] - pose_end) * 1e-9:.0f} s "
+          f"after the pose), with accelerations: {found['mean']:.2f} / {found['worst']:.1f}° after; "
+          f"the pose alone {absorbed['mean']:.1f} / {absorbed['worst']:.0f}° (mean / worst)")
+    assert found["mean"] < 2.0 and found["mean"] < absorbed["mean"] / 3
+    assert solver.calibration.worlds == "per-sensor"
+    assert np.isfinite(solver.headings.drift_deg_per_min).all()
