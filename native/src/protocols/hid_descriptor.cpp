@@ -24,6 +24,8 @@ constexpr std::uint8_t kLongItemPrefix = 0xFE;
 constexpr std::uint32_t kQuaternion = std::uint32_t(kUsagePageSensors) << 16 | kUsageQuaternion;
 constexpr std::uint32_t kOrientation =
     std::uint32_t(kUsagePageSensors) << 16 | kUsageDeviceOrientation;
+constexpr std::uint32_t kRelativeOrientation =
+    std::uint32_t(kUsagePageSensors) << 16 | kUsageRelativeOrientation;
 constexpr std::size_t kMaxUsages = 1024;     // per main item; more are ignored (never a quaternion)
 constexpr std::size_t kMaxDepth = 64;        // collections and Push levels
 constexpr std::uint64_t kMaxReportBits = 8u * 65536u;
@@ -202,7 +204,10 @@ std::optional<QuaternionLayout> find_quaternion(std::span<const std::uint8_t> d,
             q.logical_min = g.logical_min;
             q.logical_max = g.logical_min < 0 ? g.logical_max_s : std::int32_t(g.logical_max_u);
             q.unit_exponent = g.unit_exponent;
-            for (const std::uint32_t c : collections) q.in_orientation_collection |= c == kOrientation;
+            for (const std::uint32_t c : collections) {
+              q.in_orientation_collection |= c == kOrientation;
+              q.own_heading |= c == kRelativeOrientation;
+            }
             found = q;
           }
           break;

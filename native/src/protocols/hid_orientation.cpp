@@ -22,6 +22,7 @@ void HidOrientationDecoder::feed(std::span<const std::uint8_t> report, SampleSin
   frame_found();
   SensorSample s;
   s.sensor_id = sensor_id_;
+  if (layout_.own_heading) s.fields |= SensorSample::kOwnHeading;  // a game rotation vector
   // x, y, z, w on the wire (hid_descriptor.h); glm takes w first.
   const Quat raw{float((*q)[3]), float((*q)[0]), float((*q)[1]), float((*q)[2])};
   if (normalize(raw, s.orientation) != QuatStatus::ok) {

@@ -353,6 +353,29 @@ class Collect final : public SampleSink {
   std::vector<DropReason> drops;
 };
 
+TEST(HidOrientationDecoder, ARelativeOrientationSaysItsHeadingIsItsOwn) {
+  // The same sensor as a Relative Orientation (0x8E): accelerometer and gyroscope only, no
+  // magnetometer, so every sample's heading is the sensor's own.
+  Bytes relative = kOrientation16;
+  ASSERT_EQ(relative[3], 0x8A);
+  relative[3] = 0x8E;
+  std::string why;
+  const auto layout = hid::find_quaternion(relative, &why);
+  ASSERT_TRUE(layout) << why;
+  EXPECT_TRUE(layout->own_heading);
+  EXPECT_FALSE(layout->in_orientation_collection);
+  EXPECT_FALSE(hid::find_quaternion(kOrientation16, &why)->own_heading);
+  Bytes report = {0x01, 0x00};
+  for (const int v : {0, 0, 0, 10000}) put16(report, v);
+  for (const bool own : {false, true}) {
+    hid::HidOrientationDecoder decoder(*hid::find_quaternion(own ? relative : kOrientation16, &why), 0);
+    Collect sink;
+    decoder.feed(report, sink);
+    ASSERT_EQ(sink.samples.size(), 1u);
+    EXPECT_EQ((sink.samples[0].fields & SensorSample::kOwnHeading) != 0, own);
+  }
+}
+
 TEST(HidOrientationDecoder, ReportsBecomeNormalisedSamples) {
   std::string why;
   const auto layout = hid::find_quaternion(kOrientation16, &why);

@@ -25,6 +25,9 @@ namespace microcap::hid {
 
 constexpr std::uint16_t kUsagePageSensors = 0x20;
 constexpr std::uint16_t kUsageDeviceOrientation = 0x8A;  // a collection
+// A collection: accelerometer and gyroscope only, no magnetometer, so its heading is the sensor's
+// own (Android's and Windows' "game rotation vector").
+constexpr std::uint16_t kUsageRelativeOrientation = 0x8E;
 constexpr std::uint16_t kUsageQuaternion = 0x0483;       // data field, 4 values
 
 // Where the quaternion sits in its input report.
@@ -37,6 +40,7 @@ struct QuaternionLayout {
   std::int32_t logical_max = 0;
   int unit_exponent = 0;          // value = raw * 10^unit_exponent
   bool in_orientation_collection = false;  // inside a Device Orientation (0x8A) collection
+  bool own_heading = false;  // inside a Relative Orientation (0x8E) collection: no magnetometer
   std::uint32_t report_bits = 0;  // all input bits of this report ID (without the ID byte)
 
   // Bytes of the whole input report as hidapi returns it, ID byte included.
