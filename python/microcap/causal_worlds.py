@@ -44,7 +44,7 @@ import numpy as np
 
 from . import drift, qmath
 from .calibration import find_still_window
-from .calibration_headings import CAL_SECONDS
+from .calibration_headings import CAL_FRAMES, CAL_SECONDS, motion_after
 from .frames import Frames
 from .joint_accel import LOWPASS_FRAMES, EdgeAccel, centre_terms
 from .joint_constraints import CORR_S, turn_about_z
@@ -188,6 +188,8 @@ class CausalWorlds:
         self.calibration = found.calibration
         orientations = calibrated_orientations(self.calibration, found.turned)
         self._pose = pose_components(self._edges, orientations, window)
+        rows, _ = motion_after(frames, window, CAL_SECONDS, CAL_FRAMES)
+        self._twist_centres = drift.twist_centres_at(self._edges, orientations, rows)
         self._levers = stage.levers
         self._state = drift.initial_state(len(self._edges), np.array([stage.sigma[e.child] for e in self._edges]))
         self._state_t = float(frames.times[(window[0] + window[1]) // 2])
@@ -245,7 +247,7 @@ class CausalWorlds:
                                self._levers[k], correlated=max(CORR_S * drift.SUB_HZ, 1.0))]
         bins = drift.bin_measurements([e], [self._scales[k]], orientations, [self._pose[k]], times,
                                       np.full((len(times), 1), predicted), bin_s=2 * drift.BIN_S + 1,
-                                      accel=accel)
+                                      accel=accel, twist_centres=self._twist_centres[k:k + 1])
         xk, pk = drift.predict(x[k:k + 1], p[k:k + 1], centre - self._state_t)
         xk, pk = drift.update(xk, pk, bins.z[0], bins.information[0])
         # Each edge keeps its own time: bring the others to it (the state is per edge).

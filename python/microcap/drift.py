@@ -135,12 +135,13 @@ def edge_drift_terms(edge: Edge, scales: EdgeScales, parent, child, pose_compone
 
 
 def bin_measurements(edges: List[Edge], scales: List[EdgeScales], orientations, pose_components,
-                     times, x_lin, bin_s: float = BIN_S, accel=None) -> EdgeBins:
+                     times, x_lin, bin_s: float = BIN_S, accel=None, twist_centres=None) -> EdgeBins:
     """One measurement of each edge's relative drift per bin of bin_s seconds, from segment
     orientations (F, S, 4) at times (F,), linearised about x_lin (F, E). accel: per edge a
     joint_accel.EdgeAccel over the same frames, or None; an edge that has one is measured by the
     joint-centre constraint alone (calibration_headings._Model.residuals says why), its lever arms
-    fitted again about x_lin first."""
+    fitted again about x_lin first. twist_centres: per edge where the mean twist (against its
+    range's centre, radians) stays (twist_centres_at), default 0."""
     frames = len(times)
     edges_n = len(edges)
     dt = float(np.median(np.diff(times))) if frames > 1 else 1.0 / SUB_HZ
@@ -174,7 +175,8 @@ def bin_measurements(edges: List[Edge], scales: List[EdgeScales], orientations, 
         if constraint is None and math.isfinite(e.twist_sigma):
             n = np.maximum(np.bincount(index, valid, count), 1)
             w = math.sqrt(bin_s / POSTURE_S) / e.twist_sigma
-            mean_twist = w * np.bincount(index, twist, count) / n
+            centre = 0.0 if twist_centres is None else float(twist_centres[k])
+            mean_twist = w * (np.bincount(index, twist, count) / n - centre)
             mean_j = w * np.bincount(index, dtwist, count) / n
             mean_x = np.bincount(index, x, count) / n
             jj[:, k] += mean_j ** 2
@@ -218,8 +220,24 @@ def subsample_step(times) -> int:
     return max(1, int(round(1.0 / (SUB_HZ * float(np.median(np.diff(times)))))))
 
 
+def twist_centres_at(edges: List[Edge], orientations, rows) -> np.ndarray:
+    """Per edge the mean twist (against its range's centre, radians) over the frames `rows` of
+    calibrated orientations (F, S, 4): where the performer's habitual twist of each 3-DOF joint
+    sits. Drift is measured as the departure from it, not from the range's centre, which the
+    calibration's twist prior only approximately held (the habit's own offset would otherwise
+    pull every loosely pinned edge off as the bins accumulate)."""
+    out = np.zeros(len(edges))
+    for k, e in enumerate(edges):
+        if not e.constrained or not math.isfinite(e.twist_sigma):
+            continue
+        components = edge_components(e, orientations[rows, e.parent], orientations[rows, e.child])
+        twist = components[..., 0] - 0.5 * (e.lo[0] + e.hi[0])
+        out[k] = float(np.nanmean(twist)) if np.isfinite(twist).any() else 0.0
+    return out
+
+
 def smooth_drift(edges, scales, orientations, pose_components, times, start_time: float,
-                 iterations: int = 3, accel=None, start_sigma=None) -> DriftResult:
+                 iterations: int = 3, accel=None, start_sigma=None, twist_centres=None) -> DriftResult:
     """Every sensor's drift since calibration over the frames at `times` (module docstring):
     orientations (F, S, 4) the calibrated segment orientations, read every subsample_step frames
     (as accel, per edge an EdgeAccel over those frames or None, must be); the result is
@@ -228,7 +246,8 @@ def smooth_drift(edges, scales, orientations, pose_components, times, start_time
     q, t = orientations[sub], times[sub]
     x_lin = np.zeros((len(t), len(edges)))
     for _ in range(iterations):
-        bins = bin_measurements(edges, scales, q, pose_components, t, x_lin, accel=accel)
+        bins = bin_measurements(edges, scales, q, pose_components, t, x_lin, accel=accel,
+                                twist_centres=twist_centres)
         x, rate, sigma = smooth(bins, start_time, start_sigma)
         x_lin = np.stack([np.interp(t, np.concatenate([[start_time], bins.times]),
                                     np.concatenate([[0.0], x[:, k]])) for k in range(len(edges))], axis=1)

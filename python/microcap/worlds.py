@@ -29,7 +29,7 @@ import numpy as np
 from . import qmath
 from .calibration import calibrate, find_still_window
 from .calibration_headings import CAL_FRAMES, CAL_SECONDS, calibration_headings, mean_rotation, motion_after
-from .drift import SUB_HZ, smooth_drift, subsample_step
+from .drift import SUB_HZ, smooth_drift, subsample_step, twist_centres_at
 from .joint_accel import EdgeAccel, centre_terms
 from .frames import NO_SHARED_HEADING, Frames
 from .joint_constraints import CORR_S, edge_components, turn_about_z, wrap
@@ -277,10 +277,12 @@ def estimate_worlds(skeleton, frames: Frames, pose: str, window: Optional[tuple]
     if drift:
         orientations = calibrated_orientations(cal, found.turned)
         start = float(frames.times[(window[0] + window[1]) // 2])
+        rows, _ = motion_after(frames, window, CAL_SECONDS, CAL_FRAMES)
         result = smooth_drift(stage.edges, stage.scales, orientations,
                               pose_components(stage.edges, orientations, window), frames.times,
                               start, accel=_drift_accel(stage, found.turned, cal),
-                              start_sigma=np.array([stage.sigma[e.child] for e in stage.edges]))
+                              start_sigma=np.array([stage.sigma[e.child] for e in stage.edges]),
+                              twist_centres=twist_centres_at(stage.edges, orientations, rows))
         offsets = offsets + result.offsets
         drift_rates, drift_sigma = result.rates, result.sigma.max(axis=0)
     sensors = sensor_reports(skeleton, frames, found, drift_rates, drift_sigma)
