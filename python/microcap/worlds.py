@@ -285,6 +285,11 @@ def estimate_worlds(skeleton, frames: Frames, pose: str, window: Optional[tuple]
                               twist_centres=twist_centres_at(stage.edges, orientations, rows))
         offsets = offsets + result.offsets
         drift_rates, drift_sigma = result.rates, result.sigma.max(axis=0)
+        # The mountings again from the readings as they will be solved, drift taken out: the
+        # twists refine_mounting_twists finds from the motion after the pose no longer carry it.
+        final = Worlds(list(frames.names), list(frames.segments), stage.reference, offsets, [], window)
+        found.calibration = cal = calibrate(skeleton, final.apply(frames), pose, window=window,
+                                            heading_deg=heading_deg)
     sensors = sensor_reports(skeleton, frames, found, drift_rates, drift_sigma)
     out = Worlds(list(frames.names), list(frames.segments), stage.reference, offsets, sensors, window,
                  [w for s in sensors for w in s.warnings])
