@@ -79,6 +79,27 @@ def test_orientation_only_constant_headings_at_180(tmp_path_factory, performance
     assert np.abs(miss).max() < 5.0, miss
 
 
+def test_orientation_only_drift_through_the_take(tmp_path_factory, performance, loa1):
+    """The performance looped to about 100 s, orientations only, each world turned in ±180 and
+    drifting at its own rate up to 2 deg/min: the hinges and ranges follow the drift (the
+    figures of docs/calibration.md's table are the 10-minute ones, bench_heading.py)."""
+    path, truth = _take(tmp_path_factory, performance, "drift", heading_spread_deg=180, loop=5,
+                        drift_deg_per_min=2.0, drift_per_sensor=True)
+    frames = frames_from_take(read_take(path))
+    worlds = estimate_worlds(loa1, frames, "tpose")
+    own = _solve_errors(loa1, worlds.apply(frames), worlds.calibration, truth, restrict=False, last_s=60)
+    shared = _solve_errors(loa1, frames, calibrate(loa1, frames, "tpose"), truth, restrict=False,
+                           last_s=60)
+    _print("orientation only, drifting, per-sensor, last minute", own)
+    _print("the same take, one shared world", shared)
+    assert own["mean"] <= 5.0 and shared["mean"] > 2 * own["mean"]
+    # The hinged limbs' drift rates (thighs and calves, upper arms and forearms), near the truth's.
+    rates = truth["drift_rates_deg_per_min"]
+    found = np.array([s.drift_deg_per_min for s in worlds.sensors])
+    limbs = [i for i, g in enumerate(worlds.segments) if g.endswith(("thigh", "calf"))]
+    assert np.abs(found - (rates - rates[worlds.reference]))[limbs].max() < 1.0
+
+
 @pytest.fixture(scope="module")
 def walk_with_drift(tmp_path_factory, shared_data_module):
     """The CMU walk looped to two minutes, 16 sensors with accelerometers and gyros, each world
