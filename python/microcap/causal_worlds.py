@@ -154,16 +154,23 @@ class CausalWorlds:
         if t < (self.pose_window_s[1] if self.pose_window_s is not None else SEARCH_S):
             return False
         if not self._window_searched:
-            self._window_found = self._window(np.array([b[0] for b in self._buffer]))
             self._window_searched = True
+            try:
+                self._window_found = self._window(np.array([b[0] for b in self._buffer]))
+            except ValueError as exc:     # no window where every sensor reads: say so, go on
+                self.error, self._buffer = f"no calibration pose found: {exc}", []
+                return False
+            if self._window_found is None:
+                self.error, self._buffer = "no calibration pose in the frames given", []
         if self._window_found is None:
             return False
         end = self._buffer[self._window_found[1] - 1][0]
         return t >= end + self.motion_s
 
     def _frames(self) -> Frames:
-        times = np.array([b[0] for b in self._buffer])
-        stack = [np.stack([b[k] for b in self._buffer]) for k in (1, 2, 3)]
+        buffer = list(self._buffer)   # a snapshot: update() may append meanwhile (a worker thread)
+        times = np.array([b[0] for b in buffer])
+        stack = [np.stack([b[k] for b in buffer]) for k in (1, 2, 3)]
         has_imu = bool(np.isfinite(stack[1]).any())
         count = len(self.segments)
         return Frames(times, stack[0], list(self.names), list(self.segments), list(range(count)), [],
@@ -172,7 +179,9 @@ class CausalWorlds:
 
     def calibrate_now(self) -> bool:
         """Stage one on what has been buffered (the pose and the motion after it); True when the
-        headings were found. On refusal `error` says why and the buffer is dropped."""
+        headings were found. On refusal `error` says why, the buffer is dropped and nothing more
+        is buffered until reset(). Safe to run in a worker thread while update() goes on (frames
+        that arrive meanwhile pass through unturned and are not measured)."""
         frames = self._frames()
         window = self._window_found or self._window(frames.times)
         if window is None:

@@ -250,3 +250,16 @@ def test_the_causal_estimator_refuses_a_take_without_motion(loa1):
         out = live.update(f / 50, still)
     assert not live.calibrated and "too little motion" in live.error
     np.testing.assert_array_equal(out, still)
+    # The one-off fit on demand (a live caller's worker thread), and a sensor that never reads.
+    held = CausalWorlds(loa1, segments, "tpose", rate_hz=50, pose_window_s=(0.0, 1.0), motion_s=2.0,
+                        auto_calibrate=False)
+    for f in range(200):
+        held.update(f / 50, still)
+    assert not held.calibrated and not held.error
+    assert not held.calibrate_now() and "too little motion" in held.error
+    silent = CausalWorlds(loa1, segments, "tpose", rate_hz=50)
+    dark = still.copy()
+    dark[2] = np.nan
+    for f in range(600):
+        np.testing.assert_array_equal(silent.update(f / 50, dark), dark)
+    assert not silent.calibrated and "no calibration pose" in silent.error
