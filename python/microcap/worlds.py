@@ -41,7 +41,7 @@ UNPINNED_DEG = 10.0
 # of the motion read) moved too little against it to pin anything: the priors alone (the twist's)
 # would otherwise give it a sigma it has not earned.
 STILL_JOINT_DEG = 3.0
-MIN_MOTION_S = 10.0     # of motion after the pose, at least
+MIN_MOTION_S = 5.0      # of motion after the pose, at least
 
 
 def resolve_worlds(mode: str, frames: Frames) -> str:
