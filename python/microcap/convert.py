@@ -194,6 +194,10 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
                                              heading_deg=options.heading_deg)
                     frames = worlds.apply(frames)
                     calibration = worlds.calibration
+                    for w in worlds.sensors:
+                        say(f"  {w.name} ({w.segment}): heading {w.heading_deg:+.1f} deg against "
+                            f"{worlds.segments[worlds.reference]}, 1 sigma {w.sigma_deg:.1f} deg, "
+                            f"drift {w.drift_deg_per_min:+.2f} deg/min")
                 else:
                     calibration = calibrate(skeleton, frames, options.calibrate,
                                             heading_deg=options.heading_deg, window=window)
