@@ -44,7 +44,7 @@ import numpy as np
 
 from . import drift, qmath
 from .calibration import find_still_window
-from .calibration_headings import CAL_SECONDS
+from .calibration_headings import CAL_FRAMES, CAL_SECONDS, motion_after
 from .frames import Frames
 from .joint_accel import LOWPASS_FRAMES, EdgeAccel, centre_terms
 from .joint_constraints import CORR_S, turn_about_z
@@ -154,16 +154,23 @@ class CausalWorlds:
         if t < (self.pose_window_s[1] if self.pose_window_s is not None else SEARCH_S):
             return False
         if not self._window_searched:
-            self._window_found = self._window(np.array([b[0] for b in self._buffer]))
             self._window_searched = True
+            try:
+                self._window_found = self._window(np.array([b[0] for b in self._buffer]))
+            except ValueError as exc:     # no window where every sensor reads: say so, go on
+                self.error, self._buffer = f"no calibration pose found: {exc}", []
+                return False
+            if self._window_found is None:
+                self.error, self._buffer = "no calibration pose in the frames given", []
         if self._window_found is None:
             return False
         end = self._buffer[self._window_found[1] - 1][0]
         return t >= end + self.motion_s
 
     def _frames(self) -> Frames:
-        times = np.array([b[0] for b in self._buffer])
-        stack = [np.stack([b[k] for b in self._buffer]) for k in (1, 2, 3)]
+        buffer = list(self._buffer)   # a snapshot: update() may append meanwhile (a worker thread)
+        times = np.array([b[0] for b in buffer])
+        stack = [np.stack([b[k] for b in buffer]) for k in (1, 2, 3)]
         has_imu = bool(np.isfinite(stack[1]).any())
         count = len(self.segments)
         return Frames(times, stack[0], list(self.names), list(self.segments), list(range(count)), [],
@@ -172,7 +179,9 @@ class CausalWorlds:
 
     def calibrate_now(self) -> bool:
         """Stage one on what has been buffered (the pose and the motion after it); True when the
-        headings were found. On refusal `error` says why and the buffer is dropped."""
+        headings were found. On refusal `error` says why, the buffer is dropped and nothing more
+        is buffered until reset(). Safe to run in a worker thread while update() goes on (frames
+        that arrive meanwhile pass through unturned and are not measured)."""
         frames = self._frames()
         window = self._window_found or self._window(frames.times)
         if window is None:
@@ -188,6 +197,8 @@ class CausalWorlds:
         self.calibration = found.calibration
         orientations = calibrated_orientations(self.calibration, found.turned)
         self._pose = pose_components(self._edges, orientations, window)
+        rows, _ = motion_after(frames, window, CAL_SECONDS, CAL_FRAMES)
+        self._twist_centres = drift.twist_centres_at(self._edges, orientations, rows)
         self._levers = stage.levers
         self._state = drift.initial_state(len(self._edges), np.array([stage.sigma[e.child] for e in self._edges]))
         self._state_t = float(frames.times[(window[0] + window[1]) // 2])
@@ -245,7 +256,7 @@ class CausalWorlds:
                                self._levers[k], correlated=max(CORR_S * drift.SUB_HZ, 1.0))]
         bins = drift.bin_measurements([e], [self._scales[k]], orientations, [self._pose[k]], times,
                                       np.full((len(times), 1), predicted), bin_s=2 * drift.BIN_S + 1,
-                                      accel=accel)
+                                      accel=accel, twist_centres=self._twist_centres[k:k + 1])
         xk, pk = drift.predict(x[k:k + 1], p[k:k + 1], centre - self._state_t)
         xk, pk = drift.update(xk, pk, bins.z[0], bins.information[0])
         # Each edge keeps its own time: bring the others to it (the state is per edge).
