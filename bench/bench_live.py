@@ -5,10 +5,12 @@ H-Anim reference armature, for SECONDS (default 60). The timer function is calle
 script at the scene's frame rate (blender -b runs no timers while a script runs), as Blender's
 timer loop would. Reports the latency from a sample's arrival (the source's steady-clock stamp)
 to its bone being set (median, p99), and the work per tick (median, p99, max; the tick that
-calibrates is reported apart). Goal: p99 work per tick under 2 ms.
+calibrates is reported apart). Goal: p99 work per tick under 2 ms. Two sessions in the same run:
+a suit sharing one world, then one whose sensors each have their own heading and drift (the
+per-sensor heading estimator calibrating after the pose, then following the drift every tick).
 
     blender -b --factory-startup --python bench/bench_live.py -- [--seconds 60] [--fps 60] \
-        [--build build/python] [--json out.json]
+        [--build build/python] [--worlds shared,per-sensor] [--json out.json]
 """
 import argparse
 import json
@@ -26,6 +28,8 @@ parser.add_argument("--fps", type=int, default=60)
 parser.add_argument("--build", default=os.path.join(PROJECT, "build", "python"))
 parser.add_argument("--motion", default=os.path.normpath(os.path.join(PROJECT, "..", "shared", "data",
                                                                       "cmu_bvh", "131_01.bvh")))
+parser.add_argument("--worlds", default="shared,per-sensor",
+                    help="the sessions to run, in order: shared, per-sensor, or both (the default)")
 parser.add_argument("--json")
 args = parser.parse_args(argv)
 
@@ -51,49 +55,76 @@ SENSORS = dict(DEFAULT_SENSORS, LHipJoint="sacrum")   # 17: every LOA-1 segment
 assignment = {i: seg for i, seg in enumerate(SENSORS.values())}
 scene = bpy.context.scene
 scene.render.fps, scene.render.fps_base = args.fps, 1.0
-arm = armature.create_hanim_armature()
-status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", assignment)
-loops = int(np.ceil((args.seconds + 4) / 8.2))
-tmp = tempfile.mkdtemp()
-sender = start_sender(args.motion, status["local_port"], os.path.join(tmp, "truth.npz"), rate_hz=100,
-                      prelude="tpose:2", prelude_rig="hanim/loa1", seed=7, loop=loops,
-                      sensors=SENSORS, noise_deg=0.3)
-try:
-    drive(live.tick, 10.0, args.fps, until=lambda: any(s["samples"] for s in live.live_status()["sensors"]))
-    live.start_calibration("tpose", countdown_s=1.2)
-    drive(live.tick, 3.0, args.fps, until=lambda: live.live_status()["calibrated"])
-    st = live.live_status()
-    if not st["calibrated"]:
-        raise SystemExit(f"bench_live: calibration failed: {st['message']}")
-    calibration_tick_ms = max(live._session.work_ns) * 1e-6
-    live._session.work_ns.clear()
-    live._session.latencies_ns.clear()
-    t0 = time.monotonic()
-    ticks = drive(live.tick, args.seconds, args.fps)
-    elapsed = time.monotonic() - t0
-    final = live.live_status()
-finally:
-    sender.kill()
-    sender.wait()
-    live.stop_live()
+FIND_S = 20.0   # per-sensor worlds: the motion after the pose that finds each sensor's heading
 
-lat, work = final["latency_ms"], final["work_ms"]
-rates = [s["rate_hz"] for s in final["sensors"]]
-result = {
-    "sensors": len(final["sensors"]), "rate_hz_min": min(rates), "seconds": round(elapsed, 1),
-    "fps": args.fps, "ticks": ticks, "blender": bpy.app.version_string,
-    "python": sys.version.split()[0],
-    "latency_ms": {k: lat[k] for k in ("median", "p99", "max", "count")},
-    "work_per_tick_ms": {k: work[k] for k in ("median", "p99", "max", "count")},
-    "calibration_tick_ms": calibration_tick_ms,
-    "missing": sum(s["missing"] for s in final["sensors"]),
-}
-print(f"bench_live: {result['sensors']} sensors at {min(rates):.0f}+ Hz for {elapsed:.0f} s, "
-      f"{ticks} ticks at {args.fps} fps (Blender {result['blender']}, Python {result['python']})")
-print(f"  latency arrival -> bone set: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms, "
-      f"max {lat['max']:.1f} ms over {lat['count']} samples")
-print(f"  work per tick: median {work['median']:.3f} ms, p99 {work['p99']:.3f} ms, max {work['max']:.2f} ms "
-      f"(goal p99 < 2 ms: {'met' if work['p99'] < 2 else 'NOT met'}); calibrating tick {calibration_tick_ms:.1f} ms")
+
+def run(worlds: str) -> dict:
+    """One live session: shared worlds (a suit with magnetometers) or per-sensor (each sensor its
+    own heading in ±180° and drift, with accelerometers: the estimator calibrates FIND_S after
+    the pose, then follows the drift every tick)."""
+    arm = armature.create_hanim_armature()
+    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", assignment,
+                             worlds=worlds)
+    own = worlds == "per-sensor"
+    loops = int(np.ceil((args.seconds + 4 + (FIND_S if own else 0)) / 8.2))
+    tmp = tempfile.mkdtemp()
+    extra = dict(heading_spread_deg=180, drift_deg_per_min=2, drift_per_sensor=True, imu=True) if own else {}
+    sender = start_sender(args.motion, status["local_port"], os.path.join(tmp, "truth.npz"), rate_hz=100,
+                          prelude="tpose:2", prelude_rig="hanim/loa1", seed=7, loop=loops,
+                          sensors=SENSORS, noise_deg=0.3, **extra)
+    try:
+        drive(live.tick, 10.0, args.fps, until=lambda: any(s["samples"] for s in live.live_status()["sensors"]))
+        drive(live.tick, 1.2, args.fps)
+        live.calibrate_now("tpose", 0.9, find_headings_s=FIND_S)
+        st = live.live_status()
+        if not st["calibrated"]:
+            raise SystemExit(f"bench_live: calibration failed: {st['message']}")
+        calibration_tick_ms = max(live._session.work_ns) * 1e-6 if live._session.work_ns else 0.0
+        if own:
+            live._session.work_ns.clear()
+            drive(live.tick, FIND_S + 10, args.fps, until=lambda: live.live_status()["finding_headings_s"] is None)
+            st = live.live_status()
+            if not st["message"].startswith("found"):
+                raise SystemExit(f"bench_live: per-sensor headings not found: {st['message']}")
+            calibration_tick_ms = max(live._session.work_ns) * 1e-6
+        live._session.work_ns.clear()
+        live._session.latencies_ns.clear()
+        t0 = time.monotonic()
+        ticks = drive(live.tick, args.seconds, args.fps)
+        elapsed = time.monotonic() - t0
+        final = live.live_status()
+    finally:
+        sender.kill()
+        sender.wait()
+        live.stop_live()
+    lat, work = final["latency_ms"], final["work_ms"]
+    rates = [s["rate_hz"] for s in final["sensors"]]
+    result = {
+        "worlds": worlds, "sensors": len(final["sensors"]), "rate_hz_min": min(rates),
+        "seconds": round(elapsed, 1), "fps": args.fps, "ticks": ticks, "blender": bpy.app.version_string,
+        "python": sys.version.split()[0],
+        "latency_ms": {k: lat[k] for k in ("median", "p99", "max", "count")},
+        "work_per_tick_ms": {k: work[k] for k in ("median", "p99", "max", "count")},
+        "calibration_tick_ms": calibration_tick_ms,
+        "missing": sum(s["missing"] for s in final["sensors"]),
+    }
+    print(f"bench_live, worlds {worlds}: {result['sensors']} sensors at {min(rates):.0f}+ Hz for "
+          f"{elapsed:.0f} s, {ticks} ticks at {args.fps} fps (Blender {result['blender']}, Python "
+          f"{result['python']})")
+    print(f"  latency arrival -> bone set: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms, "
+          f"max {lat['max']:.1f} ms over {lat['count']} samples")
+    print(f"  work per tick: median {work['median']:.3f} ms, p99 {work['p99']:.3f} ms, max "
+          f"{work['max']:.2f} ms (goal p99 < 2 ms: {'met' if work['p99'] < 2 else 'NOT met'}); "
+          f"calibrating tick {calibration_tick_ms:.1f} ms")
+    return result
+
+
+results = [run(w) for w in args.worlds.split(",")]
+if len(results) == 2:
+    a, b = (r["work_per_tick_ms"] for r in results)
+    print(f"  {results[1]['worlds']} against {results[0]['worlds']} in the same run: work per tick "
+          f"median {b['median'] / a['median']:.2f}x, p99 {b['p99'] / a['p99']:.2f}x")
+result = results[0] if len(results) == 1 else {"runs": results}
 if args.json:
     with open(args.json, "w") as f:
         json.dump(result, f, indent=1)

@@ -26,7 +26,8 @@ API
   operations; the one-off calibration fit runs inside the update that completes the buffer
   (about a second: call calibrate_now() from a worker thread instead, with auto_calibrate=False,
   to keep it off the tick); each bin's drift measurement is spread over the following ticks,
-  edges_per_tick edges at a time.
+  edges_per_tick edges at a time (each edge's joint-centre terms made when it is measured);
+  with edges_per_tick=0 the caller paces them with measure(count).
 - calibrated (bool), calibration (calibration.Calibration or None), error (str: why calibration
   was refused, the reason worlds.headings_at_calibration gave, or ""), offsets_deg (S,) each
   sensor's current heading correction against the reference, drift_deg_per_min (S,) its
@@ -38,6 +39,7 @@ API
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import List, Optional, Sequence
 
 import numpy as np
@@ -54,6 +56,15 @@ from .worlds import (calibrated_orientations, headings_at_calibration, pose_comp
 SEARCH_S = 10.0        # the held pose is looked for in the first this many seconds
 
 
+
+@dataclass
+class _BinTerms:
+    """A bin's inputs to the joint-centre terms (made per edge when it is measured)."""
+    world: np.ndarray   # (F, S, 4) sensors' world orientations
+    acc: np.ndarray     # (F, S, 3)
+    rate: np.ndarray    # (F, S, 3)
+    rows: np.ndarray    # the frames measured
+
 class CausalWorlds:
     """Per-sensor headings, forward only (module docstring for the API)."""
 
@@ -66,7 +77,7 @@ class CausalWorlds:
         self.names = list(names) if names is not None else [f"sensor {i}" for i in range(len(segments))]
         self.rate_hz = float(rate_hz)
         self.pose_window_s, self.motion_s, self.heading_deg = pose_window_s, motion_s, heading_deg
-        self.edges_per_tick = max(1, int(edges_per_tick))
+        self.edges_per_tick = max(0, int(edges_per_tick))
         self.auto_calibrate = auto_calibrate
         self.reset()
 
@@ -94,13 +105,13 @@ class CausalWorlds:
     def drift_deg_per_min(self) -> np.ndarray:
         if not self.calibrated:
             return np.zeros(len(self.segments))
-        return np.degrees(drift.sensor_drift(self._edges, self._state[0][:, 1], len(self.segments))) * 60.0
+        return np.degrees(drift.sensor_drift(self._edges, self._state[0][:, 1], len(self.segments), self._paths)) * 60.0
 
     @property
     def sigma_deg(self) -> np.ndarray:
         if not self.calibrated:
             return np.full(len(self.segments), np.inf)
-        variance = drift.sensor_drift(self._edges, self._state[1][:, 0, 0], len(self.segments))
+        variance = drift.sensor_drift(self._edges, self._state[1][:, 0, 0], len(self.segments), self._paths)
         return np.degrees(np.sqrt(np.maximum(variance, 0.0)))
 
     def _offsets(self, t: float) -> np.ndarray:
@@ -108,7 +119,7 @@ class CausalWorlds:
             return np.zeros(len(self.segments))
         x, _ = self._state
         edge = x[:, 0] + x[:, 1] * (t - self._state_t)
-        return self._relative + drift.sensor_drift(self._edges, edge, len(self.segments))
+        return self._relative + drift.sensor_drift(self._edges, edge, len(self.segments), self._paths)
 
     def update(self, time_s: float, readings, accelerations=None, angular_rates=None) -> np.ndarray:
         readings = np.asarray(readings, np.float32).reshape(len(self.segments), 4)
@@ -194,6 +205,7 @@ class CausalWorlds:
             return False
         stage = found.stage
         self._relative, self._edges, self._scales = found.relative, stage.edges, stage.scales
+        self._paths = drift.path_matrix(self._edges, len(self.segments))
         self.calibration = found.calibration
         orientations = calibrated_orientations(self.calibration, found.turned)
         self._pose = pose_components(self._edges, orientations, window)
@@ -213,12 +225,32 @@ class CausalWorlds:
     # ------------------------------------------------------------------------------------------
     # Drift: one measurement per bin, spread over the ticks after it
 
+    def measure(self, count: int, steps: bool = False) -> int:
+        """Measures up to `count` edges of the last bin (update() does edges_per_tick of them
+        itself; with edges_per_tick=0 the caller paces them). With steps, `count` is in half
+        edges: an edge's joint-centre terms are one step, its measurement the next. Returns how
+        many edges are still due."""
+        for _ in range(count):
+            if not self._pending:
+                break
+            k, orientations, terms, times, centre = self._pending[-1]
+            if steps and isinstance(terms, _BinTerms) and self._levers[k] is not None:
+                self._pending[-1] = (k, orientations, self._edge_terms(k, terms), times, centre)
+                continue
+            self._measure(*self._pending.pop())
+        return len(self._pending)
+
+    def _edge_terms(self, k, terms):
+        """Edge k's joint-centre terms at the bin's rows, for its two sensors (A, b per side)."""
+        e = self._edges[k]
+        pair = [e.parent, e.child]
+        a, b = centre_terms(terms.world[:, pair], terms.acc[:, pair], terms.rate[:, pair], 1.0 / self.rate_hz)
+        rows = terms.rows
+        return (a[rows, 0], b[rows, 0], a[rows, 1], b[rows, 1])
+
     def _track(self, t, readings, acc, rate) -> None:
         if self._pending:
-            for _ in range(self.edges_per_tick):
-                if not self._pending:
-                    break
-                self._measure(*self._pending.pop())
+            self.measure(self.edges_per_tick)
         self._recent.append((t, readings, acc, rate))
         if t - self._bin_start < drift.BIN_S:
             return
@@ -238,9 +270,10 @@ class CausalWorlds:
         orientations = calibrated_orientations(self.calibration, view)[rows]
         terms = None
         if any(lever is not None for lever in self._levers) and np.isfinite(acc).any():
+            # The joint-centre terms are made per edge, for its two sensors, when it is measured:
+            # the work is spread over the ticks with the measurements.
             world = qmath.mul(np.asarray(self.calibration.world_to_hanim, np.float64), turned)
-            a, b = centre_terms(world, acc, rate, 1.0 / self.rate_hz)
-            terms = (a[rows], b[rows])
+            terms = _BinTerms(world, acc, rate, rows)
         centre = float(times[rows].mean())
         self._pending = [(k, orientations, terms, times[rows], centre)
                          for k in range(len(self._edges)) if self._edges[k].constrained]
@@ -251,9 +284,9 @@ class CausalWorlds:
         predicted = x[k, 0] + x[k, 1] * (centre - self._state_t)
         accel = None
         if terms is not None and self._levers[k] is not None:
-            a, b = terms
-            accel = [EdgeAccel(a[:, e.parent], b[:, e.parent], a[:, e.child], b[:, e.child],
-                               self._levers[k], correlated=max(CORR_S * drift.SUB_HZ, 1.0))]
+            a_p, b_p, a_c, b_c = self._edge_terms(k, terms) if isinstance(terms, _BinTerms) else terms
+            accel = [EdgeAccel(a_p, b_p, a_c, b_c, self._levers[k],
+                               correlated=max(CORR_S * drift.SUB_HZ, 1.0))]
         bins = drift.bin_measurements([e], [self._scales[k]], orientations, [self._pose[k]], times,
                                       np.full((len(times), 1), predicted), bin_s=2 * drift.BIN_S + 1,
                                       accel=accel, twist_centres=self._twist_centres[k:k + 1])

@@ -187,24 +187,25 @@ def bin_measurements(edges: List[Edge], scales: List[EdgeScales], orientations, 
     return EdgeBins(centres, z, information)
 
 
-def sensor_drift(edges: List[Edge], edge_values: np.ndarray, count: int) -> np.ndarray:
-    """Per sensor (..., S) the sum of its edges' values (..., E) from the reference down."""
+def path_matrix(edges: List[Edge], count: int) -> np.ndarray:
+    """(S, E): 1 where edge k lies on sensor i's path from the reference down."""
     parent_edge = {e.child: k for k, e in enumerate(edges)}
-    out = np.zeros(edge_values.shape[:-1] + (count,))
-    done = np.zeros(count, bool)
-
-    def fill(i):
-        if done[i]:
-            return out[..., i]
-        k = parent_edge.get(i)
-        if k is not None:
-            out[..., i] = fill(edges[k].parent) + edge_values[..., k]
-        done[i] = True
-        return out[..., i]
-
+    out = np.zeros((count, len(edges)))
     for i in range(count):
-        fill(i)
+        node = i
+        while node in parent_edge:   # a tree: every path ends at the reference
+            k = parent_edge[node]
+            out[i, k] = 1.0
+            node = edges[k].parent
     return out
+
+
+def sensor_drift(edges: List[Edge], edge_values: np.ndarray, count: int,
+                 paths: Optional[np.ndarray] = None) -> np.ndarray:
+    """Per sensor (..., S) the sum of its edges' values (..., E) from the reference down;
+    `paths` the edges' path_matrix, when already made."""
+    paths = path_matrix(edges, count) if paths is None else paths
+    return np.asarray(edge_values, np.float64) @ paths.T
 
 
 @dataclass

@@ -94,7 +94,7 @@ class LiveWorlds:
     sensor_ids[k] is the id of the sensor on segments[k]. The first feed() starts at
     `since_ns`, the start of the held pose, which ends at pose_end_ns; after motion_s of motion
     the estimator calibrates (once, inside that feed: about a second), then follows each
-    sensor's drift. `offsets` (S,) radians, `drift_deg_per_min` (S,), `calibration`, `error`
+    sensor's drift, half a joint's measurement a feed. `offsets` (S,) radians, `drift_deg_per_min` (S,), `calibration`, `error`
     are the estimator's, in this object's sensor order."""
 
     def __init__(self, skeleton, sensor_ids: Sequence[int], segments: Sequence[str],
@@ -113,7 +113,7 @@ class LiveWorlds:
         self._tail: Optional[dict] = None
         self.estimator = CausalWorlds(skeleton, segments, pose, rate_hz=rate_hz, names=names,
                                       pose_window_s=(0.0, (pose_end_ns - since_ns) * 1e-9),
-                                      motion_s=motion_s)
+                                      motion_s=motion_s, edges_per_tick=0)
 
     @property
     def calibrated(self) -> bool:
@@ -176,6 +176,7 @@ class LiveWorlds:
             grid.append(out)
         for g, t in enumerate(due):
             self.estimator.update((t - self.since_ns) * 1e-9, grid[0][g], grid[1][g], grid[2][g])
+        self.estimator.measure(1, steps=True)   # half a joint's measurement a feed: ticks stay light
         self.next_ns = int(due[-1]) + self.step_ns
         later = arrival > due[-1]
         self._tail = {k: np.asarray(samples[k])[later] for k in keys}
