@@ -15,7 +15,7 @@ from . import live
 from .armature import require_armature
 from .core import CoreUnavailable
 from .errors import MicroCapBlenderError
-from .properties import BAKE_CALIBRATION, POSES
+from .properties import BAKE_CALIBRATION, POSES, WORLDS
 
 _FAILURES = (MicroCapBlenderError, CoreUnavailable)
 
@@ -186,6 +186,7 @@ class MICROCAP_OT_bake(_MicroCapOperator, bpy.types.Operator):
     mapping: StringProperty(name="Mapping", default="")
     calibrate: EnumProperty(name="Calibrate", items=BAKE_CALIBRATION + (("PANEL", "Panel's", ""),), default="PANEL")
     reduce_error_deg: FloatProperty(name="Key reduction", default=-1.0, description="Negative: the panel's")
+    worlds: EnumProperty(name="Worlds", items=WORLDS + (("PANEL", "Panel's", ""),), default="PANEL")
 
     def run(self, context):
         from . import bake
@@ -197,7 +198,8 @@ class MICROCAP_OT_bake(_MicroCapOperator, bpy.types.Operator):
         reduce = st.reduce_error_deg if self.reduce_error_deg < 0 else self.reduce_error_deg
         result = bake.bake_take(_armature(context, self.armature), path, self.mapping or st.mapping or "auto",
                                 calibrate=st.bake_calibration if self.calibrate == "PANEL" else self.calibrate,
-                                reduce_error_deg=reduce or None, scene=context.scene)
+                                reduce_error_deg=reduce or None, scene=context.scene,
+                                worlds=st.worlds if self.worlds == "PANEL" else self.worlds)
         return (f"baked '{result.action.name}': {result.frame_count} frames at {result.fps:g} fps, "
                 f"{result.keys} keys")
 
@@ -388,7 +390,8 @@ class MICROCAP_OT_export_mesh_cache(_MicroCapOperator, bpy.types.Operator):
         path = bpy.path.abspath(self.filepath) if self.filepath else (
             os.path.splitext(take)[0] + f".{obj.name}.{self.format}")
         skin = deform.bind_mesh(obj, arm, mapping=self.mapping or st.mapping or "auto", normals=False)
-        solved = bake.solve_take(take, st.bake_calibration if self.calibrate == "PANEL" else self.calibrate)
+        solved = bake.solve_take(take, st.bake_calibration if self.calibrate == "PANEL" else self.calibrate,
+                                 worlds=st.worlds)
         progress = _Progress(context)
         try:
             result = deform.export_point_cache(obj, arm, solved.motion, path, self.format, skin=skin,

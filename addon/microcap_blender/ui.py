@@ -176,6 +176,7 @@ class MICROCAP_PT_record(_Panel, bpy.types.Panel):
             row.operator("microcap.record_start", icon="REC")
         layout.prop(st, "take_path")
         layout.prop(st, "bake_calibration")
+        layout.prop(st, "worlds")
         layout.prop(st, "reduce_error_deg")
         layout.operator("microcap.bake", icon="ACTION")
 

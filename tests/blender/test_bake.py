@@ -393,3 +393,4 @@ def test_a_take_without_a_shared_north_bakes_right_with_its_own_headings(scene, 
           f"percentile {np.percentile(own, 99):.1f}; shared mean {shared.mean():.2f} deg")
     assert own.mean() < 2.0 and np.percentile(own, 99) < 6.0
     assert shared.mean() > 5 * own.mean()
+

@@ -109,3 +109,22 @@ def test_source_that_is_not_there(scene):
     # Operators needing a session say so.
     assert_refused(bpy.ops.microcap.calibrate, "no live session")
     assert_refused(bpy.ops.microcap.record_start, "no live session")
+
+
+def test_the_bake_operator_takes_the_panels_worlds(scene, monkeypatch, tmp_path):
+    """The Bake button passes the panel's Worlds choice (or its own) to bake_take."""
+    seen = []
+
+    def fake_bake_take(*args, **kwargs):
+        seen.append(kwargs.get("worlds"))
+        raise bake.BakeError("stopped here by the test")
+
+    monkeypatch.setattr(bake, "bake_take", fake_bake_take)
+    arm = armature.create_hanim_armature()
+    take = tmp_path / "any.mctake"
+    take.write_bytes(b"")
+    bpy.context.scene.microcap.worlds = "per-sensor"
+    for kwargs in ({}, {"worlds": "shared"}):
+        with pytest.raises(RuntimeError, match="stopped here by the test"):
+            bpy.ops.microcap.bake(filepath=str(take), armature=arm.name, mapping="hanim", **kwargs)
+    assert seen == ["per-sensor", "shared"]
