@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 import microcap
 
 PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.abspath(microcap.__file__)))
@@ -69,3 +71,15 @@ def drive(tick, seconds, fps, after_tick=None, until=None):
         else:
             next_t = time.monotonic()
     return k
+
+
+@pytest.fixture(name="scene")
+def live_scene():
+    """The scene as the test found it afterwards, and no live session left running (a test
+    module takes it with `from live_support import live_scene`)."""
+    from bake_support import SceneGuard
+    from microcap_blender import live
+    guard = SceneGuard()
+    yield guard
+    live.stop_live()
+    guard.cleanup()

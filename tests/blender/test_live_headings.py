@@ -13,19 +13,11 @@ from microcap import evaluate
 from microcap_blender import armature, live, ui
 from microcap_blender.errors import LiveError
 
-from bake_support import SceneGuard, need_walk
-from live_support import drive, python_for_microcap, start_sender
+from bake_support import need_walk
+from live_support import drive, live_scene, python_for_microcap, start_sender  # noqa: F401 (live_scene: a fixture)
 from test_live_slimevr import Layout
 
 FPS = 30
-
-
-@pytest.fixture
-def scene():
-    guard = SceneGuard()
-    yield guard
-    live.stop_live()
-    guard.cleanup()
 
 
 def _held_pose(tmp_path, worlds, find_headings_s=20.0, **options):

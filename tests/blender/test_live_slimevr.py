@@ -7,18 +7,10 @@ import pytest
 
 from microcap_blender import armature, connections, live, ui
 
-from bake_support import SceneGuard, need_walk
-from live_support import drive, python_for_microcap, start_sender
+from bake_support import need_walk
+from live_support import drive, live_scene, python_for_microcap, start_sender  # noqa: F401 (live_scene: a fixture)
 
 FPS = 30
-
-
-@pytest.fixture
-def scene():
-    guard = SceneGuard()
-    yield guard
-    live.stop_live()
-    guard.cleanup()
 
 
 class Layout:
