@@ -16,7 +16,8 @@ between them.
 
 API
 - CausalWorlds(skeleton, segments, pose="tpose", rate_hz=100.0, names=None, pose_window_s=None,
-  motion_s=worlds.CAL_SECONDS, heading_deg=None, edges_per_tick=2)
+  motion_s=calibration_headings.CAL_SECONDS (30 s), heading_deg=None, edges_per_tick=2,
+  auto_calibrate=True)
   segments: the sensors' H-Anim segments, one per column of the readings (every one assigned);
   pose_window_s: (start, end) seconds, on update's clock from the first frame, of the held pose
   (None: the stillest second of the first 10 s, as offline); rate_hz: the rate frames come at.
@@ -30,14 +31,15 @@ API
 - calibrated (bool), calibration (calibration.Calibration or None), error (str: why calibration
   was refused, the reason worlds.headings_at_calibration gave, or ""), offsets_deg (S,) each
   sensor's current heading correction against the reference, drift_deg_per_min (S,) its
-  filtered drift rate, sigma_deg (S,) the filter's 1 sigma, sensors (List[worlds.SensorWorld]),
-  reset(): start again (buffer, calibration and filter).
+  filtered drift rate, sigma_deg (S,) the filter's 1 sigma, sensors (List[worlds.SensorWorld]:
+  the calibration's report per sensor, its heading and sigma; the live drift is
+  drift_deg_per_min), ready_to_calibrate (bool: enough is buffered for calibrate_now(), with
+  auto_calibrate=False), reset(): start again (buffer, calibration and filter).
 - run(frames) -> (F, S, 4): update over a whole Frames, frame by frame (the tests and the bench
   run the live path this way).
 """
 from __future__ import annotations
 
-import math
 from typing import List, Optional, Sequence
 
 import numpy as np
@@ -102,6 +104,10 @@ class CausalWorlds:
             return np.full(len(self.segments), np.inf)
         variance = drift.sensor_drift(self._edges, self._state[1][:, 0, 0], len(self.segments))
         return np.degrees(np.sqrt(np.maximum(variance, 0.0)))
+
+    @property
+    def ready_to_calibrate(self) -> bool:
+        return not self.calibrated and not self.error and bool(self._buffer) and self._ready()
 
     def _offsets(self, t: float) -> np.ndarray:
         if not self.calibrated:

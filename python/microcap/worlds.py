@@ -152,7 +152,7 @@ def shared_world_warning(frames: Frames) -> List[str]:
 def _what_to_do(skeleton, stage, i: int, frames: Frames) -> str:
     """Why sensor i's heading could not be pinned, and what to do about it."""
     edge = next((e for e in stage.edges if e.child == i), None)
-    name, segment = frames.names[i], frames.segments[i]
+    segment = frames.segments[i]
     if edge is None:
         return ""
     if not edge.joints:

@@ -255,7 +255,7 @@ def test_the_causal_estimator_refuses_a_take_without_motion(loa1):
                         auto_calibrate=False)
     for f in range(200):
         held.update(f / 50, still)
-    assert not held.calibrated and not held.error
+    assert not held.calibrated and not held.error and held.ready_to_calibrate
     assert not held.calibrate_now() and "too little motion" in held.error
     silent = CausalWorlds(loa1, segments, "tpose", rate_hz=50)
     dark = still.copy()
