@@ -16,7 +16,7 @@ between them.
 
 API
 - CausalWorlds(skeleton, segments, pose="tpose", rate_hz=100.0, names=None, pose_window_s=None,
-  motion_s=calibration_headings.CAL_SECONDS (30 s), heading_deg=None, edges_per_tick=2,
+  motion_s=calibration_headings.CAL_SECONDS (30 s), heading_deg=None, edges_per_tick=1,
   auto_calibrate=True)
   segments: the sensors' H-Anim segments, one per column of the readings (every one assigned);
   pose_window_s: (start, end) seconds, on update's clock from the first frame, of the held pose
@@ -27,7 +27,9 @@ API
   operations; the one-off calibration fit runs inside the update that completes the buffer
   (about a second: call calibrate_now() from a worker thread instead, with auto_calibrate=False,
   to keep it off the tick); each bin's drift measurement is spread over the following ticks,
-  edges_per_tick edges at a time.
+  edges_per_tick edges at a time. Measured here (16 sensors, 100 Hz, 2 cores shared): median
+  0.07 ms, p99 0.8 ms per update after calibration; the update that closes a bin (every 2 s)
+  3-8 ms with accelerations (the bin's joint-centre terms); the calibration fit 2-6 s.
 - calibrated (bool), calibration (calibration.Calibration or None), error (str: why calibration
   was refused, the reason worlds.headings_at_calibration gave, or ""), offsets_deg (S,) each
   sensor's current heading correction against the reference, drift_deg_per_min (S,) its
@@ -62,7 +64,7 @@ class CausalWorlds:
     def __init__(self, skeleton, segments: Sequence[str], pose: str = "tpose", rate_hz: float = 100.0,
                  names: Optional[Sequence[str]] = None, pose_window_s: Optional[tuple] = None,
                  motion_s: float = CAL_SECONDS, heading_deg: Optional[float] = None,
-                 edges_per_tick: int = 2, auto_calibrate: bool = True):
+                 edges_per_tick: int = 1, auto_calibrate: bool = True):
         self.skeleton, self.pose = skeleton, pose
         self.segments = list(segments)
         self.names = list(names) if names is not None else [f"sensor {i}" for i in range(len(segments))]
