@@ -16,7 +16,8 @@ between them.
 
 API
 - CausalWorlds(skeleton, segments, pose="tpose", rate_hz=100.0, names=None, pose_window_s=None,
-  motion_s=worlds.CAL_SECONDS, heading_deg=None, edges_per_tick=2)
+  motion_s=calibration_headings.CAL_SECONDS (30 s), heading_deg=None, edges_per_tick=1,
+  auto_calibrate=True)
   segments: the sensors' H-Anim segments, one per column of the readings (every one assigned);
   pose_window_s: (start, end) seconds, on update's clock from the first frame, of the held pose
   (None: the stillest second of the first 10 s, as offline); rate_hz: the rate frames come at.
@@ -26,19 +27,23 @@ API
   operations; the one-off calibration fit runs inside the update that completes the buffer
   (about a second: call calibrate_now() from a worker thread instead, with auto_calibrate=False,
   to keep it off the tick); each bin's drift measurement is spread over the following ticks,
-  edges_per_tick edges at a time (each edge's joint-centre terms made when it is measured);
-  with edges_per_tick=0 the caller paces them with measure(count).
+  edges_per_tick edges at a time (each edge's joint-centre terms made when it is measured, for
+  its two sensors); with edges_per_tick=0 the caller paces them with measure(count, steps=True),
+  half an edge a call. Measured here (16 sensors, 100 Hz, 2 cores shared, through
+  live_headings.LiveWorlds at 30 ticks a second): median 0.3-0.4 ms, p99 about 2 ms a tick after
+  calibration; the calibration fit 2-6 s.
 - calibrated (bool), calibration (calibration.Calibration or None), error (str: why calibration
   was refused, the reason worlds.headings_at_calibration gave, or ""), offsets_deg (S,) each
   sensor's current heading correction against the reference, drift_deg_per_min (S,) its
-  filtered drift rate, sigma_deg (S,) the filter's 1 sigma, sensors (List[worlds.SensorWorld]),
-  reset(): start again (buffer, calibration and filter).
+  filtered drift rate, sigma_deg (S,) the filter's 1 sigma, sensors (List[worlds.SensorWorld]:
+  the calibration's report per sensor, its heading and sigma; the live drift is
+  drift_deg_per_min), ready_to_calibrate (bool: enough is buffered for calibrate_now(), with
+  auto_calibrate=False), reset(): start again (buffer, calibration and filter).
 - run(frames) -> (F, S, 4): update over a whole Frames, frame by frame (the tests and the bench
   run the live path this way).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import List, Optional, Sequence
 
@@ -71,7 +76,7 @@ class CausalWorlds:
     def __init__(self, skeleton, segments: Sequence[str], pose: str = "tpose", rate_hz: float = 100.0,
                  names: Optional[Sequence[str]] = None, pose_window_s: Optional[tuple] = None,
                  motion_s: float = CAL_SECONDS, heading_deg: Optional[float] = None,
-                 edges_per_tick: int = 2, auto_calibrate: bool = True):
+                 edges_per_tick: int = 1, auto_calibrate: bool = True):
         self.skeleton, self.pose = skeleton, pose
         self.segments = list(segments)
         self.names = list(names) if names is not None else [f"sensor {i}" for i in range(len(segments))]
@@ -113,6 +118,10 @@ class CausalWorlds:
             return np.full(len(self.segments), np.inf)
         variance = drift.sensor_drift(self._edges, self._state[1][:, 0, 0], len(self.segments), self._paths)
         return np.degrees(np.sqrt(np.maximum(variance, 0.0)))
+
+    @property
+    def ready_to_calibrate(self) -> bool:
+        return not self.calibrated and not self.error and bool(self._buffer) and self._ready()
 
     def _offsets(self, t: float) -> np.ndarray:
         if not self.calibrated:
