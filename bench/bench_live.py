@@ -7,10 +7,13 @@ timer loop would. Reports the latency from a sample's arrival (the source's stea
 to its bone being set (median, p99), and the work per tick (median, p99, max; the tick that
 calibrates is reported apart). Goal: p99 work per tick under 2 ms. Two sessions in the same run:
 a suit sharing one world, then one whose sensors each have their own heading and drift (the
-per-sensor heading estimator calibrating after the pose, then following the drift every tick).
+per-sensor heading estimator calibrating after the pose, then following the drift every tick),
+whose pose is also compared with the truth over the last minute (unrestricted; the live figure of
+docs/calibration.md section 7 is `--sessions shared:shared:60,own:shared:120,own:per-sensor:600`:
+10 minutes streamed in real time, beside the same suit solved as one world).
 
     blender -b --factory-startup --python bench/bench_live.py -- [--seconds 60] [--fps 60] \
-        [--build build/python] [--worlds shared,per-sensor] [--json out.json]
+        [--build build/python] [--sessions shared:shared,own:per-sensor] [--json out.json]
 """
 import argparse
 import json
@@ -28,8 +31,10 @@ parser.add_argument("--fps", type=int, default=60)
 parser.add_argument("--build", default=os.path.join(PROJECT, "build", "python"))
 parser.add_argument("--motion", default=os.path.normpath(os.path.join(PROJECT, "..", "shared", "data",
                                                                       "cmu_bvh", "131_01.bvh")))
-parser.add_argument("--worlds", default="shared,per-sensor",
-                    help="the sessions to run, in order: shared, per-sensor, or both (the default)")
+parser.add_argument("--sessions", default="shared:shared,own:per-sensor",
+                    help="the sessions to run, in order, each SUIT:WORLDS[:SECONDS]: SUIT shared (one "
+                         "world) or own (each sensor its own heading and drift, with accelerometers), "
+                         "WORLDS the live session's choice (auto, shared, per-sensor)")
 parser.add_argument("--json")
 args = parser.parse_args(argv)
 
@@ -38,11 +43,12 @@ sys.path.insert(0, os.path.join(PROJECT, "addon"))
 sys.path.insert(0, os.path.join(PROJECT, "tests", "blender"))
 
 import bpy  # noqa: E402
+import microcap  # noqa: E402
 import numpy as np  # noqa: E402
 
 from microcap.simulate import DEFAULT_SENSORS  # noqa: E402
 from microcap_blender import armature, live  # noqa: E402
-from live_support import drive, python_for_microcap, start_sender  # noqa: E402
+from live_support import drive, python_for_microcap, start_sender, trace_errors  # noqa: E402
 
 if not os.path.isfile(args.motion):
     print(f"bench_live: SKIPPED: {args.motion} is missing (real test data beside the project)")
@@ -58,18 +64,20 @@ scene.render.fps, scene.render.fps_base = args.fps, 1.0
 FIND_S = 20.0   # per-sensor worlds: the motion after the pose that finds each sensor's heading
 
 
-def run(worlds: str) -> dict:
-    """One live session: shared worlds (a suit with magnetometers) or per-sensor (each sensor its
-    own heading in ±180° and drift, with accelerometers: the estimator calibrates FIND_S after
-    the pose, then follows the drift every tick)."""
+def run(suit: str, worlds: str, seconds: float) -> dict:
+    """One live session on a suit sharing one world (magnetometers) or with each sensor's own
+    heading in ±180° and drift, with accelerometers (suit "own"; solved per sensor, the
+    estimator calibrates FIND_S after the pose, then follows the drift every tick; its pose is
+    compared with the truth over the last minute, unrestricted)."""
     arm = armature.create_hanim_armature()
+    own = suit == "own"
     status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", assignment,
-                             worlds=worlds)
-    own = worlds == "per-sensor"
-    loops = int(np.ceil((args.seconds + 4 + (FIND_S if own else 0)) / 8.2))
+                             worlds=worlds, trace=own, restrict=not own)
+    loops = int(np.ceil((seconds + 4 + (FIND_S if own else 0)) / 8.2))
     tmp = tempfile.mkdtemp()
+    truth_path = os.path.join(tmp, "truth.npz")
     extra = dict(heading_spread_deg=180, drift_deg_per_min=2, drift_per_sensor=True, imu=True) if own else {}
-    sender = start_sender(args.motion, status["local_port"], os.path.join(tmp, "truth.npz"), rate_hz=100,
+    sender = start_sender(args.motion, status["local_port"], truth_path, rate_hz=100,
                           prelude="tpose:2", prelude_rig="hanim/loa1", seed=7, loop=loops,
                           sensors=SENSORS, noise_deg=0.3, **extra)
     try:
@@ -80,7 +88,7 @@ def run(worlds: str) -> dict:
         if not st["calibrated"]:
             raise SystemExit(f"bench_live: calibration failed: {st['message']}")
         calibration_tick_ms = max(live._session.work_ns) * 1e-6 if live._session.work_ns else 0.0
-        if own:
+        if live._session.finding_due_ns is not None:
             live._session.work_ns.clear()
             drive(live.tick, FIND_S + 10, args.fps, until=lambda: live.live_status()["finding_headings_s"] is None)
             st = live.live_status()
@@ -89,10 +97,22 @@ def run(worlds: str) -> dict:
             calibration_tick_ms = max(live._session.work_ns) * 1e-6
         live._session.work_ns.clear()
         live._session.latencies_ns.clear()
+        if own:
+            live._session.trace.clear()
+        last_minute = []
+
+        def keep_last_minute(_k):   # the trace of the last 60 s only, so a long run stays small
+            trace = live._session.trace
+            if trace and len(trace) > 2 * 60 * args.fps:
+                del trace[:len(trace) - 60 * args.fps]
+
         t0 = time.monotonic()
-        ticks = drive(live.tick, args.seconds, args.fps)
+        ticks = drive(live.tick, seconds, args.fps, after_tick=keep_last_minute if own else None)
         elapsed = time.monotonic() - t0
         final = live.live_status()
+        if own:
+            end_ns = live._session.trace[-1]["set_ns"]
+            last_minute = [t for t in live._session.trace if t["set_ns"] >= end_ns - 60e9]
     finally:
         sender.kill()
         sender.wait()
@@ -100,7 +120,7 @@ def run(worlds: str) -> dict:
     lat, work = final["latency_ms"], final["work_ms"]
     rates = [s["rate_hz"] for s in final["sensors"]]
     result = {
-        "worlds": worlds, "sensors": len(final["sensors"]), "rate_hz_min": min(rates),
+        "suit": suit, "worlds": worlds, "sensors": len(final["sensors"]), "rate_hz_min": min(rates),
         "seconds": round(elapsed, 1), "fps": args.fps, "ticks": ticks, "blender": bpy.app.version_string,
         "python": sys.version.split()[0],
         "latency_ms": {k: lat[k] for k in ("median", "p99", "max", "count")},
@@ -108,7 +128,10 @@ def run(worlds: str) -> dict:
         "calibration_tick_ms": calibration_tick_ms,
         "missing": sum(s["missing"] for s in final["sensors"]),
     }
-    print(f"bench_live, worlds {worlds}: {result['sensors']} sensors at {min(rates):.0f}+ Hz for "
+    if own:
+        s, compared = trace_errors(last_minute, truth_path, microcap.load_skeleton())
+        result["last_minute_deg"] = {"mean": s["mean"], "worst": s["worst"], "ticks": compared}
+    print(f"bench_live, {'own-heading' if own else 'shared-world'} suit, worlds {worlds}: {result['sensors']} sensors at {min(rates):.0f}+ Hz for "
           f"{elapsed:.0f} s, {ticks} ticks at {args.fps} fps (Blender {result['blender']}, Python "
           f"{result['python']})")
     print(f"  latency arrival -> bone set: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms, "
@@ -116,14 +139,24 @@ def run(worlds: str) -> dict:
     print(f"  work per tick: median {work['median']:.3f} ms, p99 {work['p99']:.3f} ms, max "
           f"{work['max']:.2f} ms (goal p99 < 2 ms: {'met' if work['p99'] < 2 else 'NOT met'}); "
           f"calibrating tick {calibration_tick_ms:.1f} ms")
+    if own:
+        e = result["last_minute_deg"]
+        print(f"  unrestricted, against the truth over the last minute ({e['ticks']} ticks): limb "
+              f"directions mean {e['mean']:.2f} deg, worst {e['worst']:.1f} deg (goal mean <= 2.5)")
     return result
 
 
-results = [run(w) for w in args.worlds.split(",")]
-if len(results) == 2:
-    a, b = (r["work_per_tick_ms"] for r in results)
-    print(f"  {results[1]['worlds']} against {results[0]['worlds']} in the same run: work per tick "
-          f"median {b['median'] / a['median']:.2f}x, p99 {b['p99'] / a['p99']:.2f}x")
+sessions = []
+for token in args.sessions.split(","):
+    suit, worlds, *rest = token.split(":")
+    sessions.append((suit, worlds, float(rest[0]) if rest else args.seconds))
+results = [run(*session) for session in sessions]
+if len(results) >= 2:
+    a = results[0]["work_per_tick_ms"]
+    for r in results[1:]:
+        b = r["work_per_tick_ms"]
+        print(f"  {r['suit']}:{r['worlds']} against {results[0]['suit']}:{results[0]['worlds']} in the "
+              f"same run: work per tick median {b['median'] / a['median']:.2f}x, p99 {b['p99'] / a['p99']:.2f}x")
 result = results[0] if len(results) == 1 else {"runs": results}
 if args.json:
     with open(args.json, "w") as f:

@@ -83,3 +83,20 @@ def live_scene():
     yield guard
     live.stop_live()
     guard.cleanup()
+
+
+def trace_errors(ticks, truth_path, skeleton, pelvis_segment="pelvis"):
+    """Limb-direction errors (evaluate.summary) of a live session's traced ticks against the
+    simulator's truth: each tick compared at the instant its pelvis sample was made (the counter
+    it carried), after one global rotation. Returns (summary, ticks compared)."""
+    import numpy as np
+    from microcap import evaluate
+    with np.load(truth_path) as f:
+        truth = {k: f[k] for k in f.files}
+    pelvis = int(truth["sensor_ids"][list(truth["segments"]).index(pelvis_segment)])
+    rows = {c: k for k, c in enumerate(truth["counter"][:, 0].tolist())}
+    used = [dict(zip(t["sensor_id"].tolist(), t["counter"].tolist())).get(pelvis) for t in ticks]
+    keep = [k for k, c in enumerate(used) if c in rows]
+    world = np.stack([ticks[k]["world"] for k in keep])
+    times = truth["time_s"][[rows[used[k]] for k in keep]]
+    return evaluate.summary(evaluate.bone_direction_errors(skeleton, world, truth, times=times)), len(keep)

@@ -5,16 +5,15 @@ worlds "auto" solve per sensor; Reset Headings re-aligns them from a held pose, 
 panel shows each one's heading and drift. (The accuracy of a reset, frame by frame against the
 truth, is tests/python/test_live_headings.py's.)"""
 import bpy
-import numpy as np
 import pytest
 
 import microcap
-from microcap import evaluate
 from microcap_blender import armature, live, ui
 from microcap_blender.errors import LiveError
 
 from bake_support import need_walk
-from live_support import drive, live_scene, python_for_microcap, start_sender  # noqa: F401 (live_scene: a fixture)
+from live_support import (drive, live_scene, python_for_microcap, start_sender,  # noqa: F401 (a fixture)
+                          trace_errors)
 from test_live_slimevr import Layout
 
 FPS = 30
@@ -58,16 +57,8 @@ def test_live_finds_each_sensors_heading_from_the_walk_after_the_pose(scene, tmp
     finally:
         sender.kill()
         sender.wait()
-    with np.load(tmp_path / "truth.npz") as f:
-        truth = {k: f[k] for k in f.files}
-    pelvis = int(truth["sensor_ids"][list(truth["segments"]).index("pelvis")])
-    rows = {c: k for k, c in enumerate(truth["counter"][:, 0].tolist())}
-    used = [dict(zip(t["sensor_id"].tolist(), t["counter"].tolist())).get(pelvis) for t in ticks]
-    keep = [k for k, c in enumerate(used) if c in rows]
-    world = np.stack([ticks[k]["world"] for k in keep])
-    times = truth["time_s"][[rows[used[k]] for k in keep]]
-    s = evaluate.summary(evaluate.bone_direction_errors(microcap.load_skeleton(), world, truth, times=times))
-    print(f"\nlive, ±180° own headings found from 14 s of walking: {len(keep)} ticks, mean "
+    s, compared = trace_errors(ticks, tmp_path / "truth.npz", microcap.load_skeleton())
+    print(f"\nlive, ±180° own headings found from 14 s of walking: {compared} ticks, mean "
           f"{s['mean']:.2f}°, worst {s['worst']:.1f}°; work per tick while following the drift: "
           f"median {work['median']:.2f} ms, p99 {work['p99']:.2f} ms")
     assert s["mean"] < 2.5 and s["worst"] < 15.0
