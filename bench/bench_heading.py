@@ -7,7 +7,9 @@ north"): the main-case accuracy figures, each beside its baseline measured in th
 Per motion (the CMU walk 131_01 from ../shared/data, and the built-in performance), looped to
 --minutes, 16 sensors, 20 deg mounts, 0.5 deg noise, a 2 s T-pose prelude, every sensor's world
 turned by its own angle in +-180 deg and drifting at its own rate up to 2 deg/min
-(--heading-spread 180 --drift 2 --drift-per-sensor), with and without --imu:
+(--heading-spread 180 --drift 2 --drift-per-sensor), with --imu, with --imu but its gyros
+dropped (accelerations only, as SlimeVR's accel packets and BNO08x-RVC frames: the rates come from
+the orientations), and without --imu:
 
 - per-sensor: what `convert --worlds per-sensor` does (worlds.estimate_worlds, Worlds.apply, the
   solve), unrestricted (--no-limits) and restricted;
@@ -29,6 +31,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 WALK = os.path.join(ROOT, "..", "shared", "data", "cmu_bvh", "131_01.bvh")
@@ -38,6 +42,9 @@ parser.add_argument("--minutes", type=float, default=10.0)
 parser.add_argument("--seed", type=int, default=3, help="the simulator's (not one the method was developed on)")
 parser.add_argument("--motions", default="walk,performance")
 parser.add_argument("--no-causal", dest="causal", action="store_false")
+parser.add_argument("--cases", default="imu,no-gyros,orientations",
+                    help="imu (accelerometers and gyros), no-gyros (accelerations only, as SlimeVR's "
+                         "accel packets and BNO08x-RVC: the rates from the orientations), orientations")
 parser.add_argument("--json")
 args = parser.parse_args()
 sys.path.insert(0, os.path.join(ROOT, "build", "python"))
@@ -74,11 +81,13 @@ def simulate(motion, duration_s, workdir, name, **extra):
     return frames_from_take(read_take(path)), truth
 
 
-def run_case(skeleton, motion, duration_s, imu, workdir, name):
+def run_case(skeleton, motion, duration_s, imu, workdir, name, gyros=True):
     row = {}
     t0 = time.perf_counter()
     frames, truth = simulate(motion, duration_s, workdir, name, imu=imu, heading_spread_deg=180,
                              drift_deg_per_min=2.0, drift_per_sensor=True)
+    if imu and not gyros:
+        frames.angular_rates = np.full_like(frames.angular_rates, np.nan)
     row["minutes"] = len(frames.times) * frames.frame_time / 60.0
     row["sensors"] = len([s for s in frames.segments if s])
     t1 = time.perf_counter()
@@ -123,9 +132,13 @@ def main():
     results = {}
     with tempfile.TemporaryDirectory() as workdir:
         for label, motion, duration in motions:
-            for imu in (True, False):
-                key = f"{label}, {'with' if imu else 'without'} --imu"
-                row = run_case(skeleton, motion, duration, imu, workdir, f"m{len(results)}")
+            cases = {"imu": (True, True, "with --imu"),
+                     "no-gyros": (True, False, "with --imu, accelerations only (no gyros)"),
+                     "orientations": (False, False, "without --imu")}
+            for case in args.cases.split(","):
+                imu, gyros, words = cases[case]
+                key = f"{label}, {words}"
+                row = run_case(skeleton, motion, duration, imu, workdir, f"m{len(results)}", gyros)
                 results[key] = row
                 print(f"\n{key}: {row['minutes']:.1f} min, {row['sensors']} sensors, estimate "
                       f"{row['estimate_s']:.0f} s"

@@ -121,8 +121,9 @@ class _Model:
             every = np.arange(rows[0], rows[-1] + 1)
             every = every[np.all(np.isfinite(frames.readings[every, :, 0]), axis=1)]
             span = slice(every[0], every[-1] + 1)
+            rates = None if frames.angular_rates is None else frames.angular_rates[span]
             design = centre_terms(hanim_readings(frames.readings[span]), frames.accelerations[span],
-                                  frames.angular_rates[span], frames.frame_time)
+                                  rates, frames.frame_time)
             weight = max(seconds / CORR_S, 1.0) / len(rows)
 
             def constraint(k, at):

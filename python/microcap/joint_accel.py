@@ -42,12 +42,32 @@ def _skew(v):
 
 def accel_edges(edges: List[Edge], frames) -> List[bool]:
     """Which edges the joint-centre constraint applies to: one joint between two sensors that
-    both measure acceleration and rate."""
-    if frames.accelerations is None or frames.angular_rates is None:
+    both measure acceleration (the rate, where a sensor sends none, comes from its orientations:
+    rates_from_orientations)."""
+    if frames.accelerations is None:
         return [False] * len(edges)
-    has = (np.isfinite(frames.accelerations[..., 0]).mean(axis=0) > 0.5) & \
-          (np.isfinite(frames.angular_rates[..., 0]).mean(axis=0) > 0.5)
+    has = np.isfinite(frames.accelerations[..., 0]).mean(axis=0) > 0.5
     return [len(e.joints) == 1 and bool(has[e.parent]) and bool(has[e.child]) for e in edges]
+
+
+def rates_from_orientations(orientations: np.ndarray, dt: float) -> np.ndarray:
+    """(F, S, 3) angular rate in each sensor's frame (rad/s) from its orientations (F, S, 4),
+    a central difference: q(t - dt)* q(t + dt) = exp(ω 2 dt / 2). NaN at the ends and next to a
+    missing orientation. Any constant turn of the world on the left cancels, so turned or
+    calibrated world orientations give the same rates. For sensors that send acceleration but no
+    rate (SlimeVR's accel packets, BNO08x-RVC)."""
+    q = np.asarray(orientations, np.float64)
+    out = np.full(q.shape[:-1] + (3,), np.nan)
+    if len(q) < 3:
+        return out
+    turn = qmath.mul(qmath.conj(q[:-2]), q[2:])
+    turn = turn * np.where(turn[..., 3:] < 0, -1.0, 1.0)      # the short way round
+    sine = np.linalg.norm(turn[..., :3], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sine, turn[..., 3:])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        axis = np.where(sine > 1e-12, turn[..., :3] / sine, 0.0)
+    out[1:-1] = axis * angle / (2.0 * dt)
+    return out
 
 
 # The constraint holds at every instant in the world frame, u_p(t) = Y(-x) u_c(t), so any one
@@ -83,8 +103,11 @@ def centre_terms(world: np.ndarray, accelerations: np.ndarray, rates: np.ndarray
     """(A (F, S, 3, 3), b (F, S, 3)): u = A r + b, the specific force of a point r from each
     sensor (its frame) in the world, for sensors' world orientations (F, S, 4), specific forces
     (m/s²) and angular rates (rad/s) (F, S, 3), low-passed in the world frame (above); NaN where
-    anything is missing."""
-    rates = np.asarray(rates, np.float64)
+    anything is missing. A sensor's missing rates come from its orientations
+    (rates_from_orientations)."""
+    rates = np.asarray(rates, np.float64) if rates is not None else np.full(np.shape(world)[:-1] + (3,), np.nan)
+    if not np.isfinite(rates).all():
+        rates = np.where(np.isfinite(rates), rates, rates_from_orientations(world, dt))
     alpha = np.full_like(rates, np.nan)
     alpha[1:-1] = (rates[2:] - rates[:-2]) / (2 * dt)
     rot = qmath.to_matrix(world)

@@ -263,3 +263,24 @@ def test_the_causal_estimator_refuses_a_take_without_motion(loa1):
     for f in range(600):
         np.testing.assert_array_equal(silent.update(f / 50, dark), dark)
     assert not silent.calibrated and "no calibration pose" in silent.error
+
+
+def test_accelerations_without_gyros_pin_the_headings_too(walk_with_drift, loa1):
+    """SlimeVR's accel packets and BNO08x-RVC frames carry acceleration but no angular rate: the
+    rate then comes from the orientations (joint_accel.rates_from_orientations), and the joint
+    centres pin every heading about as well as with gyros; far better than orientations alone."""
+    (own_path, truth), _ = walk_with_drift
+    frames = frames_from_take(read_take(own_path)).assigned(loa1)
+    errors = {}
+    for name, rates, acc in (("gyros", frames.angular_rates, frames.accelerations),
+                             ("no gyros", np.full_like(frames.angular_rates, np.nan), frames.accelerations),
+                             ("orientations only", None, None)):
+        take = frames.select(range(len(frames.segments)))
+        take.angular_rates, take.accelerations = rates, acc
+        worlds = estimate_worlds(loa1, take, "tpose", drift=False)
+        errors[name] = _solve_errors(loa1, worlds.apply(take), worlds.calibration, truth,
+                                     restrict=False, last_s=60)
+        _print(f"imu, +-180 deg, {name}, last minute (no drift tracking)", errors[name])
+    derived, gyros = errors["no gyros"], errors["gyros"]
+    assert derived["mean"] <= gyros["mean"] + 0.3 and derived["worst"] <= gyros["worst"] + 3.0
+    assert derived["mean"] < errors["orientations only"]["mean"] / 2
