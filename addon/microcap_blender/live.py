@@ -402,7 +402,7 @@ def _track_headings(s: _Session, fresh: dict) -> None:
     says when it found the headings or why it could not."""
     try:
         result = s.solver.feed_headings(fresh)
-    except (ValueError, KeyError) as exc:
+    except Exception as exc:  # the estimator failing ends the estimate, not the live session
         s.solver.tracker, result = None, f"{type(exc).__name__}: {exc}"
     if result == "calibrated":
         s.finding_due_ns = None
