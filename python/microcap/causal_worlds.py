@@ -21,7 +21,8 @@ API
   segments: the sensors' H-Anim segments, one per column of the readings (every one assigned);
   pose_window_s: (start, end) seconds, on update's clock from the first frame, of the held pose
   (None: the stillest second of the first 10 s, as offline); rate_hz: the rate frames come at.
-- update(time_s, readings, accelerations=None, angular_rates=None) -> (S, 4) float32.
+- update(time_s, readings, accelerations=None, angular_rates=None, turned=True) -> (S, 4) float32
+  (None with turned=False, for a caller that turns the readings by offsets_deg itself).
   readings (S, 4) x, y, z, w in each sensor's own world (NaN rows: no sample); accelerations,
   angular_rates (S, 3) in the sensor frame (m/s², rad/s) or None. A frame costs a few numpy
   operations; the one-off calibration fit runs inside the update that completes the buffer
@@ -130,7 +131,8 @@ class CausalWorlds:
         edge = x[:, 0] + x[:, 1] * (t - self._state_t)
         return self._relative + drift.sensor_drift(self._edges, edge, len(self.segments), self._paths)
 
-    def update(self, time_s: float, readings, accelerations=None, angular_rates=None) -> np.ndarray:
+    def update(self, time_s: float, readings, accelerations=None, angular_rates=None,
+               turned: bool = True) -> Optional[np.ndarray]:
         readings = np.asarray(readings, np.float32).reshape(len(self.segments), 4)
         nan3 = np.full((len(self.segments), 3), np.nan, np.float32)
         acc = nan3 if accelerations is None else np.asarray(accelerations, np.float32).reshape(-1, 3)
@@ -145,9 +147,11 @@ class CausalWorlds:
                 if self.auto_calibrate and self._ready():
                     self.calibrate_now()
             return readings
-        turned = qmath.mul(turn_about_z(-self._offsets(t)), readings.astype(np.float64)).astype(np.float32)
+        out = None   # turned=False: a caller that applies offsets_deg itself (live_headings.LiveWorlds)
+        if turned:
+            out = qmath.mul(turn_about_z(-self._offsets(t)), readings.astype(np.float64)).astype(np.float32)
         self._track(t, readings, acc, rate)
-        return turned
+        return out
 
     def run(self, frames: Frames) -> np.ndarray:
         """update over every frame of `frames` (its sensors in this object's order): (F, S, 4)."""

@@ -175,7 +175,8 @@ class LiveWorlds:
             last[:] = out[-1]
             grid.append(out)
         for g, t in enumerate(due):
-            self.estimator.update((t - self.since_ns) * 1e-9, grid[0][g], grid[1][g], grid[2][g])
+            self.estimator.update((t - self.since_ns) * 1e-9, grid[0][g], grid[1][g], grid[2][g],
+                                  turned=False)
         self.estimator.measure(1, steps=True)   # half a joint's measurement a feed: ticks stay light
         self.next_ns = int(due[-1]) + self.step_ns
         later = arrival > due[-1]
