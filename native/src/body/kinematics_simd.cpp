@@ -120,6 +120,17 @@ inline void store_positions(float* dst, std::size_t stride, const Vec3Lanes<F4>&
 // target attribute, which a template without one could not inline had they to be always inlined;
 // so they are plain inline functions, and each entry point flattens the whole loop into itself
 // (`flatten` inlines every call in it, transitively), compiling it to its own instruction set.
+//
+// Prefetch: a block reads and writes N frames side by side, joint by joint, so each array is
+// touched in N interleaved runs of 16 (or 12) bytes at a frame's stride. The hardware prefetchers
+// do not follow that far enough ahead: once the batch is larger than the last-level cache every
+// block waited on memory (65 536 LOA-1 frames ran at 55-65 % of the in-cache rate, while moving
+// under half of what a copy moves; non-temporal stores, which spare the outputs' line reads, did
+// not help). So each block prefetches the block kPrefetchBlocks ahead, its local rotations for
+// reading and its output lines for writing, spread over its own joints; in cache that costs next
+// to nothing.
+constexpr std::size_t kPrefetchBlocks = 4;
+
 template <class V>
 inline std::size_t fk_blocks(const FkArrays& a, std::size_t first, std::size_t last) {
   constexpr std::size_t N = sizeof(V) / sizeof(float);
@@ -131,7 +142,20 @@ inline std::size_t fk_blocks(const FkArrays& a, std::size_t first, std::size_t l
     float* rot = reinterpret_cast<float*>(a.world_rotations + f * joints);
     float* pos = reinterpret_cast<float*>(a.world_positions + f * joints);
     const RootTranslations<V> t(a.root_translations, f);
+    // Joint j of this block prefetches the j-th N * 16 (rotations) and N * 12 (positions) bytes
+    // of the block ahead, which has as many joints; within the arrays only.
+    const bool ahead = f + (kPrefetchBlocks + 1) * N <= last;
+    const char* local_ahead = reinterpret_cast<const char*>(local + kPrefetchBlocks * N * q_stride);
+    const char* rot_ahead = reinterpret_cast<const char*>(rot + kPrefetchBlocks * N * q_stride);
+    const char* pos_ahead = reinterpret_cast<const char*>(pos + kPrefetchBlocks * N * p_stride);
     for (std::size_t j = 0; j < joints; ++j) {
+      if (ahead) {
+        for (std::size_t b = 0; b < N * 16; b += 64) {
+          __builtin_prefetch(local_ahead + j * N * 16 + b, 0, 3);
+          __builtin_prefetch(rot_ahead + j * N * 16 + b, 1, 3);
+        }
+        for (std::size_t b = 0; b < N * 12; b += 64) __builtin_prefetch(pos_ahead + j * N * 12 + b, 1, 3);
+      }
       QuatLanes<V> l;
       load_quats(local + 4 * j, q_stride, l);
       JointLanes<V>& w = world[j];
