@@ -26,6 +26,7 @@ microcap_library(microcap_body
   src/body/kinematics.cpp
   src/body/kinematics_simd.cpp
   src/body/jacobian.cpp
+  src/body/key_reduction.cpp
 )
 target_link_libraries(microcap_body PUBLIC glm::glm microcap_simd PRIVATE nlohmann_json::nlohmann_json)
 

@@ -17,6 +17,7 @@
 #include "bind_support.h"
 #include "microcap/body/dynamics.h"
 #include "microcap/body/jacobian.h"
+#include "microcap/body/key_reduction.h"
 #include "microcap/body/kinematics.h"
 #include "microcap/body/rig.h"
 #include "microcap/body/skeleton.h"
@@ -261,6 +262,34 @@ void bind_jobs(py::module_& m) {
      "relative to the parent in the rest frame; root_translations (F, 3) displaces the root from "
      "its rest position. Returns (world_rotations (F, J, 4), world_positions (F, J, 3)), written "
      "into out_rotations/out_positions when given.");
+
+  using DoubleArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
+  m.def("reduce_keys", [](const DoubleArray& rotations, const std::optional<DoubleArray>& locations,
+                          double max_error_rad, double max_error_location) {
+    check_shape(rotations, "rotations", {-1, 4}, "K");
+    const auto keys = rotations.shape(0);
+    if (locations) check_shape(*locations, "locations", {keys, 3});
+    py::array_t<bool> keep(keys);
+    KeyReductionJob job;
+    job.rotations = {rotations.data(), std::size_t(4 * keys)};
+    if (locations) job.locations = {locations->data(), std::size_t(3 * keys)};
+    job.max_error_rad = max_error_rad;
+    job.max_error_location = max_error_location;
+    job.keep = {reinterpret_cast<std::uint8_t*>(keep.mutable_data()), std::size_t(keys)};
+    std::string why;
+    bool ok;
+    {
+      py::gil_scoped_release release;
+      ok = job.Run(&why);
+    }
+    if (!ok) throw py::value_error(why);
+    return keep;
+  }, py::arg("rotations"), py::arg("locations") = py::none(), py::arg("max_error_rad"),
+     py::arg("max_error_location") = 1e-3,
+     "Keyframe reduction of one curve (KeyReductionJob): rotations (K, 4) float64 in any fixed "
+     "component order, hemisphere-continuous; locations (K, 3) or None. Returns keep (K,) bool: "
+     "the fewest keys whose linear interpolation (rotations normalised) stays within "
+     "max_error_rad of every rotation and max_error_location of every location.");
 
   m.def("restrict_rotations", [](const Skeleton& sk, const FloatArray& local,
                                  const std::optional<py::array>& out) {

@@ -17,6 +17,7 @@ format, each imported when first used (microcap.solver works after `import micro
   importers    other programs' recordings into takes (Xsens DOT CSV, OpenSense, MVNX)
   pointcache   deformed-mesh point caches (PC2, MDD)
   qmath        float64 quaternion helpers
+  keyframes    keyframe reduction (reduce_keys, native)
   rig, take, skin, simulate, performance, encoders, evaluate, convert, cli
 
 Quaternions are numpy float32 arrays (..., 4) in (x, y, z, w) order; positions are metres in the
@@ -49,7 +50,7 @@ NATIVE_MODULE_PATH = _core.__file__
 # The package's stages and formats, imported when first used (PEP 562): `microcap.solver`,
 # `microcap.bvh`... work after a plain `import microcap`, which stays quick.
 SUBMODULES = ("bvh", "calibration", "cli", "convert", "encoders", "evaluate", "frames", "heading",
-              "importers", "live_headings", "motion", "performance", "pointcache", "qmath", "rig", "root_motion",
+              "importers", "keyframes", "live_headings", "motion", "performance", "pointcache", "qmath", "rig", "root_motion",
               "simulate", "skin", "solver", "take")
 
 __all__ = [

@@ -19,6 +19,7 @@ microcap_tests(microcap_body_tests LIBRARIES microcap_body SOURCES
   body/dynamics_test.cpp
   body/kinematics_test.cpp
   body/jacobian_test.cpp
+  body/key_reduction_test.cpp
   allocation_counter.cpp
 )
 
