@@ -27,6 +27,7 @@ microcap_library(microcap_body
   src/body/kinematics_simd.cpp
   src/body/jacobian.cpp
   src/body/key_reduction.cpp
+  src/body/euler.cpp
 )
 target_link_libraries(microcap_body PUBLIC glm::glm microcap_simd PRIVATE nlohmann_json::nlohmann_json)
 
@@ -68,12 +69,14 @@ target_link_libraries(microcap_io PUBLIC microcap_protocols Threads::Threads
                       PRIVATE PkgConfig::LIBUSB PkgConfig::HIDAPI)
 
 microcap_library(microcap_take src/take/take.cpp)
+
+microcap_library(microcap_text src/text/table.cpp)
 target_link_libraries(microcap_take PRIVATE PkgConfig::SQLITE3)
 
 # Every stage, for the Python module.
 add_library(microcap_core INTERFACE)
 target_link_libraries(microcap_core INTERFACE microcap_body microcap_solve microcap_skin
-                      microcap_protocols microcap_io microcap_take)
+                      microcap_protocols microcap_io microcap_take microcap_text)
 
 if(MICROCAP_PYTHON)
   set(PYBIND11_FINDPYTHON ON)
@@ -89,6 +92,7 @@ if(MICROCAP_PYTHON)
     bindings/bind_source.cpp
     bindings/bind_take.cpp
     bindings/bind_skin.cpp
+    bindings/bind_text.cpp
   )
   target_link_libraries(_core PRIVATE microcap_core)
   target_compile_options(_core PRIVATE -Wall -Wextra)

@@ -16,6 +16,7 @@
 
 #include "bind_support.h"
 #include "microcap/body/dynamics.h"
+#include "microcap/body/euler.h"
 #include "microcap/body/jacobian.h"
 #include "microcap/body/key_reduction.h"
 #include "microcap/body/kinematics.h"
@@ -262,6 +263,26 @@ void bind_jobs(py::module_& m) {
      "relative to the parent in the rest frame; root_translations (F, 3) displaces the root from "
      "its rest position. Returns (world_rotations (F, J, 4), world_positions (F, J, 3)), written "
      "into out_rotations/out_positions when given.");
+
+  m.def("euler_zxy", [](const FloatArray& rotations) {
+    check_shape(rotations, "rotations", {-1, -1, 4}, "N");
+    EulerZxyJob job;
+    job.frame_count = std::size_t(rotations.shape(0));
+    job.joint_count = std::size_t(rotations.shape(1));
+    py::array_t<double> angles({rotations.shape(0), rotations.shape(1), py::ssize_t(3)});
+    job.rotations = {quats(rotations, "rotations"), job.frame_count * job.joint_count};
+    job.angles = {angles.mutable_data(), 3 * job.frame_count * job.joint_count};
+    std::string why;
+    bool ok;
+    {
+      py::gil_scoped_release release;
+      ok = job.Run(&why);
+    }
+    if (!ok) throw py::value_error(why);
+    return angles;
+  }, py::arg("rotations"),
+     "Continuous Euler angles (EulerZxyJob): rotations (F, J, 4) x y z w -> (F, J, 3) float64 "
+     "radians (z, x, y) with R = Rz(z) Rx(x) Ry(y), continuous along the frames.");
 
   using DoubleArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
   m.def("reduce_keys", [](const DoubleArray& rotations, const std::optional<DoubleArray>& locations,

@@ -18,4 +18,5 @@ PYBIND11_MODULE(_core, m) {
   bind_source(m);
   bind_take(m);
   bind_skin(m);
+  bind_text(m);
 }

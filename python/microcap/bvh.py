@@ -21,10 +21,12 @@ from typing import Callable, Dict, List, Optional
 import numpy as np
 
 from . import qmath
+from ._core import euler_zxy as _euler_zxy
 from ._core import quat
-from .motion import Motion, MotionError, uniform_step
+from .motion import Motion, MotionError, format_table, uniform_step
 
-__all__ = ["Bvh", "BvhError", "read_bvh", "write_bvh", "euler_zxy", "BVH_ROTATION_CHANNELS"]
+__all__ = ["Bvh", "BvhError", "read_bvh", "write_bvh", "euler_zxy", "euler_zxy_reference",
+           "BVH_ROTATION_CHANNELS"]
 
 
 class BvhError(ValueError):
@@ -182,6 +184,21 @@ BVH_ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 
 def euler_zxy(q: np.ndarray, progress: Optional[Callable[[int, int], None]] = None) -> np.ndarray:
     """Angles (F, J, 3) in radians, columns (z, x, y), with R = Rz(z) Rx(x) Ry(y) for each
+    quaternion of q (F, J, 4) (float32 x y z w), kept continuous along axis 0 (frames): the
+    native EulerZxyJob (native/src/body/euler.cpp), the same rules as euler_zxy_reference below.
+    progress(F, F) is called once when done."""
+    q = np.asarray(q)
+    if q.ndim != 3 or q.shape[-1] != 4:
+        raise ValueError(f"euler_zxy: expected quaternions (frames, joints, 4), got shape {q.shape}")
+    out = _euler_zxy(np.ascontiguousarray(q, np.float32))
+    if progress:
+        progress(q.shape[0], q.shape[0])
+    return out
+
+
+def euler_zxy_reference(q: np.ndarray, progress: Optional[Callable[[int, int], None]] = None) -> np.ndarray:
+    """euler_zxy in numpy, one frame at a time over all joints (the tests' reference):
+    angles (F, J, 3) in radians, columns (z, x, y), with R = Rz(z) Rx(x) Ry(y) for each
     quaternion of q (F, J, 4), kept continuous along axis 0 (frames).
 
     R = Rz Rx Ry is the *intrinsic* sequence Z, then the new X, then the new Y (equivalently the
@@ -357,11 +374,12 @@ def write_bvh(motion: Motion, path, progress: Optional[Callable[[int, int], None
         f = open(path, "w", encoding="ascii", newline="\n")
     except OSError as exc:
         raise MotionError(f"{path}: cannot be written ({exc.strerror})") from None
+    columns = ["f6"] * data.shape[1]  # "%.6f" each, as numpy.savetxt wrote them (format_table)
     with f:
         f.write("\n".join(lines) + "\n")
         chunk = 1024
         for start in range(0, F, chunk):
-            np.savetxt(f, data[start:start + chunk], fmt="%.6f", delimiter=" ")
+            f.write(format_table(data[start:start + chunk], columns).decode("ascii"))
             done[1] = min(start + chunk, F)
             report()
     return F

@@ -5,6 +5,7 @@
   Motion.from_local(...)       fills the world arrays from local rotations with forward kinematics
   Motion.resample(fps)         the motion at another frame rate (the add-on's bake and point cache)
   write_csv(motion, path)      frame,time_s,joint,qw,qx,qy,qz,px,py,pz (world, H-Anim frame)
+  format_table(values, ...)    rows of numbers as printf-exact text (native; CSV and BVH use it)
 
   (BVH is bvh.write_bvh; an MVNX file's own solved segments are importers.mvnx.motion_from_mvnx.)
 
@@ -28,10 +29,12 @@ from typing import List, Optional, Tuple
 import numpy as np
 
 from . import qmath
+from ._core import format_table as _format_table
 from ._core import forward_kinematics as _forward_kinematics
 from ._core import quat as _quat
 
-__all__ = ["Motion", "MotionError", "frame_times", "uniform_step", "write_csv", "CSV_HEADER"]
+__all__ = ["Motion", "MotionError", "frame_times", "uniform_step", "write_csv", "CSV_HEADER",
+           "format_table"]
 
 
 class MotionError(ValueError):
@@ -323,6 +326,14 @@ def uniform_step(times: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------------
 # CSV
 
+def format_table(values, columns, labels=(), separator: str = " ") -> bytes:
+    """Rows of `values` (R, numeric columns) as text, each row ended by a newline: columns are
+    "f<p>" (printf's %.<p>f), "g<p>" (%.<p>g) or "s" (labels[row % len(labels)], which takes no
+    value), joined by `separator`. Byte for byte what printf (and Python's % formatting) writes:
+    the native TextTableJob (native/src/text/table.cpp). ValueError for a bad column or shape."""
+    return _format_table(np.ascontiguousarray(values, np.float64), list(columns), list(labels), separator)
+
+
 CSV_HEADER = ("frame", "time_s", "joint", "qw", "qx", "qy", "qz", "px", "py", "pz")
 
 
@@ -341,12 +352,21 @@ def write_csv(motion: Motion, path) -> int:
         raise MotionError(f"{path}: cannot be written ({exc.strerror})") from None
     q = np.asarray(motion.world_rotations, np.float32)
     p = np.asarray(motion.world_positions, np.float32)
+    times = np.asarray(motion.times, np.float64)
+    # Natively formatted (format_table), byte for byte what f"{i},{t:.6f},{name},{v:.9g},..." wrote.
+    columns = ["f0", "f6", "s"] + ["g9"] * 7
     with f:
         f.write(",".join(CSV_HEADER) + "\n")
-        for i in range(F):
-            prefix = f"{i},{motion.times[i]:.6f},"
-            qi, pi = q[i], p[i]
-            f.write("".join(
-                f"{prefix}{motion.joint_names[j]},{qi[j, 3]:.9g},{qi[j, 0]:.9g},{qi[j, 1]:.9g},{qi[j, 2]:.9g},"
-                f"{pi[j, 0]:.9g},{pi[j, 1]:.9g},{pi[j, 2]:.9g}\n" for j in range(J)))
+        for start in range(0, F, CSV_BLOCK):
+            stop = min(F, start + CSV_BLOCK)
+            rows = np.empty((stop - start, J, 9))
+            rows[:, :, 0] = np.arange(start, stop)[:, None]
+            rows[:, :, 1] = times[start:stop, None]
+            rows[:, :, 2] = q[start:stop, :, 3]
+            rows[:, :, 3:6] = q[start:stop, :, :3]
+            rows[:, :, 6:] = p[start:stop]
+            f.write(format_table(rows.reshape(-1, 9), columns, motion.joint_names, ",").decode("utf-8"))
     return F * J
+
+
+CSV_BLOCK = 2048  # frames write_csv formats at a time

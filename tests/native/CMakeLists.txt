@@ -20,6 +20,7 @@ microcap_tests(microcap_body_tests LIBRARIES microcap_body SOURCES
   body/kinematics_test.cpp
   body/jacobian_test.cpp
   body/key_reduction_test.cpp
+  body/euler_test.cpp
   allocation_counter.cpp
 )
 
@@ -52,4 +53,9 @@ microcap_tests(microcap_io_tests LIBRARIES microcap_io SOURCES
 
 microcap_tests(microcap_take_tests LIBRARIES microcap_take PkgConfig::SQLITE3 SOURCES
   take/take_test.cpp
+)
+
+microcap_tests(microcap_text_tests LIBRARIES microcap_text SOURCES
+  text/table_test.cpp
+  allocation_counter.cpp
 )
