@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <limits>
 #include <new>
+#include <string_view>
 #include <unordered_map>
 
 namespace microcap {
@@ -111,11 +112,28 @@ class TakeReader {
     return fail_sqlite(what);
   }
 
-  // Column checks; `where` names the table and row in the message ("samples row 17").
-  bool type_error(const std::string& where, const char* column, int type, const char* expected) {
-    return fail(where + ": " + (column ? column : "a column") + " is " + type_name(type) + ", expected " + expected);
+  // Names the table and row in a message ("samples row 17"): a text, or a table and row number
+  // made into one only when there is a message to write (not once for every sample read).
+  class Where {
+   public:
+    Where(const std::string& text) : text_(text) {}  // NOLINT: a text is a place
+    Where(const char* text) : text_(text) {}         // NOLINT
+    Where(const char* table, std::int64_t row) : table_(table), row_(row) {}
+    std::string str() const {
+      return table_ ? std::string(table_) + " row " + std::to_string(row_) : std::string(text_);
+    }
+
+   private:
+    std::string_view text_;
+    const char* table_ = nullptr;
+    std::int64_t row_ = 0;
+  };
+
+  // Column checks; `where` names the table and row in the message.
+  bool type_error(const Where& where, const char* column, int type, const char* expected) {
+    return fail(where.str() + ": " + (column ? column : "a column") + " is " + type_name(type) + ", expected " + expected);
   }
-  bool integer(sqlite3_stmt* s, int i, const std::string& where, std::int64_t* out,
+  bool integer(sqlite3_stmt* s, int i, const Where& where, std::int64_t* out,
                bool nullable = false, bool* is_null = nullptr) {
     const int type = sqlite3_column_type(s, i);
     if (is_null) *is_null = type == SQLITE_NULL;
@@ -126,7 +144,7 @@ class TakeReader {
     *out = sqlite3_column_int64(s, i);
     return true;
   }
-  bool real(sqlite3_stmt* s, int i, const std::string& where, double* out, bool nullable = false) {
+  bool real(sqlite3_stmt* s, int i, const Where& where, double* out, bool nullable = false) {
     const int type = sqlite3_column_type(s, i);
     if (type == SQLITE_NULL && nullable) {
       *out = std::numeric_limits<double>::quiet_NaN();
@@ -273,6 +291,32 @@ class TakeReader {
     return prepare(sql.c_str(), info, table) && step(info, out, table);
   }
 
+  // Each sensor's columns sized for its samples before they are read (the count comes from the
+  // samples_by_sensor index): growing a million samples by doubling copied each column several
+  // times and took fresh pages each time. Only a hint: a count that cannot be had reserves nothing.
+  void reserve_samples(Take* take) {
+    Statement stmt;
+    if (sqlite3_prepare_v2(db_, "SELECT sensor_id, count(*) FROM samples GROUP BY sensor_id", -1,
+                           stmt.out(), nullptr) != SQLITE_OK) {
+      return;
+    }
+    while (sqlite3_step(stmt.get()) == SQLITE_ROW) {
+      const auto sensor = sensor_index_.find(sqlite3_column_int64(stmt.get(), 0));
+      const sqlite3_int64 n = sqlite3_column_int64(stmt.get(), 1);
+      if (sensor == sensor_index_.end() || n <= 0) continue;
+      TakeSensor& t = take->sensors[sensor->second];
+      const auto count = std::size_t(n);
+      t.arrival_ns.reserve(count);
+      t.device_time_s.reserve(count);
+      t.counter.reserve(count);
+      t.status.reserve(count);
+      t.own_heading.reserve(count);
+      t.orientation.reserve(4 * count);
+      t.acceleration.reserve(3 * count);
+      t.angular_rate.reserve(3 * count);
+    }
+  }
+
   bool read_samples(Take* take) {
     bool has_own_heading = false;
     if (!has_column("samples", "own_heading", &has_own_heading)) return false;
@@ -284,9 +328,10 @@ class TakeReader {
                  stmt, "samples")) {
       return false;
     }
+    reserve_samples(take);
     sqlite3_stmt* s = stmt.get();
     for (bool row; step(stmt, &row, "samples") && row;) {
-      const std::string where = "samples row " + std::to_string(sqlite3_column_int64(s, 0));
+      const Where where("samples", sqlite3_column_int64(s, 0));
       std::int64_t sensor_id = 0, arrival = 0, counter = -1, status = -1, own_heading = 0;
       double time = 0, q[4], a[3], g[3];
       bool null = false;
@@ -297,7 +342,7 @@ class TakeReader {
       if (null) {
         counter = -1;
       } else if (counter < 0) {
-        return fail(where + ": counter " + std::to_string(counter) + " is negative");
+        return fail(where.str() + ": counter " + std::to_string(counter) + " is negative");
       }
       for (int i = 0; i < 4; ++i) {
         if (!real(s, 5 + i, where, &q[i])) return false;
@@ -309,19 +354,19 @@ class TakeReader {
       if (null) {
         status = -1;
       } else if (status < 0) {
-        return fail(where + ": status " + std::to_string(status) + " is negative");
+        return fail(where.str() + ": status " + std::to_string(status) + " is negative");
       }
       if (has_own_heading) {
         if (!integer(s, 16, where, &own_heading, true, &null)) return false;
         if (null) {
           own_heading = 0;
         } else if (own_heading != 0 && own_heading != 1) {
-          return fail(where + ": own_heading " + std::to_string(own_heading) + " is not 0 or 1");
+          return fail(where.str() + ": own_heading " + std::to_string(own_heading) + " is not 0 or 1");
         }
       }
       const auto sensor = sensor_index_.find(sensor_id);
       if (sensor == sensor_index_.end()) {
-        return fail(where + " refers to sensor " + std::to_string(sensor_id) + ", which the take does not have");
+        return fail(where.str() + " refers to sensor " + std::to_string(sensor_id) + ", which the take does not have");
       }
       TakeSensor& t = take->sensors[sensor->second];
       t.arrival_ns.push_back(arrival);
@@ -463,7 +508,7 @@ std::optional<Take> read_take_file(const std::string& path, const TakeReadOption
     return std::nullopt;
   }
   Database db;
-  if (sqlite3_open_v2(file_uri(path).c_str(), db.out(), SQLITE_OPEN_READONLY | SQLITE_OPEN_URI,
+  if (sqlite3_open_v2(file_uri(path).c_str(), db.out(), SQLITE_OPEN_READONLY | SQLITE_OPEN_URI | SQLITE_OPEN_NOMUTEX,
                       nullptr) != SQLITE_OK) {
     if (error) {
       *error = path + ": not a readable take (" + (db.get() ? sqlite3_errmsg(db.get()) : "out of memory") + ")";
