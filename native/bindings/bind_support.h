@@ -30,7 +30,7 @@ void bind_solve(py::module_& m);   // bind_solve.cpp: calibrate, solve, filter_o
 void bind_source(py::module_& m);  // bind_source.cpp: protocols, Decoder, Source, device discovery
 void bind_take(py::module_& m);    // bind_take.cpp: read_take
 void bind_skin(py::module_& m);    // bind_skin.cpp: Skin, build_skin
-void bind_text(py::module_& m);    // bind_text.cpp: format_table
+void bind_text(py::module_& m);    // bind_text.cpp: format_table_into
 
 using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
 

@@ -23,7 +23,7 @@ import numpy as np
 from . import qmath
 from ._core import euler_zxy as _euler_zxy
 from ._core import quat
-from .motion import Motion, MotionError, format_table, uniform_step
+from .motion import TABLE_BUFFER_BYTES, Motion, MotionError, uniform_step, write_table
 
 __all__ = ["Bvh", "BvhError", "read_bvh", "write_bvh", "euler_zxy", "euler_zxy_reference",
            "BVH_ROTATION_CHANNELS"]
@@ -370,16 +370,18 @@ def write_bvh(motion: Motion, path, progress: Optional[Callable[[int, int], None
     root_pos = np.asarray(motion.world_positions[:, 0], np.float64) * length_scale
     data = np.concatenate([root_pos, angles.reshape(F, 3 * J)], axis=1)
     path = os.fspath(path)
+    header = ("\n".join(lines) + "\n").encode("ascii")
     try:
-        f = open(path, "w", encoding="ascii", newline="\n")
+        f = open(path, "wb")
     except OSError as exc:
         raise MotionError(f"{path}: cannot be written ({exc.strerror})") from None
-    columns = ["f6"] * data.shape[1]  # "%.6f" each, as numpy.savetxt wrote them (format_table)
+    columns = ["f6"] * data.shape[1]  # "%.6f" each, as numpy.savetxt wrote them (write_table)
+    buffer = bytearray(TABLE_BUFFER_BYTES)
     with f:
-        f.write("\n".join(lines) + "\n")
+        f.write(header)
         chunk = 1024
         for start in range(0, F, chunk):
-            f.write(format_table(data[start:start + chunk], columns).decode("ascii"))
+            write_table(f, data[start:start + chunk], columns, buffer=buffer)
             done[1] = min(start + chunk, F)
             report()
     return F

@@ -76,6 +76,15 @@ def _spread_bursts(t: np.ndarray) -> np.ndarray:
     return out
 
 
+def _line_fit(x: np.ndarray, y: np.ndarray):
+    """(slope, intercept) of the least-squares line through (x, y), as np.polyfit(x, y, 1) gives
+    them, in closed form about the means (polyfit's SVD took a tenth of a second a take)."""
+    xm, ym = float(x.mean()), float(y.mean())
+    xc = x - xm
+    slope = float(xc @ (y - ym)) / float(xc @ xc)
+    return slope, ym - slope * xm
+
+
 def _sensor_times(s: dict, label: str, warnings: List[str],
                   rate_hz: Optional[float] = None) -> np.ndarray:
     """A sensor's sample times in seconds on the recording (arrival) clock. Where the device has
@@ -100,7 +109,7 @@ def _sensor_times(s: dict, label: str, warnings: List[str],
                 # could be read, so the arrival times say nothing and the device clock is all.
                 return d - d[0] + arrival[0]
             if len(d) >= 10:
-                rate, offset = np.polyfit(d - d[0], arrival, 1)
+                rate, offset = _line_fit(d - d[0], arrival)
                 if 0.99 < rate < 1.01:
                     return offset + rate * (d - d[0])
                 warnings.append(f"sensor '{label}': its device clock runs {rate:.3f} times the "

@@ -5,7 +5,7 @@
   Motion.from_local(...)       fills the world arrays from local rotations with forward kinematics
   Motion.resample(fps)         the motion at another frame rate (the add-on's bake and point cache)
   write_csv(motion, path)      frame,time_s,joint,qw,qx,qy,qz,px,py,pz (world, H-Anim frame)
-  format_table(values, ...)    rows of numbers as printf-exact text (native; CSV and BVH use it)
+  write_table(file, values...) rows of numbers as printf-exact text (native; CSV and BVH use it)
 
   (BVH is bvh.write_bvh; an MVNX file's own solved segments are importers.mvnx.motion_from_mvnx.)
 
@@ -21,6 +21,7 @@ the field, frame, joint or file.
 """
 from __future__ import annotations
 
+import io
 import math
 import os
 from dataclasses import dataclass, field
@@ -29,12 +30,12 @@ from typing import List, Optional, Tuple
 import numpy as np
 
 from . import qmath
-from ._core import format_table as _format_table
+from ._core import format_table_into as _format_table_into
 from ._core import forward_kinematics as _forward_kinematics
 from ._core import quat as _quat
 
 __all__ = ["Motion", "MotionError", "frame_times", "uniform_step", "write_csv", "CSV_HEADER",
-           "format_table"]
+           "format_table", "write_table"]
 
 
 class MotionError(ValueError):
@@ -156,12 +157,16 @@ class Motion:
                 raise MotionError(f"Motion.times: expected strictly increasing times, got "
                                   f"{self.times[k]!r} s at frame {k} then {self.times[k + 1]!r} s")
         for name in ("local_rotations", "world_rotations"):
-            norms = np.linalg.norm(np.asarray(getattr(self, name), np.float64), axis=-1)
-            off = np.argwhere(np.abs(norms - 1.0) > _UNIT_TOLERANCE)
+            # Squared norms in the arrays' own float32 (a million joints in a take), against the
+            # squared bounds; the one norm a message needs is taken in float64.
+            q = np.asarray(getattr(self, name))
+            n2 = np.einsum("...i,...i->...", q, q)
+            off = np.argwhere((n2 < (1.0 - _UNIT_TOLERANCE) ** 2) | (n2 > (1.0 + _UNIT_TOLERANCE) ** 2))
             if len(off):
                 f, j = (int(v) for v in off[0])
+                norm = float(np.linalg.norm(np.asarray(q[f, j], np.float64)))
                 raise MotionError(f"Motion.{name}: expected unit quaternions (within {_UNIT_TOLERANCE}), "
-                                  f"got norm {norms[f, j]:.6g} at frame {f}, joint {j} ({names[j]})")
+                                  f"got norm {norm:.6g} at frame {f}, joint {j} ({names[j]})")
         for k, site in enumerate(self.sites):
             if len(site) != 3:
                 raise MotionError(f"Motion.sites[{k}]: expected (name, joint index, position), got {site!r}")
@@ -290,6 +295,8 @@ def _check_array(name, value, shape, meaning, kind=np.number, ndim=None):
 
 def _check_finite(name, value, names):
     arr = np.asarray(value)
+    if np.isfinite(arr).all():
+        return
     bad = ~np.isfinite(arr)
     if bad.any():
         where = [int(v) for v in np.argwhere(bad)[0]]
@@ -326,12 +333,37 @@ def uniform_step(times: np.ndarray) -> float:
 # ----------------------------------------------------------------------------------------------
 # CSV
 
+def write_table(file, values, columns, labels=(), separator: str = " ", buffer=None) -> None:
+    """Writes the rows of `values` (R, numeric columns) to the binary `file` as text, each row
+    ended by a newline: columns are "f<p>" (printf's %.<p>f), "g<p>" (%.<p>g) or "s"
+    (labels[row % len(labels)], which takes no value), joined by `separator`. Byte for byte what
+    printf (and Python's % formatting) writes: the native TextTableJob, through `buffer` (a
+    bytearray, reused; one of TABLE_BUFFER_BYTES is made when None). ValueError for a bad column
+    or shape."""
+    values = np.ascontiguousarray(values, np.float64)
+    columns, labels = list(columns), list(labels)
+    buffer = bytearray(TABLE_BUFFER_BYTES) if buffer is None else buffer
+    row = 0
+    while row < len(values):
+        try:
+            rows, size = _format_table_into(values, columns, labels, separator, buffer, row)
+        except ValueError as exc:
+            if "does not fit" not in str(exc) or len(buffer) >= 1 << 30:
+                raise
+            buffer.extend(bytes(len(buffer)))  # a row longer than the buffer: twice the room
+            continue
+        file.write(memoryview(buffer)[:size])
+        row += rows
+
+
 def format_table(values, columns, labels=(), separator: str = " ") -> bytes:
-    """Rows of `values` (R, numeric columns) as text, each row ended by a newline: columns are
-    "f<p>" (printf's %.<p>f), "g<p>" (%.<p>g) or "s" (labels[row % len(labels)], which takes no
-    value), joined by `separator`. Byte for byte what printf (and Python's % formatting) writes:
-    the native TextTableJob (native/src/text/table.cpp). ValueError for a bad column or shape."""
-    return _format_table(np.ascontiguousarray(values, np.float64), list(columns), list(labels), separator)
+    """write_table's text as bytes."""
+    out = io.BytesIO()
+    write_table(out, values, columns, labels, separator)
+    return out.getvalue()
+
+
+TABLE_BUFFER_BYTES = 1 << 20  # write_table's text goes out in pieces of at most this
 
 
 CSV_HEADER = ("frame", "time_s", "joint", "qw", "qx", "qy", "qz", "px", "py", "pz")
@@ -347,7 +379,7 @@ def write_csv(motion: Motion, path) -> int:
     F, J = motion.frame_count, motion.joint_count
     path = os.fspath(path)
     try:
-        f = open(path, "w", encoding="utf-8", newline="\n")
+        f = open(path, "wb")
     except OSError as exc:
         raise MotionError(f"{path}: cannot be written ({exc.strerror})") from None
     q = np.asarray(motion.world_rotations, np.float32)
@@ -355,8 +387,9 @@ def write_csv(motion: Motion, path) -> int:
     times = np.asarray(motion.times, np.float64)
     # Natively formatted (format_table), byte for byte what f"{i},{t:.6f},{name},{v:.9g},..." wrote.
     columns = ["f0", "f6", "s"] + ["g9"] * 7
+    buffer = bytearray(TABLE_BUFFER_BYTES)
     with f:
-        f.write(",".join(CSV_HEADER) + "\n")
+        f.write((",".join(CSV_HEADER) + "\n").encode("utf-8"))
         for start in range(0, F, CSV_BLOCK):
             stop = min(F, start + CSV_BLOCK)
             rows = np.empty((stop - start, J, 9))
@@ -365,7 +398,7 @@ def write_csv(motion: Motion, path) -> int:
             rows[:, :, 2] = q[start:stop, :, 3]
             rows[:, :, 3:6] = q[start:stop, :, :3]
             rows[:, :, 6:] = p[start:stop]
-            f.write(format_table(rows.reshape(-1, 9), columns, motion.joint_names, ",").decode("utf-8"))
+            write_table(f, rows.reshape(-1, 9), columns, motion.joint_names, ",", buffer)
     return F * J
 
 

@@ -35,6 +35,37 @@ std::vector<double> awkward_values() {
   for (int i = 0; i < 2000; ++i) v.push_back(u(rng));
   for (int i = 0; i < 2000; ++i) v.push_back(std::pow(10.0, e(rng)) * (i % 2 ? -1 : 1));
   for (int i = 0; i < 200; ++i) v.push_back(float(u(rng)));  // float32 values widened
+  // Next to the halves of the 6th and 9th decimal (printf rounds the exact binary value), and
+  // whole numbers of millionths, where a quick "v * 10^6 rounded" could go wrong.
+  std::uniform_int_distribution<long> k(-400000000, 400000000);
+  for (int i = 0; i < 3000; ++i) {
+    const double half = (double(k(rng)) + 0.5) / 1e6;
+    v.push_back(half);
+    v.push_back(std::nextafter(half, 1e9));
+    v.push_back(std::nextafter(half, -1e9));
+    v.push_back(double(k(rng)) / 1e6);
+    v.push_back((double(k(rng) % 1000) + 0.5) / 1e9);
+  }
+  // Next to the halves of the 9th significant digit at every exponent %g writes in fixed
+  // notation, and to the powers of ten (where rounding carries into one more digit).
+  std::uniform_int_distribution<long> m(100000000, 999999999);
+  for (int e = -6; e <= 10; ++e) {
+    for (int i = 0; i < 300; ++i) {
+      const double half = (double(m(rng)) + 0.5) * std::pow(10.0, e - 8);
+      v.push_back(half);
+      v.push_back(std::nextafter(half, 1e300));
+      v.push_back(-std::nextafter(half, 0.0));
+    }
+    const double power = std::pow(10.0, e);
+    for (double near : {power, std::nextafter(power, 0.0), std::nextafter(power, 1e300),
+                        power * (1 - 4e-10), power * (1 - 6e-10), power * 0.99999999949999}) {
+      v.push_back(near);
+      v.push_back(-near);
+    }
+  }
+  v.push_back(999999999.9999995);
+  v.push_back(-999999999.4999999);
+  v.push_back(1e9);
   return v;
 }
 
@@ -42,7 +73,10 @@ TEST(TextTable, NumbersAreWhatPrintfWrites) {
   const auto values = awkward_values();
   for (const auto& [kind, precision, format] :
        {std::tuple{TextColumn::Kind::fixed, 6, "%.6f"}, std::tuple{TextColumn::Kind::general, 9, "%.9g"},
-        std::tuple{TextColumn::Kind::fixed, 0, "%.0f"}, std::tuple{TextColumn::Kind::general, 17, "%.17g"}}) {
+        std::tuple{TextColumn::Kind::fixed, 0, "%.0f"}, std::tuple{TextColumn::Kind::general, 17, "%.17g"},
+        std::tuple{TextColumn::Kind::fixed, 9, "%.9f"}, std::tuple{TextColumn::Kind::fixed, 3, "%.3f"},
+        std::tuple{TextColumn::Kind::general, 1, "%.1g"}, std::tuple{TextColumn::Kind::general, 0, "%.0g"},
+        std::tuple{TextColumn::Kind::general, 6, "%.6g"}, std::tuple{TextColumn::Kind::general, 15, "%.15g"}}) {
     const TextColumn column{kind, precision};
     std::string expected;
     for (double v : values) expected += printf_row(format, v) + "\n";
