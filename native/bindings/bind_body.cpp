@@ -272,13 +272,7 @@ void bind_jobs(py::module_& m) {
     py::array_t<double> angles({rotations.shape(0), rotations.shape(1), py::ssize_t(3)});
     job.rotations = {quats(rotations, "rotations"), job.frame_count * job.joint_count};
     job.angles = {angles.mutable_data(), 3 * job.frame_count * job.joint_count};
-    std::string why;
-    bool ok;
-    {
-      py::gil_scoped_release release;
-      ok = job.Run(&why);
-    }
-    if (!ok) throw py::value_error(why);
+    run_job(job);
     return angles;
   }, py::arg("rotations"),
      "Continuous Euler angles (EulerZxyJob): rotations (F, J, 4) x y z w -> (F, J, 3) float64 "
@@ -297,13 +291,7 @@ void bind_jobs(py::module_& m) {
     job.max_error_rad = max_error_rad;
     job.max_error_location = max_error_location;
     job.keep = {reinterpret_cast<std::uint8_t*>(keep.mutable_data()), std::size_t(keys)};
-    std::string why;
-    bool ok;
-    {
-      py::gil_scoped_release release;
-      ok = job.Run(&why);
-    }
-    if (!ok) throw py::value_error(why);
+    run_job(job);
     return keep;
   }, py::arg("rotations"), py::arg("locations") = py::none(), py::arg("max_error_rad"),
      py::arg("max_error_location") = 1e-3,

@@ -77,13 +77,7 @@ void microcap::bind::bind_solve(py::module_& m) {
     job.mountings = {quats(mountings), std::size_t(sensors)};
     job.stillness = {stillness.mutable_data(), std::size_t(sensors)};
     job.samples_used = {used.mutable_data(), std::size_t(sensors)};
-    std::string why;
-    bool ok;
-    {
-      py::gil_scoped_release release;
-      ok = job.Run(&why);
-    }
-    if (!ok) throw py::value_error(why);
+    run_job(job);
     return py::make_tuple(mountings, stillness, used);
   }, py::arg("skeleton"), py::arg("pose_world"), py::arg("world_to_hanim"), py::arg("assignment"),
      py::arg("readings"),
@@ -128,13 +122,7 @@ void microcap::bind::bind_solve(py::module_& m) {
     job.removed_angles = {removed.mutable_data(), n};
     job.frame_flags = {flags.mutable_data(), std::size_t(frames)};
     job.hold = {quats(hold_array), std::size_t(joints)};
-    std::string why;
-    bool ok;
-    {
-      py::gil_scoped_release release;
-      ok = job.Run(&why);
-    }
-    if (!ok) throw py::value_error(why);
+    run_job(job);
     py::dict out;
     out["local_rotations"] = local;
     out["world_rotations"] = world;
@@ -179,13 +167,7 @@ void microcap::bind::bind_solve(py::module_& m) {
     job.input = {quats(readings, "readings"), frames * streams};
     job.output = {quats(out), frames * streams};
     if (state_array) job.state = {quats(*state_array), 2 * streams};
-    std::string why;
-    bool ok;
-    {
-      py::gil_scoped_release release;
-      ok = job.Run(&why);
-    }
-    if (!ok) throw py::value_error(why);
+    run_job(job);
     return out;
   }, py::arg("readings"), py::arg("mode"), py::arg("amount") = 0.5f, py::arg("frame_time") = 0.01f,
      py::arg("state") = py::none(),

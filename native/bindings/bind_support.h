@@ -84,6 +84,18 @@ void run_native(Work&& work) {
   work();
 }
 
+// job.Run(&why) without the GIL; a ValueError with its message when it fails.
+template <typename Job>
+void run_job(const Job& job) {
+  std::string why;
+  bool ok;
+  {
+    py::gil_scoped_release release;
+    ok = job.Run(&why);
+  }
+  if (!ok) throw py::value_error(why);
+}
+
 // Refuses NaN or infinity anywhere in `a`, naming the first bad group of `width` values by its
 // flat index over the leading axes.
 void require_finite(const FloatArray& a, const char* name, std::size_t width);
