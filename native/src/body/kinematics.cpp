@@ -60,7 +60,7 @@ namespace detail {
 namespace {
 
 // A validated job: whole SIMD blocks first, the tail frames (fewer than a block) one by one.
-void run_validated(const ForwardKinematicsJob& job, Isa isa) {
+void run_validated(const ForwardKinematicsJob& job, Isa isa, int prefetching) {
   const FkArrays a{job.skeleton->joint_count(),
                    job.skeleton->parents().data(),
                    job.skeleton->rest_offsets().data(),
@@ -70,11 +70,14 @@ void run_validated(const ForwardKinematicsJob& job, Isa isa) {
                    job.world_positions.data()};
   if (a.joints == 0) return;
   if (a.joints > kFkSimdMaxJoints) isa = Isa::scalar;
+  const std::size_t bytes = job.local_rotations.size_bytes() + job.world_rotations.size_bytes() +
+                            job.world_positions.size_bytes();
+  const bool prefetch = prefetching < 0 ? bytes >= kFkPrefetchBytes : prefetching > 0;
   std::size_t f = 0;
 #if MICROCAP_SIMD
-  if (isa == Isa::avx2) f = fk_blocks_avx2(a, f, job.frame_count);
+  if (isa == Isa::avx2) f = fk_blocks_avx2(a, f, job.frame_count, prefetch);
   // Also takes a block of 4 from the AVX2 kernel's tail of up to 7 frames.
-  if (isa != Isa::scalar) f = fk_blocks_sse2(a, f, job.frame_count);
+  if (isa != Isa::scalar) f = fk_blocks_sse2(a, f, job.frame_count, prefetch);
 #endif
   const Vec3 no_translation(0.0f);
   for (; f < job.frame_count; ++f) {
@@ -87,10 +90,11 @@ void run_validated(const ForwardKinematicsJob& job, Isa isa) {
 
 }  // namespace
 
-bool run_forward_kinematics(const ForwardKinematicsJob& job, Isa isa, std::string* why) {
+bool run_forward_kinematics(const ForwardKinematicsJob& job, Isa isa, std::string* why,
+                            int prefetch) {
   if (!job.Validate(why)) return false;
   const ScopedFlushDenormals flush;
-  run_validated(job, std::min(isa, best_isa()));
+  run_validated(job, std::min(isa, best_isa()), prefetch);
   return true;
 }
 
@@ -99,7 +103,7 @@ bool run_forward_kinematics(const ForwardKinematicsJob& job, Isa isa, std::strin
 bool ForwardKinematicsJob::Run(std::string* why) const {
   if (!Validate(why)) return false;
   const ScopedFlushDenormals flush;
-  detail::run_validated(*this, detail::best_isa());
+  detail::run_validated(*this, detail::best_isa(), -1);
   return true;
 }
 

@@ -126,12 +126,12 @@ inline void store_positions(float* dst, std::size_t stride, const Vec3Lanes<F4>&
 // do not follow that far enough ahead: once the batch is larger than the last-level cache every
 // block waited on memory (65 536 LOA-1 frames ran at 55-65 % of the in-cache rate, while moving
 // under half of what a copy moves; non-temporal stores, which spare the outputs' line reads, did
-// not help). So each block prefetches the block kPrefetchBlocks ahead, its local rotations for
-// reading and its output lines for writing, spread over its own joints; in cache that costs next
-// to nothing.
+// not help). So each block of a large batch (kFkPrefetchBytes) prefetches the block
+// kPrefetchBlocks ahead, its local rotations for reading and its output lines for writing,
+// spread over its own joints.
 constexpr std::size_t kPrefetchBlocks = 4;
 
-template <class V>
+template <class V, bool Prefetch>
 inline std::size_t fk_blocks(const FkArrays& a, std::size_t first, std::size_t last) {
   constexpr std::size_t N = sizeof(V) / sizeof(float);
   const std::size_t joints = a.joints, q_stride = 4 * joints, p_stride = 3 * joints;
@@ -144,7 +144,7 @@ inline std::size_t fk_blocks(const FkArrays& a, std::size_t first, std::size_t l
     const RootTranslations<V> t(a.root_translations, f);
     // Joint j of this block prefetches the j-th N * 16 (rotations) and N * 12 (positions) bytes
     // of the block ahead, which has as many joints; within the arrays only.
-    const bool ahead = f + (kPrefetchBlocks + 1) * N <= last;
+    const bool ahead = Prefetch && f + (kPrefetchBlocks + 1) * N <= last;
     const char* local_ahead = reinterpret_cast<const char*>(local + kPrefetchBlocks * N * q_stride);
     const char* rot_ahead = reinterpret_cast<const char*>(rot + kPrefetchBlocks * N * q_stride);
     const char* pos_ahead = reinterpret_cast<const char*>(pos + kPrefetchBlocks * N * p_stride);
@@ -175,14 +175,15 @@ inline std::size_t fk_blocks(const FkArrays& a, std::size_t first, std::size_t l
 }  // namespace
 
 [[gnu::flatten]] std::size_t fk_blocks_sse2(const FkArrays& a, std::size_t first,
-                                            std::size_t last) {
-  return fk_blocks<F4>(a, first, last);
+                                            std::size_t last, bool prefetch) {
+  return prefetch ? fk_blocks<F4, true>(a, first, last) : fk_blocks<F4, false>(a, first, last);
 }
 
 [[gnu::target("avx2,fma"), gnu::flatten]] std::size_t fk_blocks_avx2(const FkArrays& a,
                                                                      std::size_t first,
-                                                                     std::size_t last) {
-  return fk_blocks<F8>(a, first, last);
+                                                                     std::size_t last,
+                                                                     bool prefetch) {
+  return prefetch ? fk_blocks<F8, true>(a, first, last) : fk_blocks<F8, false>(a, first, last);
 }
 
 }  // namespace microcap::detail

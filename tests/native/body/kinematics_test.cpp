@@ -158,7 +158,8 @@ void expect_all_paths_match(const Skeleton& sk, std::size_t max_frames) {
         ForwardKinematicsJob job{&sk, frames, local, t, std::span(rot).subspan(1, n),
                                  std::span(pos).subspan(1, n)};
         std::string why;
-        ASSERT_TRUE(detail::run_forward_kinematics(job, isa, &why)) << why;
+        // Prefetching always (1): small batches would not, and its code must run here too.
+        ASSERT_TRUE(detail::run_forward_kinematics(job, isa, &why, 1)) << why;
         std::vector<DQuat> rot_d(n);
         std::vector<DVec3> pos_d(n);
         forward_kinematics_reference<double>(sk, frames, local_d, t_d, rot_d, pos_d);
@@ -182,7 +183,7 @@ void expect_all_paths_match(const Skeleton& sk, std::size_t max_frames) {
 }
 
 TEST(ForwardKinematics, EveryPathAndFrameCountMatchesTheReference) {
-  expect_all_paths_match(load_loa1(), 20);
+  expect_all_paths_match(load_loa1(), 64);  // from 40 frames on, the AVX2 blocks prefetch ahead
   expect_all_paths_match(tree_skeleton(1), 20);
   expect_all_paths_match(tree_skeleton(2), 20);
 }
