@@ -110,28 +110,15 @@ void BM_FK_CopyProbe(benchmark::State& state) {
   report(state, frames);
 }
 
-// The job without its blocks' software prefetch, which Run() does from detail::kFkPrefetchBytes
-// of batch on: what the prefetch is for (kinematics_simd.cpp).
-void BM_FK_Job_NoPrefetch(benchmark::State& state) {
-  const std::size_t frames = std::size_t(state.range(0));
-  Batch b(frames);
-  ForwardKinematicsJob job{&loa1(), frames, b.local, b.translation, b.rot, b.pos};
-  for (auto _ : state) {
-    detail::run_forward_kinematics(job, detail::Isa::avx2, nullptr, 0);
-    benchmark::DoNotOptimize(b.pos.data());
-    benchmark::ClobberMemory();
-  }
-  report(state, frames);
-}
-
 // The job held to one path (SSE2 blocks, or the scalar per-frame loop), to compare with the
-// widest one BM_FK_Job picks.
-void BM_FK_Job_Path(benchmark::State& state, detail::Isa isa) {
+// widest one BM_FK_Job picks; or the widest without its blocks' software prefetch (prefetch 0),
+// which Run() does from detail::kFkPrefetchBytes of batch on: what the prefetch is for.
+void BM_FK_Job_Path(benchmark::State& state, detail::Isa isa, int prefetch) {
   const std::size_t frames = std::size_t(state.range(0));
   Batch b(frames);
   ForwardKinematicsJob job{&loa1(), frames, b.local, b.translation, b.rot, b.pos};
   for (auto _ : state) {
-    detail::run_forward_kinematics(job, isa, nullptr);
+    detail::run_forward_kinematics(job, isa, nullptr, prefetch);
     benchmark::DoNotOptimize(b.pos.data());
     benchmark::ClobberMemory();
   }
@@ -152,11 +139,11 @@ void BM_FK_ScalarReference(benchmark::State& state) {
 // 256 frames stay in L2, 16 k frames (12 MB in and out) in the last-level cache; 64 k frames
 // (48 MB) stream from memory.
 BENCHMARK(BM_FK_Job)->Arg(256)->Arg(16384)->Arg(65536);
-BENCHMARK(BM_FK_Job_NoPrefetch)->Arg(256)->Arg(16384)->Arg(65536);
+BENCHMARK_CAPTURE(BM_FK_Job_Path, no_prefetch, detail::Isa::avx2, 0)->Arg(256)->Arg(16384)->Arg(65536);
 BENCHMARK(BM_FK_Job_FreshOutputs)->Arg(256)->Arg(65536);
 BENCHMARK(BM_FK_CopyProbe)->Arg(256)->Arg(65536);
-BENCHMARK_CAPTURE(BM_FK_Job_Path, sse2, detail::Isa::sse2)->Arg(256)->Arg(65536);
-BENCHMARK_CAPTURE(BM_FK_Job_Path, scalar, detail::Isa::scalar)->Arg(256)->Arg(65536);
+BENCHMARK_CAPTURE(BM_FK_Job_Path, sse2, detail::Isa::sse2, -1)->Arg(256)->Arg(65536);
+BENCHMARK_CAPTURE(BM_FK_Job_Path, scalar, detail::Isa::scalar, -1)->Arg(256)->Arg(65536);
 BENCHMARK(BM_FK_ScalarReference)->Arg(256)->Arg(65536);
 
 }  // namespace
