@@ -30,6 +30,7 @@ void bind_solve(py::module_& m);   // bind_solve.cpp: calibrate, solve, filter_o
 void bind_source(py::module_& m);  // bind_source.cpp: protocols, Decoder, Source, device discovery
 void bind_take(py::module_& m);    // bind_take.cpp: read_take
 void bind_skin(py::module_& m);    // bind_skin.cpp: Skin, build_skin
+void bind_text(py::module_& m);    // bind_text.cpp: format_table_into
 
 using FloatArray = py::array_t<float, py::array::c_style | py::array::forcecast>;
 
@@ -81,6 +82,18 @@ void run_native(Work&& work) {
   py::gil_scoped_release release;
   const ScopedFlushDenormals flush;
   work();
+}
+
+// job.Run(&why) without the GIL; a ValueError with its message when it fails.
+template <typename Job>
+void run_job(const Job& job) {
+  std::string why;
+  bool ok;
+  {
+    py::gil_scoped_release release;
+    ok = job.Run(&why);
+  }
+  if (!ok) throw py::value_error(why);
 }
 
 // Refuses NaN or infinity anywhere in `a`, naming the first bad group of `width` values by its
