@@ -269,14 +269,16 @@ def _solve_blocks(plan, fp, world, root, block: int = BLOCK_FRAMES) -> _Solved:
     first = first_loc = None
     for s in range(0, K, block):
         frames = world[s:s + block].astype(np.float64)
-        local = retarget.continuous_blocks(retarget.solve_frames(fp, frames), state)
+        pose = retarget.bone_world(fp, frames)
+        local = retarget.continuous_blocks(retarget.local_rotations(fp, pose), state)
         wxyz = local[..., (3, 0, 1, 2)]  # (k, N, 4)
         if first is None:
             first = wxyz[0].copy()
         np.maximum(spread, np.abs(wxyz - first).max(axis=0), out=spread)
         rotation[:, :, s:s + len(frames)] = wxyz.transpose(1, 2, 0)
         if takes_root:
-            loc = retarget.root_location(plan, root[s:s + block].astype(np.float64))
+            loc = retarget.root_location(plan, root[s:s + block].astype(np.float64),
+                                         retarget.feet_lift(plan, pose))  # feet on the floor
             if first_loc is None:
                 first_loc = loc[0].copy()
             np.maximum(loc_spread, np.abs(loc - first_loc).max(axis=0), out=loc_spread)

@@ -426,6 +426,31 @@ def _pose_frames(motion, rate: float):
             np.ascontiguousarray(resampled.world_positions, np.float32))
 
 
+def _feet_on_the_floor(arm, mapping, skeleton, motion, rotations, positions, block: int = 1024):
+    """The positions raised or lowered frame by frame as bake.bake_motion places the root
+    (retarget.feet_lift: the armature's posed feet on its floor), so the cache and a baked action
+    of the same motion coincide; as they are when the armature's feet are not mapped."""
+    from . import retarget
+
+    try:
+        resolved = (mapping_mod.auto_detect(arm).mapping if mapping is None or mapping == "auto"
+                    else mapping_mod.check(mapping, arm))
+        plan = retarget.plan(arm, resolved, _skeleton(skeleton), motion.joint_names, motion.rest_positions)
+    except MicroCapBlenderError:
+        return positions
+    if not plan.feet or not any(b.root and b.keyed for b in plan.bones):
+        return positions
+    positions = positions.copy()  # (resample may hand back the motion's own array)
+    fp = retarget.frame_plan(plan)
+    rest_height = float(np.asarray(motion.rest_positions, np.float64)[0, 1])
+    for s in range(0, len(rotations), block):
+        lift = retarget.feet_lift(plan, retarget.bone_world(fp, rotations[s:s + block].astype(np.float64)))
+        # The bake's root rises by `lift` (armature units) from its rest height; the motion's by T_y.
+        rise = lift / plan.scale - (positions[s:s + block, 0, 1] - rest_height)
+        positions[s:s + block, :, 1] += rise[:, None].astype(np.float32)
+    return positions
+
+
 def _check_motion_for(motion, skin, label):
     try:
         J = len(motion.joint_names)
@@ -491,6 +516,7 @@ def export_point_cache(mesh_obj, armature_obj, motion, path, format: str = "pc2"
         raise PointCacheError(f"the skin has {skin.vertex_count} vertices, mesh '{obj.name}' {V}: bind it again")
     _check_motion_for(motion, skin, obj.name)
     rotations, positions = _pose_frames(motion, rate)
+    positions = _feet_on_the_floor(arm, mapping, skeleton, motion, rotations, positions)
     K = len(rotations)
     bpy.context.view_layer.update()
     local = np.linalg.inv(hanim_from_local(obj, arm))

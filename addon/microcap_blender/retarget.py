@@ -36,7 +36,16 @@ from rest, turned into Blender's frame and scaled to the armature: head(t) = hea
 s C T(t), T = Motion.root_translations, s = the armature's leg length over the H-Anim
 skeleton's: (|hip->knee| + |knee->ankle|) of the mapped bones' heads in armature space over the
 same of the motion's rest joint centres, averaged over the sides mapped; without mapped legs
-the root->skullbase height ratio; without that 1. Written as the bone's location:
+the root->skullbase height ratio; without that 1. The floor is the armature's z = 0, and the
+root's height comes from the rig's own feet, posed: with feet mapped, each frame the root is
+raised or lowered so the lowest point of either foot touches the floor (feet_lift: the foot
+bone's and its descendants' heads and tails, and its sole, the point under the ankle on the rest
+floor, carried with the foot; the rest floor is the feet's lowest rest point). So the feet stand
+on the floor whatever height the rig rests its root at (Blender's BVH importer rests the hips at
+the origin) and however its feet are shaped, with or without foot-contact root motion:
+head(t) = head_rest + s C T(t) with its vertical replaced by that lift. Without feet mapped,
+or without the poses (root_location's lift None: live, for now), head(t) = head_rest + s C T(t).
+Written as the bone's location:
 loc = R_b* (head(t) - head_rest) (local location, the default; armature-space delta otherwise).
 
 Only the armature's rest data (bones) are read; nothing is written here.
@@ -75,6 +84,8 @@ class RetargetPlan:
     scale_from: str
     joint_names: List[str]
     warnings: List[str] = field(default_factory=list)
+    # Per mapped foot: (plan index, (P, 3) its floor-contact points at rest, relative to its head).
+    feet: List[tuple] = field(default_factory=list)
 
     def index(self, name: str) -> int:
         return [b.name for b in self.bones].index(name)
@@ -105,6 +116,27 @@ def _leg_scale(bones_by_joint, rest_heads, motion_rest, joint_names):
         if arm > 1e-9 and ref > 1e-9:
             return arm / ref, "root-to-skullbase height ratio (no legs mapped)"
     return 1.0, "1 (neither legs nor root and skullbase mapped)"
+
+
+FOOT_JOINTS = ("l_talocrural", "r_talocrural")
+
+
+def _feet(bones_data, bones_by_joint, index):
+    """RetargetPlan.feet (module docstring): per mapped foot, its plan index and its contact
+    points at rest relative to its head; [] without feet mapped."""
+    feet = [bones_data[bones_by_joint[j]] for j in FOOT_JOINTS if j in bones_by_joint]
+    if not feet:
+        return []
+    chains = [[foot] + list(foot.children_recursive) for foot in feet]
+    floor = min(min(b.head_local[2], b.tail_local[2]) for chain in chains for b in chain)
+    out = []
+    for foot, chain in zip(feet, chains):
+        head = np.array(foot.head_local, np.float64)
+        points = [np.array(b.tail_local, np.float64) for b in chain]
+        points += [np.array(b.head_local, np.float64) for b in chain[1:]]
+        points.append(np.array([head[0], head[1], floor]))  # the sole under the ankle
+        out.append((index[foot.name], np.array(points) - head))
+    return out
 
 
 def plan(armature_obj, mapping, skeleton, motion_joint_names, motion_rest_positions) -> RetargetPlan:
@@ -178,7 +210,7 @@ def plan(armature_obj, mapping, skeleton, motion_joint_names, motion_rest_positi
             warnings.append(f"bone '{b.name}' takes the root motion but is connected to its parent: "
                             f"its location is ignored by Blender")
     return RetargetPlan(bones=plans, scale=scale, scale_from=scale_from, joint_names=joint_names,
-                        warnings=warnings)
+                        warnings=warnings, feet=_feet(bones_data, bones_by_joint, index))
 
 
 def solve(plan_: RetargetPlan, world_rotations_hanim, root_translations_hanim) -> Dict[str, dict]:
@@ -188,8 +220,9 @@ def solve(plan_: RetargetPlan, world_rotations_hanim, root_translations_hanim) -
     along the frames, the first with w >= 0. (All frames at once; bake.py runs solve_frames a
     block of frames at a time instead.)"""
     fp = frame_plan(plan_)
-    local = continuous_blocks(solve_frames(fp, world_rotations_hanim))
-    location = root_location(plan_, root_translations_hanim)
+    pose = bone_world(fp, world_rotations_hanim)
+    local = continuous_blocks(local_rotations(fp, pose))
+    location = root_location(plan_, root_translations_hanim, feet_lift(plan_, pose))
     out: Dict[str, dict] = {}
     for n, name in enumerate(fp.names):
         b = plan_.bones[fp.keyed[n]]
@@ -197,13 +230,16 @@ def solve(plan_: RetargetPlan, world_rotations_hanim, root_translations_hanim) -
     return out
 
 
-def root_location(plan_: RetargetPlan, root_translations_hanim) -> Optional[np.ndarray]:
+def root_location(plan_: RetargetPlan, root_translations_hanim, lift=None) -> Optional[np.ndarray]:
     """(K, 3) location values of the bone taking the root motion (module docstring), None
-    when no keyed bone takes it."""
+    when no keyed bone takes it. lift: (K,) feet_lift of the same frames (the root's height from
+    the posed feet); None: the motion's vertical, scaled, from the rest height."""
     b = next((b for b in plan_.bones if b.root and b.keyed), None)
     if b is None:
         return None
     delta = plan_.scale * blender_frames.vectors_to_blender(np.asarray(root_translations_hanim, np.float64))
+    if lift is not None:
+        delta[..., 2] = lift
     if b.local_location:
         return delta @ qmath.to_matrix(b.rest)  # R_b* delta, row vectors: delta R_b
     return delta
@@ -313,6 +349,12 @@ def solve_frames(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
     world rotations (K, J, 4) in the H-Anim frame: solve_frame for every frame at once, without
     its normalising and sign choice (products of unit quaternions: unit to rounding; make them
     continuous with continuous_blocks)."""
+    return local_rotations(fp, bone_world(fp, world_rotations_hanim))
+
+
+def bone_world(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
+    """(K, bones + 1, 4) each plan bone's world orientation P_b in armature space for K frames
+    (the last row the identity, the "parent" of bones without one)."""
     q = np.asarray(world_rotations_hanim, np.float64)
     K = q.shape[0]
     nb = len(fp.plan.bones)
@@ -323,6 +365,34 @@ def solve_frames(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
         pose[:, fp.mapped] = qmath.mul(q_b, fp.mapped_constant)
     for i, parent, constant in fp.chained:
         pose[:, i] = qmath.mul(pose[:, parent], constant) if parent >= 0 else constant
+    return pose
+
+
+def feet_lift(plan_: RetargetPlan, pose) -> Optional[np.ndarray]:
+    """(K,) how far to raise the root (armature units) so the lowest contact point of the
+    posed feet touches z = 0 (module docstring), from bone_world's poses; None without feet."""
+    if not plan_.feet:
+        return None
+    bones = plan_.bones
+    heads = np.empty((len(pose), len(bones), 3))
+    for i, b in enumerate(bones):  # parents first: a head follows its parent's turn
+        if b.parent < 0:
+            heads[:, i] = b.rest_head
+        else:
+            p = bones[b.parent]
+            turn = qmath.mul(pose[:, b.parent], qmath.conj(p.rest))
+            heads[:, i] = heads[:, b.parent] + qmath.rotate(turn, b.rest_head - p.rest_head)
+    lowest = np.full(len(pose), np.inf)
+    for i, points in plan_.feet:
+        turn = qmath.mul(pose[:, i], qmath.conj(bones[i].rest))[:, None]
+        z = heads[:, i, None, 2] + qmath.rotate(np.broadcast_to(turn, (len(pose), len(points), 4)),
+                                                np.broadcast_to(points, (len(pose),) + points.shape))[..., 2]
+        lowest = np.minimum(lowest, z.min(axis=1))
+    return -lowest
+
+
+def local_rotations(fp: FramePlan, pose) -> np.ndarray:
+    """solve_frames' local rotations from bone_world's poses."""
     rel = qmath.mul(qmath.conj(pose[:, fp.keyed_parent]), pose[:, fp.keyed])
     local = qmath.mul(fp.keyed_left, rel)
     local[:, fp.keyed_unmapped] = qmath.IDENTITY

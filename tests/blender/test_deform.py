@@ -214,7 +214,16 @@ def reference_lbs(pos_h, weights, rest, world_rot, world_pos):
 
 
 def native_local(skin, obj, arm, world_rot, world_pos):
-    """The native deformation of one pose in the mesh object's local space."""
+    """The native deformation of one pose in the mesh object's local space, the root placed as
+    the bake places it (its feet on the armature's floor: retarget.feet_lift; H-Anim armatures
+    here, leg-length scale 1)."""
+    from microcap_blender import mapping, retarget
+
+    sk = microcap.load_skeleton()
+    plan = retarget.plan(arm, mapping.auto_detect(arm).mapping, sk, sk.joint_names, sk.rest_positions)
+    lift = retarget.feet_lift(plan, retarget.bone_world(retarget.frame_plan(plan), np.asarray(world_rot)[None]))
+    world_pos = np.array(world_pos, np.float64)
+    world_pos[:, 1] += lift[0] - (world_pos[0, 1] - sk.rest_positions[0][1])
     p, _ = skin.deform(np.ascontiguousarray(world_rot, np.float32),
                        np.ascontiguousarray(world_pos, np.float32), normals=False)
     m = np.linalg.inv(deform.hanim_from_local(obj, arm))

@@ -1,0 +1,153 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The feet on the floor on every rig kind: the simulated CMU walk baked with mapping auto onto
+the H-Anim armature, the armature Blender's BVH importer builds from the same walk (its hips
+rest at the origin; its own action cleared), an A-pose metarig, Rigify deform bones and a
+Mixamo-named rig, with and without foot-contact root motion. The floor is the armature's
+z = 0 (retarget.py).
+
+Planted, from the motion itself (not from the bake): a foot is planted while its ankle, in the
+BVH's own animation (forward kinematics of the file, root translation included), moves slower
+than 0.1 m/s and the other foot's lowest point (ankle, toe, toe end) is at least 3 cm higher
+than this one's (the other foot in the air: in a toe-off both touch the floor, and the CMU
+file's floor height drifts, so heights are compared between the feet). Checked there: the
+lowest point of the rig's foot (the foot bone's and its children's heads and tails, and its sole:
+the point under the ankle on the rest floor, carried with the foot) in the performer's metres (rig
+units over the bake's leg-length scale), within 2 cm of the floor."""
+import bpy
+import numpy as np
+import pytest
+from mathutils import Vector
+
+import microcap
+from microcap import quat
+from microcap.bvh import read_bvh
+from microcap.convert import ConvertOptions
+
+from microcap_blender import armature, bake, mapping
+from microcap_blender.blender_compat import import_bvh
+
+from bake_support import SceneGuard, need_walk, simulate_walk_take
+from test_bake import metarig_a_pose
+
+FLOOR_M = 0.02
+PLANTED_M_PER_S = 0.1
+OTHER_FOOT_ABOVE_M = 0.03
+PRELUDE_S = 2.0            # simulate_walk_take's T-pose before the walk
+CMU_UNIT_M = 0.056444      # the CMU BVH's length unit in metres
+FPS = 30
+RIGS = ("hanim", "bvh_importer", "a_pose_metarig", "rigify_deform", "mixamo")
+
+
+@pytest.fixture(scope="module")
+def walk_motions(tmp_path_factory):
+    need_walk()
+    take = simulate_walk_take(tmp_path_factory.mktemp("floor") / "walk.mctake", seed=21)
+    return {kind: bake.solve_take(take, "tpose", ConvertOptions(root_motion=kind)).motion
+            for kind in ("none", "foot-contact")}
+
+
+@pytest.fixture(scope="module")
+def planted():
+    """{side: (times of the take, planted flags)} from the BVH's own ankle speed."""
+    bvh = read_bvh(need_walk())
+    world = bvh.world_rotations()
+    F = len(world)
+    pos = np.zeros((F, len(bvh.joints), 3), np.float32)
+    pos[:, 0] = bvh.motion[:, :3]  # the root's Xposition Yposition Zposition
+    for j, p in enumerate(bvh.parents):
+        if p >= 0:
+            pos[:, j] = pos[:, p] + quat.rotate(world[:, p], np.broadcast_to(bvh.offsets[j], (F, 3)).astype(np.float32))
+    times = PRELUDE_S + np.arange(F) * bvh.frame_time
+    speed, lowest = {}, {}
+    for side, ankle, toe in (("l", "LeftAnkle", "LeftToe"), ("r", "RightAnkle", "RightToe")):
+        a, t = bvh.joints.index(ankle), bvh.joints.index(toe)
+        end = pos[:, t] + quat.rotate(world[:, t], np.broadcast_to(bvh.end_sites[t], (F, 3)).astype(np.float32))
+        lowest[side] = np.minimum(np.minimum(pos[:, a, 1], pos[:, t, 1]), end[:, 1]) * CMU_UNIT_M
+        speed[side] = np.linalg.norm(np.gradient(pos[:, a] * CMU_UNIT_M, bvh.frame_time, axis=0), axis=1)
+    return {s: (times, (speed[s] < PLANTED_M_PER_S) & (lowest[o] > lowest[s] + OTHER_FOOT_ABOVE_M))
+            for s, o in (("l", "r"), ("r", "l"))}
+
+
+@pytest.fixture
+def scene():
+    guard = SceneGuard()
+    bpy.context.scene.render.fps = FPS
+    bpy.context.scene.render.fps_base = 1.0
+    yield guard
+    guard.cleanup()
+
+
+def _renamed(arm, source_preset, target_preset):
+    """The armature with the bones `source_preset` maps renamed to `target_preset`'s names."""
+    source, target = mapping.load_preset(source_preset).mapped, mapping.load_preset(target_preset).mapped
+    for joint, bone in source.items():
+        if joint in target and bone in arm.data.bones:
+            arm.data.bones[bone].name = target[joint]
+    return arm
+
+
+def _make_rig(kind, skeleton):
+    if kind == "hanim":
+        return armature.create_hanim_armature(skeleton)
+    if kind == "bvh_importer":
+        arm = import_bvh(need_walk())
+        arm.animation_data.action = None  # as a user would: the rig without its own walk,
+        for pb in arm.pose.bones:          # and its pose cleared (the toes keep the walk's last
+            pb.rotation_mode = "QUATERNION"  # pose otherwise, and the bake keys no toes)
+            pb.rotation_quaternion = (1.0, 0.0, 0.0, 0.0)
+            pb.location = (0.0, 0.0, 0.0)
+        return arm
+    if kind == "a_pose_metarig":
+        return metarig_a_pose()
+    before = set(bpy.data.objects)
+    bpy.ops.object.armature_human_metarig_add()
+    arm = next(o for o in bpy.data.objects if o not in before)
+    return _renamed(arm, "blender_metarig", "rigify_deform" if kind == "rigify_deform" else "mixamo")
+
+
+def _foot_heights(arm, result, frames):
+    """{side: (K,) lowest point of the baked foot per frame, in the performer's metres}."""
+    feet = {s: arm.data.bones[result.mapping.bones[f"{s}_talocrural"]] for s in "lr"}
+    names = {s: [b.name for b in [foot] + list(foot.children_recursive)] for s, foot in feet.items()}
+    floor = min(min(b.head_local[2], b.tail_local[2]) for s in "lr" for n in names[s]
+                for b in [arm.data.bones[n]])
+    # The sole under each ankle in the foot bone's own frame (its rest: straight below its head).
+    soles = {s: foot.matrix_local.inverted() @ Vector((foot.head_local[0], foot.head_local[1], floor, 1.0))
+             for s, foot in feet.items()}
+    out = {s: np.empty(len(frames)) for s in "lr"}
+    for k, f in enumerate(frames):
+        bpy.context.scene.frame_set(int(f))
+        ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        m = ev.matrix_world
+        for s in "lr":
+            z = [(m @ getattr(ev.pose.bones[n], end)).z for n in names[s] for end in ("head", "tail")]
+            z.append((m @ (ev.pose.bones[feet[s].name].matrix @ soles[s])).z)
+            out[s][k] = min(z) / result.scale
+    return out
+
+
+@pytest.mark.parametrize("root_motion", ["none", "foot-contact"])
+@pytest.mark.parametrize("rig", RIGS)
+def test_the_feet_stand_on_the_floor_while_planted(scene, walk_motions, planted, rig, root_motion):
+    import addon_utils
+    addon_utils.enable("rigify", default_set=True)
+    sk = microcap.load_skeleton()
+    motion = walk_motions[root_motion]
+    arm = _make_rig(rig, sk)
+    result = bake.bake_motion(arm, motion, "auto", action_name=f"walk, {root_motion}")
+    # Every scene frame of the walk (after the prelude's T-pose and its blend into the walk).
+    times = np.arange(motion.times[0], motion.times[-1], 1.0 / FPS)
+    pick = np.flatnonzero(times > PRELUDE_S + 1.0)
+    frames = result.frame_start + pick
+    heights = _foot_heights(arm, result, frames)
+    errors = []
+    for s in "lr":
+        t, still = planted[s]
+        on = np.interp(times[pick], t, still.astype(float)) > 0.99
+        assert on.sum() >= 10, f"{rig}: too few planted frames of the {s} foot to check"
+        errors.append(np.abs(heights[s][on]))
+    err = np.concatenate(errors)
+    print(f"\n{rig}, root motion {root_motion}: planted foot's lowest point above the floor over "
+          f"{len(err)} frames: median {np.median(err) * 100:.1f} cm, worst {err.max() * 100:.1f} cm "
+          f"(scale {result.scale:.3f}, {result.scale_from})")
+    assert err.max() < FLOOR_M, f"{rig}: a planted foot is {err.max() * 100:.1f} cm off the floor"
