@@ -341,42 +341,72 @@ def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings
     dynamics model, parents first. The segment's twist decides its own joint's twist (a knee
     cannot twist) and the axis its children bend about (an elbow bends about an axis fixed in the
     upper arm). Only when the motion after the window decides it: a flat cost keeps the twist at 0.
+
+    The held pose is a constraint, not a cost to trade: a twist may not make a joint lose more to
+    its limits in the held pose than the static calibration does (the pose defines the
+    mountings; trading it for the motion's fit let motion the rig cannot follow, a wrist that
+    twists, turn a forearm and leave the pose's wrist 12 deg past its limits). And a twist found
+    for a segment is carried to the sensed segments below it along the same axis (forearm and
+    hand below an upper arm): a limb held turned in the pose is turned as a whole, its elbow and
+    wrist not twisted, so each child is refined from its parent's turn, not against it.
     Returns (mountings, twists in degrees)."""
     sample = _motion_sample(frames, window, max_frames)
     mountings = mountings.copy()
     twists = np.zeros(len(frames.segments))
     if sample is None:
         return mountings, twists
-    # The held pose itself is part of the cost, weighted like the motion: a twist that fits the
-    # hinges must still leave the calibration pose within the joints' limits.
     held = frames.readings[window[0]:window[1]]
-    held = held[np.all(np.isfinite(held[:, :, 0]), axis=1)]
-    if len(held):
-        reps = max(1, len(sample) // max(len(held), 1))
-        sample = np.ascontiguousarray(np.concatenate([sample, np.tile(held, (reps, 1, 1))[:len(sample)]]))
+    held = np.ascontiguousarray(held[np.all(np.isfinite(held[:, :, 0]), axis=1)][:: max(1, len(held) // 100)])
     names, segs = list(skeleton.joint_names), list(skeleton.segment_names)
     joint_of = [names.index(s) if s in names else segs.index(s) for s in frames.segments]
     sensed = set(joint_of)
-    x_axes = quat.rotate(skeleton.joint_frames, np.float32([1, 0, 0]))  # rest, H-Anim frame
-    pose_axes = x_axes  # a mounting turns in the segment frame, whose rest axes these are
+    # A mounting turns in the segment frame, whose rest axes (joint frame X, H-Anim frame) these are.
+    pose_axes = quat.rotate(skeleton.joint_frames, np.float32([1, 0, 0]))
     limited = [j for j in range(len(names)) if np.any(np.abs(skeleton.dof_limits[j]) < math.pi - 1e-6)]
     order = sorted(range(len(joint_of)), key=lambda i: joint_of[i])  # parents before children
+    axes = pose_axes / np.linalg.norm(pose_axes, axis=1, keepdims=True)
+
+    def removed(readings, joints):
+        out = _core.solve(skeleton, q_hw, frames.segments, mountings, readings, restrict=True)
+        return out["removed_angles"][:, joints]
+
+    def turn(i, deg):
+        mountings[i] = quat.multiply(mountings[i], quat.from_axis_angle(
+            axes[joint_of[i]], np.float32(math.radians(deg))))
+        twists[i] += deg
+
+    def limb_below(i):
+        """The sensed segments below segment i along its axis (forearm and hand below an upper arm)."""
+        out, frontier = [], [i]
+        while frontier:
+            p = frontier.pop()
+            for c, jc in enumerate(joint_of):
+                if (skeleton.parents[jc] == joint_of[p]
+                        and abs(float(np.dot(axes[jc], axes[joint_of[i]]))) > math.cos(math.radians(15))):
+                    out.append(c)
+                    frontier.append(c)
+        return out
+
+    held_static = removed(held, slice(None)) if len(held) else None  # what the static calibration leaves
     for i in order:
         j = joint_of[i]
+        axis = axes[j]
         # The joints this segment's twist moves: its own (if its parent is sensed) and its sensed
         # children's, where the dynamics model limits them.
         affected = [c for c in range(len(names)) if c > 0 and c in limited and c in sensed and
                     (c == j and skeleton.parents[c] in sensed or skeleton.parents[c] == j)]
         if j == 0 or not affected or names[j] == names[0]:
             continue
-        axis = pose_axes[j] / np.linalg.norm(pose_axes[j])
         base = mountings[i].copy()
+        held_base = held_static[:, affected] if held_static is not None else None
 
         def cost(deg):
             mountings[i] = quat.multiply(base, quat.from_axis_angle(axis, np.float32(math.radians(deg))))
-            out = _core.solve(skeleton, q_hw, frames.segments, mountings, sample, restrict=True)
-            removed = out["removed_angles"][:, affected]
-            return float(np.mean(removed ** 2)) + 1e-7 * deg * deg  # ties go to the smallest turn
+            c = float(np.mean(removed(sample, affected) ** 2)) + 1e-7 * deg * deg  # ties: the smallest turn
+            if held_base is not None:  # the held pose no further past the limits (0.1 deg slack)
+                excess = np.maximum(removed(held, affected) - held_base - math.radians(0.1), 0.0)
+                c += 1e3 * float(np.mean(excess ** 2))
+            return c
 
         grid = np.arange(-max_twist_deg, max_twist_deg + 1e-9, 10.0)
         costs = np.array([cost(d) for d in grid])
@@ -394,7 +424,8 @@ def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings
         best = 0.5 * (lo + hi)
         if cost(best) > cost(0.0):
             best = 0.0
-        mountings[i] = quat.multiply(base, quat.from_axis_angle(axis, np.float32(math.radians(best))))
-        twists[i] = best
+        mountings[i] = base
+        turn(i, best)
+        for c in limb_below(i):  # the limb below along the same axis turns with it
+            turn(c, best)
     return mountings.astype(np.float32), twists
-
