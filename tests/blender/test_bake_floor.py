@@ -26,15 +26,14 @@ from microcap.convert import ConvertOptions
 from microcap_blender import armature, bake, mapping
 from microcap_blender.blender_compat import import_bvh
 
-from bake_support import SceneGuard, need_walk, simulate_walk_take
-from test_bake import metarig_a_pose
+from bake_support import need_walk, simulate_walk_take
+from test_bake import FPS, metarig_a_pose, scene  # noqa: F401 (scene: the fixture, 30 fps)
 
 FLOOR_M = 0.02
 PLANTED_M_PER_S = 0.1
 OTHER_FOOT_ABOVE_M = 0.03
 PRELUDE_S = 2.0            # simulate_walk_take's T-pose before the walk
 CMU_UNIT_M = 0.056444      # the CMU BVH's length unit in metres
-FPS = 30
 RIGS = ("hanim", "bvh_importer", "a_pose_metarig", "rigify_deform", "mixamo")
 
 
@@ -66,15 +65,6 @@ def planted():
         speed[side] = np.linalg.norm(np.gradient(pos[:, a] * CMU_UNIT_M, bvh.frame_time, axis=0), axis=1)
     return {s: (times, (speed[s] < PLANTED_M_PER_S) & (lowest[o] > lowest[s] + OTHER_FOOT_ABOVE_M))
             for s, o in (("l", "r"), ("r", "l"))}
-
-
-@pytest.fixture
-def scene():
-    guard = SceneGuard()
-    bpy.context.scene.render.fps = FPS
-    bpy.context.scene.render.fps_base = 1.0
-    yield guard
-    guard.cleanup()
 
 
 def _renamed(arm, source_preset, target_preset):
