@@ -1,12 +1,14 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The feet on the floor on every rig kind: the simulated CMU walk baked with mapping auto onto
+"""The feet on the floor on every rig kind: the simulated CMU walk and the built-in performance
+(its walk, squat and turn on the spot), each baked with mapping auto onto
 the H-Anim armature, the armature Blender's BVH importer builds from the same walk (its hips
 rest at the origin; its own action cleared), an A-pose metarig, Rigify deform bones and a
 Mixamo-named rig, with and without foot-contact root motion. The floor is the armature's
 z = 0 (retarget.py).
 
 Planted, from the motion itself (not from the bake): a foot is planted while its ankle, in the
-BVH's own animation (forward kinematics of the file, root translation included), moves slower
+BVH's own animation (forward kinematics of the file, root translation included) or the
+performance's own motion (ankle and toe tip), moves slower
 than 0.1 m/s and the other foot's lowest point (ankle, toe, toe end) is at least 3 cm higher
 than this one's (the other foot in the air: in a toe-off both touch the floor, and the CMU
 file's floor height drifts, so heights are compared between the feet). Checked there: the
@@ -35,19 +37,20 @@ OTHER_FOOT_ABOVE_M = 0.03
 PRELUDE_S = 2.0            # simulate_walk_take's T-pose before the walk
 CMU_UNIT_M = 0.056444      # the CMU BVH's length unit in metres
 RIGS = ("hanim", "bvh_importer", "a_pose_metarig", "rigify_deform", "mixamo")
+LONG_TOES = ("a_pose_metarig", "rigify_deform", "mixamo")  # the metarig's foot and toe bones
 
 
-@pytest.fixture(scope="module")
-def walk_motions(tmp_path_factory):
-    need_walk()
-    take = simulate_walk_take(tmp_path_factory.mktemp("floor") / "walk.mctake", seed=21)
-    return {kind: bake.solve_take(take, "tpose", ConvertOptions(root_motion=kind)).motion
-            for kind in ("none", "foot-contact")}
+def _planted(times, ankles, lowest):
+    """{side: (times, planted flags)}: the ankle slower than PLANTED_M_PER_S and the other foot's
+    lowest point OTHER_FOOT_ABOVE_M higher or more (ankles (F, 3) and lowest (F,) per side, metres)."""
+    dt = float(np.median(np.diff(times)))
+    speed = {s: np.linalg.norm(np.gradient(ankles[s], dt, axis=0), axis=1) for s in "lr"}
+    return {s: (times, (speed[s] < PLANTED_M_PER_S) & (lowest[o] > lowest[s] + OTHER_FOOT_ABOVE_M))
+            for s, o in (("l", "r"), ("r", "l"))}
 
 
-@pytest.fixture(scope="module")
-def planted():
-    """{side: (times of the take, planted flags)} from the BVH's own ankle speed."""
+def _cmu_truth():
+    """The walk's feet from the BVH's own animation (forward kinematics, root translation included)."""
     bvh = read_bvh(need_walk())
     world = bvh.world_rotations()
     F = len(world)
@@ -56,15 +59,46 @@ def planted():
     for j, p in enumerate(bvh.parents):
         if p >= 0:
             pos[:, j] = pos[:, p] + quat.rotate(world[:, p], np.broadcast_to(bvh.offsets[j], (F, 3)).astype(np.float32))
-    times = PRELUDE_S + np.arange(F) * bvh.frame_time
-    speed, lowest = {}, {}
+    ankles, lowest = {}, {}
     for side, ankle, toe in (("l", "LeftAnkle", "LeftToe"), ("r", "RightAnkle", "RightToe")):
         a, t = bvh.joints.index(ankle), bvh.joints.index(toe)
         end = pos[:, t] + quat.rotate(world[:, t], np.broadcast_to(bvh.end_sites[t], (F, 3)).astype(np.float32))
         lowest[side] = np.minimum(np.minimum(pos[:, a, 1], pos[:, t, 1]), end[:, 1]) * CMU_UNIT_M
-        speed[side] = np.linalg.norm(np.gradient(pos[:, a] * CMU_UNIT_M, bvh.frame_time, axis=0), axis=1)
-    return {s: (times, (speed[s] < PLANTED_M_PER_S) & (lowest[o] > lowest[s] + OTHER_FOOT_ABOVE_M))
-            for s, o in (("l", "r"), ("r", "l"))}
+        ankles[side] = pos[:, a] * CMU_UNIT_M
+    return _planted(PRELUDE_S + np.arange(F) * bvh.frame_time, ankles, lowest)
+
+
+def _performance_truth(sk):
+    """The built-in performance's feet from its own motion (H-Anim, metres): ankle and toe tip."""
+    from microcap.performance import performance_motion
+    m = performance_motion()
+    names, sites = list(m.joint_names), list(sk.site_names)
+    ankles, lowest = {}, {}
+    for side in "lr":
+        j = names.index(f"{side}_talocrural")
+        tip = sk.site_positions[sites.index(f"{side}_forefoot_tip")] - sk.rest_positions[j]
+        toe = m.world_positions[:, j] + quat.rotate(m.world_rotations[:, j], np.broadcast_to(tip, (len(m.times), 3)).astype(np.float32))
+        ankles[side] = np.asarray(m.world_positions[:, j], np.float64)
+        lowest[side] = np.minimum(ankles[side][:, 1], toe[:, 1])
+    return _planted(np.asarray(m.times, np.float64), ankles, lowest)
+
+
+@pytest.fixture(scope="module", params=["cmu_walk", "performance"])
+def take(request, tmp_path_factory):
+    """(the take solved with and without foot contact, planted flags from its truth, first time checked)."""
+    from microcap.simulate import SimulationOptions, simulate_to_take
+    sk = microcap.load_skeleton()
+    path = tmp_path_factory.mktemp("floor") / "take.mctake"
+    if request.param == "cmu_walk":
+        need_walk()
+        simulate_walk_take(path, seed=21)
+        planted, after = _cmu_truth(), PRELUDE_S + 1.0  # the prelude and its blend into the walk
+    else:
+        simulate_to_take(None, SimulationOptions(rate_hz=100, seed=29), str(path))
+        planted, after = _performance_truth(sk), 3.0  # after its T-pose and arms coming down
+    motions = {kind: bake.solve_take(str(path), "tpose", ConvertOptions(root_motion=kind)).motion
+               for kind in ("none", "foot-contact")}
+    return request.param, motions, planted, after
 
 
 def _renamed(arm, source_preset, target_preset):
@@ -118,18 +152,21 @@ def _foot_heights(arm, result, frames):
 
 @pytest.mark.parametrize("root_motion", ["none", "foot-contact"])
 @pytest.mark.parametrize("rig", RIGS)
-def test_the_feet_stand_on_the_floor_while_planted(scene, walk_motions, planted, rig, root_motion):
+def test_the_feet_stand_on_the_floor_while_planted(scene, take, rig, root_motion, request):
     import addon_utils
     addon_utils.enable("rigify", default_set=True)
-    sk = microcap.load_skeleton()
-    motion = walk_motions[root_motion]
-    arm = _make_rig(rig, sk)
-    result = bake.bake_motion(arm, motion, "auto", action_name=f"walk, {root_motion}")
-    # Every scene frame of the walk (after the prelude's T-pose and its blend into the walk).
+    kind, motions, planted, after = take
+    if kind == "performance" and rig in LONG_TOES:
+        request.applymarker(pytest.mark.xfail(strict=True, reason="known: in the performance's turn on the spot this rig's longer toes, on the lifted "
+                     "foot, reach below the planted foot's sole, and the lowest point touches the floor: "
+                     "the planted foot is 4.8 cm up for a frame (the motion's own contact choice mends "
+                     "that but lifts the CMU walk's planted foot 6 cm at toe-off)"))
+    motion = motions[root_motion]
+    arm = _make_rig(rig, microcap.load_skeleton())
+    result = bake.bake_motion(arm, motion, "auto", action_name=f"{kind}, {root_motion}")
     times = np.arange(motion.times[0], motion.times[-1], 1.0 / FPS)
-    pick = np.flatnonzero(times > PRELUDE_S + 1.0)
-    frames = result.frame_start + pick
-    heights = _foot_heights(arm, result, frames)
+    pick = np.flatnonzero(times > after)  # every scene frame from there on
+    heights = _foot_heights(arm, result, result.frame_start + pick)
     errors = []
     for s in "lr":
         t, still = planted[s]
@@ -137,7 +174,7 @@ def test_the_feet_stand_on_the_floor_while_planted(scene, walk_motions, planted,
         assert on.sum() >= 10, f"{rig}: too few planted frames of the {s} foot to check"
         errors.append(np.abs(heights[s][on]))
     err = np.concatenate(errors)
-    print(f"\n{rig}, root motion {root_motion}: planted foot's lowest point above the floor over "
-          f"{len(err)} frames: median {np.median(err) * 100:.1f} cm, worst {err.max() * 100:.1f} cm "
+    print(f"\n{kind} on {rig}, root motion {root_motion}: planted foot's lowest point above the floor "
+          f"over {len(err)} frames: median {np.median(err) * 100:.1f} cm, worst {err.max() * 100:.1f} cm "
           f"(scale {result.scale:.3f}, {result.scale_from})")
-    assert err.max() < FLOOR_M, f"{rig}: a planted foot is {err.max() * 100:.1f} cm off the floor"
+    assert err.max() < FLOOR_M, f"{kind} on {rig}: a planted foot is {err.max() * 100:.1f} cm off the floor"
