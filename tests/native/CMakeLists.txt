@@ -48,6 +48,7 @@ microcap_tests(microcap_protocols_tests LIBRARIES microcap_protocols SOURCES
 
 microcap_tests(microcap_io_tests LIBRARIES microcap_io SOURCES
   io/source_test.cpp
+  io/source_packets_test.cpp
   io/usb_hid_test.cpp
 )
 

@@ -21,33 +21,14 @@
 #include <thread>
 
 #include "microcap/protocols/microcap.h"
+#include "source_helpers.h"
 #include "test_support.h"
 
 namespace microcap {
 namespace {
 
 using namespace std::chrono_literals;
-
-// Drains until `count` samples arrived or 5 s passed.
-std::vector<SensorSample> drain_until(Source& source, std::size_t count) {
-  std::vector<SensorSample> all, chunk(1024);
-  const auto deadline = std::chrono::steady_clock::now() + 5s;
-  while (all.size() < count && std::chrono::steady_clock::now() < deadline) {
-    const std::size_t n = source.drain(chunk);
-    all.insert(all.end(), chunk.begin(), chunk.begin() + std::ptrdiff_t(n));
-    if (n == 0) std::this_thread::sleep_for(1ms);
-  }
-  return all;
-}
-
-std::vector<std::uint8_t> frame(std::uint16_t counter, std::uint8_t sensors) {
-  std::vector<mcframe::Record> records(sensors);
-  for (std::uint8_t i = 0; i < sensors; ++i) {
-    records[i].sensor_id = i;
-    records[i].orientation = from_axis_angle(Vec3(0, 0, 1), 0.001f * counter + 0.1f * i);
-  }
-  return mcframe::encode_frame(counter, counter * 1000u, records);
-}
+using namespace source_testing;
 
 // The master side of a new pseudo-terminal (-1 on failure); ptsname() names the serial side.
 int open_pseudo_terminal() {
@@ -56,33 +37,6 @@ int open_pseudo_terminal() {
   return master;
 }
 
-class UdpSender {
- public:
-  explicit UdpSender(int port) : fd_(::socket(AF_INET, SOCK_DGRAM, 0)) {
-    to_.sin_family = AF_INET;
-    to_.sin_port = htons(std::uint16_t(port));
-    ::inet_pton(AF_INET, "127.0.0.1", &to_.sin_addr);
-  }
-  ~UdpSender() { ::close(fd_); }
-  void send(const std::vector<std::uint8_t>& bytes) {
-    ASSERT_EQ(::sendto(fd_, bytes.data(), bytes.size(), 0, reinterpret_cast<sockaddr*>(&to_),
-                       sizeof to_),
-              ssize_t(bytes.size()));
-  }
-  // The next datagram sent back to this sender, empty after `timeout`.
-  std::vector<std::uint8_t> receive(std::chrono::milliseconds timeout) {
-    timeval wait{timeout.count() / 1000, (timeout.count() % 1000) * 1000};
-    ::setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &wait, sizeof wait);
-    std::vector<std::uint8_t> out(2048);
-    const ssize_t n = ::recv(fd_, out.data(), out.size(), 0);
-    out.resize(n > 0 ? std::size_t(n) : 0);
-    return out;
-  }
-
- private:
-  int fd_;
-  sockaddr_in to_{};
-};
 
 TEST(SourceUrl, ParsesAndExplains) {
   std::string error;
@@ -474,17 +428,6 @@ TEST(Source, FileReplayOfARealCapture) {
       << "the 8 messages without an orientation carry counters too: they are not gaps";
 }
 
-// Polls until `done()` holds or `timeout` passes; whether it held.
-template <typename Done>
-bool eventually(Done done, std::chrono::milliseconds timeout = 10s) {
-  const auto deadline = std::chrono::steady_clock::now() + timeout;
-  while (!done()) {
-    if (std::chrono::steady_clock::now() > deadline) return done();
-    std::this_thread::sleep_for(2ms);
-  }
-  return true;
-}
-
 double process_cpu_seconds() {
   timespec t{};
   ::clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
@@ -611,99 +554,6 @@ TEST(Source, ASerialDeviceComesBackUnderItsUdevLink) {
   EXPECT_EQ(source->status().state, SourceState::closed);
   ::close(third);
   std::filesystem::remove_all(dir);
-}
-
-
-// Drains raw packets until `count` arrived or 5 s passed.
-RawPackets drain_packets_until(Source& source, std::size_t count) {
-  RawPackets all;
-  const auto deadline = std::chrono::steady_clock::now() + 5s;
-  while (all.size() < count && std::chrono::steady_clock::now() < deadline) {
-    if (source.drain_packets(all) == 0) std::this_thread::sleep_for(1ms);
-  }
-  return all;
-}
-
-TEST(Source, KeepsEachDatagramWithItsSenderAndArrival) {
-  std::string error;
-  SourceOptions options;
-  options.keep_packets = true;
-  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", options, &error);
-  ASSERT_TRUE(source) << error;
-  ASSERT_TRUE(source->keeps_packets());
-  UdpSender a(source->local_port()), b(source->local_port());
-  std::vector<std::vector<std::uint8_t>> sent;
-  for (std::uint16_t c = 0; c < 20; ++c) {
-    sent.push_back(frame(c, 1 + c % 3));
-    (c % 2 ? b : a).send(sent.back());
-  }
-  const RawPackets got = drain_packets_until(*source, sent.size());
-  ASSERT_EQ(got.size(), sent.size());
-  for (std::size_t i = 0; i < sent.size(); ++i) {
-    const auto p = got.packet(i);
-    EXPECT_EQ(std::vector<std::uint8_t>(p.begin(), p.end()), sent[i]) << "datagram " << i;
-    EXPECT_EQ(got.origin[i], i % 2) << "datagram " << i;
-  }
-  std::size_t sensors = 0;
-  for (std::uint16_t c = 0; c < 20; ++c) sensors += 1 + c % 3;
-  const auto samples = drain_until(*source, sensors);
-  ASSERT_EQ(samples.size(), sensors);
-  EXPECT_EQ(samples.front().arrival_ns, got.arrival_ns.front()) << "the samples' clock";
-  EXPECT_EQ(samples.back().arrival_ns, got.arrival_ns.back());
-  EXPECT_EQ(source->status().packets_missed_by_consumer, 0u);
-}
-
-TEST(Source, AFileKeepsEveryChunkAndWaitsForThePacketConsumer) {
-  const std::string path = ::testing::TempDir() + "/microcap-raw.bin";
-  std::vector<std::uint8_t> bytes;
-  for (std::uint16_t c = 0; c < 25000; ++c) {
-    const auto f = frame(c, 4);
-    bytes.insert(bytes.end(), f.begin(), f.end());
-  }
-  std::ofstream(path, std::ios::binary).write(reinterpret_cast<const char*>(bytes.data()),
-                                              std::streamsize(bytes.size()));
-  ASSERT_GT(bytes.size(), std::size_t(1) << 20);
-  std::string error;
-  // A ring of two reads' worth: the file reader must wait for drain_packets(), not drop.
-  auto source = Source::open("file://" + path + "?protocol=microcap&packets=1&packet_buffer=131072", &error);
-  ASSERT_TRUE(source) << error;
-  RawPackets got;
-  std::vector<SensorSample> chunk(4096);
-  const auto deadline = std::chrono::steady_clock::now() + 10s;
-  while (got.bytes.size() < bytes.size() && std::chrono::steady_clock::now() < deadline) {
-    source->drain(chunk);
-    if (source->drain_packets(got) == 0) std::this_thread::sleep_for(1ms);
-  }
-  EXPECT_TRUE(got.bytes == bytes) << got.bytes.size() << " of " << bytes.size() << " bytes";
-  EXPECT_GT(got.size(), 1u);
-  EXPECT_EQ(source->status().packets_missed_by_consumer, 0u);
-
-  // A ring smaller than one read: that read is counted, never waited for.
-  auto tiny = Source::open("file://" + path + "?protocol=microcap&packets=1&packet_buffer=4096", &error);
-  ASSERT_TRUE(tiny) << error;
-  ASSERT_TRUE(eventually([&] {
-    tiny->drain(chunk);
-    return tiny->status().state == SourceState::finished;
-  }));
-  const SourceStatus st = tiny->status();
-  EXPECT_GT(st.packets_missed_by_consumer, 0u);
-  EXPECT_EQ(st.packet_bytes_missed_by_consumer, bytes.size()) << "every read was larger than the ring";
-  RawPackets none;
-  EXPECT_EQ(tiny->drain_packets(none), 0u);
-  ::unlink(path.c_str());
-}
-
-TEST(Source, PacketOptionsAreChecked) {
-  std::string error;
-  EXPECT_FALSE(Source::open("udp://127.0.0.1:0?packets=on", &error));
-  EXPECT_NE(error.find("packets must be 0 or 1, got 'on'"), std::string::npos) << error;
-  EXPECT_FALSE(Source::open("udp://127.0.0.1:0?packets=1&packet_buffer=12", &error));
-  EXPECT_NE(error.find("packet_buffer must be a number of bytes, 64 to 1073741824"), std::string::npos) << error;
-  auto off = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);
-  ASSERT_TRUE(off) << error;
-  EXPECT_FALSE(off->keeps_packets());
-  RawPackets none;
-  EXPECT_EQ(off->drain_packets(none), 0u);
 }
 
 }  // namespace
