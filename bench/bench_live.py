@@ -35,6 +35,9 @@ parser.add_argument("--sessions", default="shared:shared,own:per-sensor",
                     help="the sessions to run, in order, each SUIT:WORLDS[:SECONDS]: SUIT shared (one "
                          "world) or own (each sensor its own heading and drift, with accelerometers), "
                          "WORLDS the live session's choice (auto, shared, per-sensor)")
+parser.add_argument("--no-truth", dest="truth", action="store_false",
+                    help="do not trace the own-heading sessions' poses to compare with the truth "
+                         "(the trace itself costs work per tick)")
 parser.add_argument("--json")
 args = parser.parse_args(argv)
 
@@ -71,8 +74,9 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
     compared with the truth over the last minute, unrestricted)."""
     arm = armature.create_hanim_armature()
     own = suit == "own"
+    traced = own and args.truth
     status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", assignment,
-                             worlds=worlds, trace=own, restrict=not own)
+                             worlds=worlds, trace=traced, restrict=not own)
     loops = int(np.ceil((seconds + 4 + (FIND_S if own else 0)) / 8.2))
     tmp = tempfile.mkdtemp()
     truth_path = os.path.join(tmp, "truth.npz")
@@ -97,7 +101,7 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
             calibration_tick_ms = max(live._session.work_ns) * 1e-6
         live._session.work_ns.clear()
         live._session.latencies_ns.clear()
-        if own:
+        if traced:
             live._session.trace.clear()
         last_minute = []
 
@@ -107,10 +111,10 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
                 del trace[:len(trace) - 60 * args.fps]
 
         t0 = time.monotonic()
-        ticks = drive(live.tick, seconds, args.fps, after_tick=keep_last_minute if own else None)
+        ticks = drive(live.tick, seconds, args.fps, after_tick=keep_last_minute if traced else None)
         elapsed = time.monotonic() - t0
         final = live.live_status()
-        if own:
+        if traced:
             end_ns = live._session.trace[-1]["set_ns"]
             last_minute = [t for t in live._session.trace if t["set_ns"] >= end_ns - 60e9]
     finally:
@@ -128,7 +132,7 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
         "calibration_tick_ms": calibration_tick_ms,
         "missing": sum(s["missing"] for s in final["sensors"]),
     }
-    if own:
+    if traced:
         s, compared = trace_errors(last_minute, truth_path, microcap.load_skeleton())
         result["last_minute_deg"] = {"mean": s["mean"], "worst": s["worst"], "ticks": compared}
     print(f"bench_live, {'own-heading' if own else 'shared-world'} suit, worlds {worlds}: {result['sensors']} sensors at {min(rates):.0f}+ Hz for "
@@ -139,7 +143,7 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
     print(f"  work per tick: median {work['median']:.3f} ms, p99 {work['p99']:.3f} ms, max "
           f"{work['max']:.2f} ms (goal p99 < 2 ms: {'met' if work['p99'] < 2 else 'NOT met'}); "
           f"calibrating tick {calibration_tick_ms:.1f} ms")
-    if own:
+    if traced:
         e = result["last_minute_deg"]
         print(f"  unrestricted, against the truth over the last minute ({e['ticks']} ticks): limb "
               f"directions mean {e['mean']:.2f} deg, worst {e['worst']:.1f} deg (goal mean <= 2.5)")
