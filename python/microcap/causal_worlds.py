@@ -30,9 +30,9 @@ API
   to keep it off the tick); each bin's drift measurement is spread over the following ticks,
   edges_per_tick edges at a time (each edge's joint-centre terms made when it is measured, for
   its two sensors); with edges_per_tick=0 the caller paces them with measure(count, steps=True),
-  half an edge a call. Measured here (16 sensors, 100 Hz, 2 cores shared, through
-  live_headings.LiveWorlds at 30 ticks a second): median 0.3-0.4 ms, p99 about 2 ms a tick after
-  calibration; the calibration fit 2-6 s.
+  half an edge a call. Measured here (16 sensors, 100 Hz, idle, through live_headings.LiveWorlds
+  at 60 ticks a second): median 0.21 ms, p99 1.2 ms a tick after calibration; the calibration
+  fit 2-6 s.
 - calibrated (bool), calibration (calibration.Calibration or None), error (str: why calibration
   was refused, the reason worlds.headings_at_calibration gave, or ""), offsets_deg (S,) each
   sensor's current heading correction against the reference, drift_deg_per_min (S,) its
