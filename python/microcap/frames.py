@@ -16,6 +16,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from ._core import quat
+from .take import HAS_ACCEL, HAS_RATE, OWN_HEADING
 
 
 @dataclass
@@ -252,9 +253,12 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
                   None if motion is None else np.ascontiguousarray(motion[..., 3:]))
 
 
-
-# SensorSample field bits (native/include/microcap/protocols/sample.h; take.py names them too).
-_HAS_ACCEL, _HAS_RATE, _OWN_HEADING = 4, 8, 32
+def measured_motion(samples: Dict[str, np.ndarray]):
+    """(acceleration, angular rate) of drained columns (Source.drain()), NaN where a sample's
+    fields say it carries none (the Source leaves zeros there)."""
+    bits = np.asarray(samples["fields"], np.uint32)[:, None]
+    return (np.where((bits & HAS_ACCEL) > 0, samples["acceleration"], np.nan),
+            np.where((bits & HAS_RATE) > 0, samples["angular_rate"], np.nan))
 
 
 def frames_from_samples(samples: Dict[str, np.ndarray], assignment: Dict[int, str], protocol: str,
@@ -266,6 +270,7 @@ def frames_from_samples(samples: Dict[str, np.ndarray], assignment: Dict[int, st
     frames_from_take."""
     keep = np.ones(len(samples["sensor_id"]), bool) if since_ns is None else samples["arrival_ns"] >= since_ns
     fields = samples["fields"]
+    acceleration, angular_rate = measured_motion(samples)
     sensors = {}
     for sid, segment in assignment.items():
         m = keep & (samples["sensor_id"] == sid)
@@ -276,9 +281,8 @@ def frames_from_samples(samples: Dict[str, np.ndarray], assignment: Dict[int, st
             "name": f"sensor {sid}", "segment": segment, "sensor_key": sid, "protocol": protocol,
             "arrival_ns": samples["arrival_ns"][m], "device_time_s": samples["device_time_s"][m],
             "counter": samples["counter"][m].astype(np.int64), "orientation": samples["orientation"][m],
-            "acceleration": np.where((bits & _HAS_ACCEL)[:, None] > 0, samples["acceleration"][m], np.nan),
-            "angular_rate": np.where((bits & _HAS_RATE)[:, None] > 0, samples["angular_rate"][m], np.nan),
-            "own_heading": (bits & _OWN_HEADING) > 0}
+            "acceleration": acceleration[m], "angular_rate": angular_rate[m],
+            "own_heading": (bits & OWN_HEADING) > 0}
     if not sensors:
         raise ValueError(f"no assigned sensor sent two samples (assigned ids: "
                          f"{', '.join(str(i) for i in sorted(assignment))})")

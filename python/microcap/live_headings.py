@@ -15,6 +15,7 @@ import numpy as np
 
 from . import _core
 from . import qmath
+from .frames import measured_motion
 from .joint_constraints import turn_about_z, wrap
 
 
@@ -80,9 +81,7 @@ class SensorHeadings:
 
 
 
-# SensorSample field bits (native/include/microcap/protocols/sample.h).
-_HAS_ACCEL, _HAS_RATE = 4, 8
-MAX_IDS = 256  # sensor ids a source reports: 0..255
+MAX_SENSOR_IDS = 256  # sensor ids a source reports: 0..255 (microcap.Source's kMaxSensors)
 
 
 class LiveWorlds:
@@ -102,7 +101,7 @@ class LiveWorlds:
                  motion_s: float, rate_hz: float = 100.0, lag_s: float = 0.03):
         from .causal_worlds import CausalWorlds  # heavy: only per-sensor sessions need it
         self.sensor_ids = np.asarray(sensor_ids, np.int64)
-        self._column_of = np.full(MAX_IDS, -1, np.int64)     # sensor id -> column
+        self._column_of = np.full(MAX_SENSOR_IDS, -1, np.int64)     # sensor id -> column
         self._column_of[self.sensor_ids] = np.arange(len(self.sensor_ids))
         self.step_ns = int(round(1e9 / rate_hz))
         self.lag_ns = int(lag_s * 1e9)
@@ -151,7 +150,7 @@ class LiveWorlds:
             return 0
         # Each sensor's latest sample at each instant, all at once: the samples sorted by
         # (column, arrival), searched for (column, instant) keys.
-        column = self._column_of[np.clip(np.asarray(samples["sensor_id"], np.int64), 0, MAX_IDS - 1)]
+        column = self._column_of[np.clip(np.asarray(samples["sensor_id"], np.int64), 0, MAX_SENSOR_IDS - 1)]
         ours = np.flatnonzero(column >= 0)
         span = int(max(due[-1], arrival.max()) - min(due[0], arrival.min())) + 1
         base = min(int(due[0]), int(arrival.min()))
@@ -164,10 +163,7 @@ class LiveWorlds:
         found = (at >= 0) & (ordered[np.maximum(at, 0)] // span == np.arange(count)[None, :]) \
             if len(ordered) else np.zeros(wanted.shape, bool)
         pick = rows[np.maximum(at, 0)] if len(rows) else None
-        fields = np.asarray(samples["fields"], np.uint32)
-        columns = (samples["orientation"],
-                   np.where((fields & _HAS_ACCEL)[:, None] > 0, samples["acceleration"], np.nan),
-                   np.where((fields & _HAS_RATE)[:, None] > 0, samples["angular_rate"], np.nan))
+        columns = (samples["orientation"], *measured_motion(samples))
         grid = []
         for source, last in zip(columns, self.last):
             taken = np.asarray(source, np.float32)[pick] if pick is not None else last[None]

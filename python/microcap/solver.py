@@ -30,8 +30,8 @@ from . import qmath
 from .calibration import Calibration, calibrate
 from .frames import Frames
 from .calibration_headings import mean_rotation
-from .joint_constraints import sensor_joints
-from .live_headings import LiveWorlds, SensorHeadings, pose_offsets
+from .joint_constraints import sensor_joints, wrap
+from .live_headings import MAX_SENSOR_IDS, LiveWorlds, SensorHeadings, pose_offsets
 from .root_motion import FootContact
 
 
@@ -71,7 +71,6 @@ def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = T
 # ----------------------------------------------------------------------------------------------
 # One frame at a time
 
-MAX_SENSOR_IDS = 256  # sensor ids a source reports: 0..255 (microcap.Source's kMaxSensors)
 
 
 @dataclass
@@ -268,7 +267,7 @@ class LiveSolver:
             # The estimator goes on following each sensor's drift from the reset's offsets.
             order = [self._segments.index(seg) for seg in self._tracker_segments]
             self._reset_bias = self.headings.offsets[order] - self.tracker.offsets
-        change = np.degrees((self.headings.offsets - before + math.pi) % (2 * math.pi) - math.pi)
+        change = np.degrees(wrap(self.headings.offsets - before))
         return np.where(np.isfinite(raw), change, np.nan)
 
     def nudge(self, sensor: str, axis, degrees: float) -> None:
