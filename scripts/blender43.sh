@@ -3,7 +3,8 @@
 # Blender 4.3 (Python 3.13) is in Debian 13, not 12. This script keeps a Debian 13 root filesystem
 # (debootstrap, from the Debian mirror apt already uses), builds microcap._core in it for its
 # Python, and runs the Blender test suite with its Blender:
-#   scripts/blender43.sh setup      create the root once (cached) and build into build-blender43/
+#   scripts/blender43.sh root       create the root once (cached), with its packages; no build
+#   scripts/blender43.sh setup      the root, then build into build-blender43/
 #   scripts/blender43.sh test ARGS  run tests/blender under Blender 4.3 (ARGS go to pytest's runner)
 #   scripts/blender43.sh run CMD    run a command inside it, with the project at /src
 # With --suite sid first (as scripts/blender5.sh does) the same for Debian sid (unstable) and its
@@ -83,7 +84,13 @@ in_root() {  # command... : run inside the root with the project at /src and ../
   ' in_root "$root" "$project" "$@"
 }
 
-setup() {
+make_root() {  # the Debian root with its packages (network and disk bound: no compiling)
+  # One maker at a time (scripts/test.sh makes the roots in the background while it compiles):
+  # a second one waits here, then finds the root made.
+  mkdir -p "$(dirname "$root")"
+  local lock
+  exec {lock}>"$root.lock"
+  flock "$lock"
   if [ ! -x "$root/usr/bin/apt-get" ]; then
     command -v debootstrap >/dev/null || {
       echo "$me: installing debootstrap"
@@ -124,6 +131,11 @@ setup() {
         die "installing $missing into $root failed"; }
   fi
   # Configure once; the build directory is the project's, ignored by git.
+  flock -u "$lock"
+}
+
+setup() {
+  make_root
   if [ ! -f "$build/build.ninja" ]; then
     mkdir -p "$build"
     in_root cmake -S /src -B "/src/$build" -G Ninja -DCMAKE_BUILD_TYPE=Release \
@@ -135,6 +147,7 @@ setup() {
 }
 
 case "${1:-}" in
+  root) make_root ;;
   setup) setup ;;
   test)
     shift
@@ -143,5 +156,5 @@ case "${1:-}" in
       --python /src/tests/blender/run_in_blender.py -- --build "/src/$build/python" "$@" /src/tests/blender
     ;;
   run) shift; in_root "$@" ;;
-  *) die "usage: scripts/$me setup | test [--junitxml FILE] | run CMD..." ;;
+  *) die "usage: scripts/$me root | setup | test [--junitxml FILE] | run CMD..." ;;
 esac

@@ -3,6 +3,7 @@
 # Installs every Debian package MicroCap needs (only what is missing; quiet when all is there),
 # then configures and builds into build/. Safe to run again: it does only what is left to do.
 #   scripts/setup.sh              release build in build/
+#   scripts/setup.sh --packages   only the packages (scripts/test.sh, before it makes the roots)
 #   scripts/setup.sh --sanitize   also an ASan + UBSan build (C++ tests and Python module) in
 #                                 build-sanitize/
 set -euo pipefail
@@ -11,10 +12,12 @@ cd "$(dirname "$0")/.."
 packages=(
   build-essential cmake ninja-build pkg-config
   libglm-dev nlohmann-json3-dev pybind11-dev python3-dev python3-numpy python3-pytest
+  python3-pytest-xdist  # the Python suites run on every core (scripts/test.sh)
   libgtest-dev libbenchmark-dev libsqlite3-dev libusb-1.0-0-dev libhidapi-dev
   clang libclang-rt-14-dev
   blender libegl1 libegl-mesa0  # EGL + Mesa: Blender renders headless (demo.sh) through them
   xvfb xauth libgl1-mesa-dri libglx-mesa0  # a display and software OpenGL for Blender's window (live.sh tests, xvfb-run)
+  debootstrap  # the Debian 13 and sid roots for Blender 4.3 and 5.x (scripts/blender43.sh)
   slurm-wlm munge  # a one-node Slurm cluster for batch_convert.py --slurm (tests/python/test_slurm_batch.py)
 )
 
@@ -33,6 +36,8 @@ if ((${#missing[@]})); then
   "${as_root[@]}" apt-get update -qq
   "${as_root[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi
+
+[ "${1:-}" = "--packages" ] && exit 0
 
 # The system's Python (the one Blender 3.4 from Debian embeds), not any other python3 on PATH.
 python=/usr/bin/python3

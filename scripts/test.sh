@@ -12,7 +12,18 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
 
+setup_started=$SECONDS
+scripts/setup.sh --packages || exit 1
+# The Blender 4.3 and 5.x roots download and unpack (network and disk) while the builds below
+# compile; their suites wait for them (a lock in blender43.sh) and report any failure there.
+mkdir -p build
+trap 'kill $(jobs -p) 2>/dev/null' EXIT  # no root maker outlives a run that stopped early
+if [ "${MICROCAP_SKIP_BLENDER43:-}" != 1 ]; then
+  scripts/blender43.sh root >build/root-blender43.log 2>&1 &
+  [ "${MICROCAP_SKIP_BLENDER5:-}" = 1 ] || scripts/blender5.sh root >build/root-blender5.log 2>&1 &
+fi
 scripts/setup.sh --sanitize || exit 1
+echo "--- setup (packages, release and sanitized builds): $((SECONDS - setup_started)) s"
 
 results=build/test-results
 rm -rf "$results"
@@ -25,8 +36,14 @@ run_suite() {  # name, report, command...
   reports+=("$report")
   echo
   echo "=== $name"
+  local started=$SECONDS
   if ! "$@"; then failed_suites+=("$name"); fi
+  echo "--- $name: $((SECONDS - started)) s"  # where CI's time goes
 }
+
+# The Python suites run on one worker per core (pytest-xdist): most of their time is Python and
+# numpy on one thread, and the real-time tests (a tracker held for 60 s) wait, not work.
+pytest_workers=(-n "$(nproc)" --dist loadgroup)
 
 run_suite "C++ tests" "$results/cpp.xml" ctest --test-dir build --output-on-failure -j2 --output-junit "$root/$results/cpp.xml"
 run_suite "C++ tests, ASan + UBSan" "$results/cpp-sanitize.xml" env ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 \
@@ -38,9 +55,9 @@ sanitizer_runtimes="$(gcc -print-file-name=libasan.so) $(gcc -print-file-name=li
 run_suite "Python tests, ASan + UBSan" "$results/python-sanitize.xml" env LD_PRELOAD="$sanitizer_runtimes" \
   ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
   PYTHONPATH="$root/build-sanitize/python" /usr/bin/python3 -m pytest -q -rs -p no:cacheprovider \
-  tests/python --junitxml="$results/python-sanitize.xml"
+  "${pytest_workers[@]}" tests/python --junitxml="$results/python-sanitize.xml"
 run_suite "Python tests" "$results/python.xml" env PYTHONPATH="$root/build/python" /usr/bin/python3 -m pytest -q -rs \
-  -p no:cacheprovider tests/python --junitxml="$results/python.xml"
+  -p no:cacheprovider "${pytest_workers[@]}" tests/python --junitxml="$results/python.xml"
 run_suite "Blender $(blender --version 2>/dev/null | head -1 | cut -d' ' -f2) tests" "$results/blender.xml" \
   blender -b --factory-startup --python-exit-code 1 --python tests/blender/run_in_blender.py -- \
   --build "$root/build/python" --junitxml "$results/blender.xml" tests/blender

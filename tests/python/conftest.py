@@ -26,3 +26,20 @@ def cmu_motion(shared_data):
 def loa1():
     import microcap
     return microcap.load_skeleton()
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "xdist_group(name): run these tests on one xdist worker")
+
+
+@pytest.hookimpl(tryfirst=True)  # before xdist reads the marks
+def pytest_collection_modifyitems(config, items):
+    """scripts/test.sh runs this suite on two workers (pytest-xdist, --dist loadgroup). A module's
+    tests that share a module-scoped fixture go to one worker, so the fixture (a simulated take,
+    a Slurm cluster) is built once and never twice at the same time."""
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        if defs is None:
+            continue
+        if any(d.scope == "module" for fixture in defs.name2fixturedefs.values() for d in fixture):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
