@@ -54,22 +54,56 @@ from . import drift, qmath
 from .calibration import find_still_window
 from .calibration_headings import CAL_FRAMES, CAL_SECONDS, motion_after
 from .frames import Frames
-from .joint_accel import LOWPASS_FRAMES, EdgeAccel, centre_terms
+from .joint_accel import (LOWPASS_FRAMES, EdgeAccel, centre_terms, edge_measurement, frame_terms,
+                          lowpass_at)
 from .joint_constraints import CORR_S, turn_about_z
 from .worlds import (calibrated_orientations, headings_at_calibration, pose_components,
                      sensor_reports)
 
 SEARCH_S = 10.0        # the held pose is looked for in the first this many seconds
+CORRELATED = max(CORR_S * drift.SUB_HZ, 1.0)   # joint-centre frames correlated over this many
 
+
+
+TERMS_STEPS = 3        # the steps a bin's per-frame joint-centre terms are made in
 
 
 @dataclass
 class _BinTerms:
-    """A bin's inputs to the joint-centre terms (made per edge when it is measured)."""
-    world: np.ndarray   # (F, S, 4) sensors' world orientations
+    """A bin's inputs to the joint-centre terms, and the terms as they are made: every sensor's
+    at once (a sensor serves up to four edges), per frame in TERMS_STEPS steps of frames, then
+    low-passed at the measured rows alone, each a step of its own before the first edge's."""
+    turned: np.ndarray  # (F, S, 4) float64 readings turned into the reference sensor's world
+    to_hanim: np.ndarray  # (4,) the calibration's world_to_hanim
     acc: np.ndarray     # (F, S, 3)
     rate: np.ndarray    # (F, S, 3)
     rows: np.ndarray    # the frames measured
+    world: Optional[np.ndarray] = None     # (F, S, 4) sensors' world orientations (first step)
+    frame_a: Optional[np.ndarray] = None   # (F, S, 3, 3) joint_accel.frame_terms' A, made so far
+    frame_b: Optional[np.ndarray] = None   # (F, S, 3)
+    made: int = 0                          # frames of frame_a, frame_b made
+    a: Optional[np.ndarray] = None         # (R, S, 3, 3) centre_terms' A at the rows
+    b: Optional[np.ndarray] = None         # (R, S, 3)
+
+    def step(self, dt: float) -> None:
+        """The next step of the terms: the world orientations, a share of the frames, or the
+        low-pass once all are made."""
+        if self.world is None:
+            self.world = qmath.mul(self.to_hanim, self.turned)
+            return
+        count = len(self.world)
+        if self.frame_a is None:
+            self.frame_a = np.empty(self.world.shape[:2] + (3, 3))
+            self.frame_b = np.empty(self.world.shape[:2] + (3,))
+        if self.made < count:
+            end = min(count, self.made + -(-count // TERMS_STEPS))
+            part = slice(self.made, end)
+            self.frame_a[part], self.frame_b[part] = frame_terms(self.world, self.acc, self.rate, dt, part)
+            self.made = end
+            return
+        self.a, self.b = lowpass_at(self.frame_a, self.rows), lowpass_at(self.frame_b, self.rows)
+        self.frame_a = self.frame_b = self.world = self.turned = None
+
 
 class CausalWorlds:
     """Per-sensor headings, forward only (module docstring for the API)."""
@@ -77,7 +111,7 @@ class CausalWorlds:
     def __init__(self, skeleton, segments: Sequence[str], pose: str = "tpose", rate_hz: float = 100.0,
                  names: Optional[Sequence[str]] = None, pose_window_s: Optional[tuple] = None,
                  motion_s: float = CAL_SECONDS, heading_deg: Optional[float] = None,
-                 edges_per_tick: int = 1, auto_calibrate: bool = True):
+                 edges_per_tick: int = 1, auto_calibrate: bool = True, reference: bool = False):
         self.skeleton, self.pose = skeleton, pose
         self.segments = list(segments)
         self.names = list(names) if names is not None else [f"sensor {i}" for i in range(len(segments))]
@@ -85,6 +119,8 @@ class CausalWorlds:
         self.pose_window_s, self.motion_s, self.heading_deg = pose_window_s, motion_s, heading_deg
         self.edges_per_tick = max(0, int(edges_per_tick))
         self.auto_calibrate = auto_calibrate
+        self.reference = reference
+        self._nan3 = np.full((len(self.segments), 3), np.nan, np.float32)
         self.reset()
 
     def reset(self) -> None:
@@ -97,8 +133,10 @@ class CausalWorlds:
         self._relative = np.zeros(len(self.segments))
         self._edges: list = []
         self._state = None
-        self._recent: List[tuple] = []     # full-rate frames of the bin being filled (+ history)
+        self._recent: Optional[list] = None   # times, readings, acc, rates of the bin being filled
+        self._recent_n = 0                     # (+ the frames before it its low-pass reaches)
         self._pending: List[tuple] = []    # (edge index, measurement inputs) still to measure
+        self._due_bin: Optional[tuple] = None   # a finished bin's frames, its inputs not yet made
         self._bin_start = 0.0
 
     # ------------------------------------------------------------------------------------------
@@ -134,7 +172,7 @@ class CausalWorlds:
     def update(self, time_s: float, readings, accelerations=None, angular_rates=None,
                turned: bool = True) -> Optional[np.ndarray]:
         readings = np.asarray(readings, np.float32).reshape(len(self.segments), 4)
-        nan3 = np.full((len(self.segments), 3), np.nan, np.float32)
+        nan3 = self._nan3   # never written to: _push copies
         acc = nan3 if accelerations is None else np.asarray(accelerations, np.float32).reshape(-1, 3)
         rate = nan3 if angular_rates is None else np.asarray(angular_rates, np.float32).reshape(-1, 3)
         if self._t0 is None:
@@ -244,49 +282,73 @@ class CausalWorlds:
         edges: an edge's joint-centre terms are one step, its measurement the next. Returns how
         many edges are still due."""
         for _ in range(count):
+            if self._due_bin is not None:   # the bin's inputs first (a step of their own)
+                self._queue(*self._due_bin)
+                self._due_bin = None
+                if steps:
+                    continue
             if not self._pending:
                 break
-            k, orientations, terms, times, centre = self._pending[-1]
-            if steps and isinstance(terms, _BinTerms) and self._levers[k] is not None:
-                self._pending[-1] = (k, orientations, self._edge_terms(k, terms), times, centre)
+            terms = self._pending[-1][2]
+            if steps and not self.reference and isinstance(terms, _BinTerms) and terms.a is None:
+                terms.step(1.0 / self.rate_hz)
                 continue
             self._measure(*self._pending.pop())
         return len(self._pending)
 
-    def _edge_terms(self, k, terms):
+    def _edge_terms(self, k, terms: _BinTerms):
         """Edge k's joint-centre terms at the bin's rows, for its two sensors (A, b per side)."""
+        while terms.a is None:
+            terms.step(1.0 / self.rate_hz)
         e = self._edges[k]
-        pair = [e.parent, e.child]
-        a, b = centre_terms(terms.world[:, pair], terms.acc[:, pair], terms.rate[:, pair], 1.0 / self.rate_hz)
-        rows = terms.rows
-        return (a[rows, 0], b[rows, 0], a[rows, 1], b[rows, 1])
+        return (terms.a[:, e.parent], terms.b[:, e.parent], terms.a[:, e.child], terms.b[:, e.child])
 
     def _track(self, t, readings, acc, rate) -> None:
-        if self._pending:
+        if self._pending or self._due_bin is not None:
             self.measure(self.edges_per_tick)
-        self._recent.append((t, readings, acc, rate))
+        self._push(t, readings, acc, rate)
         if t - self._bin_start < drift.BIN_S:
             return
         history = 2 * LOWPASS_FRAMES + 2
-        frames = self._recent
-        times = np.array([b[0] for b in frames])
+        n = self._recent_n
+        times = self._recent[0][:n].copy()
+        columns = [c[:n].copy() for c in self._recent[1:]]
         rows = np.flatnonzero(times >= self._bin_start)[::self._step]
-        self._recent = frames[-history:]
+        keep = min(history, n)
+        for c in self._recent:
+            c[:keep] = c[n - keep:n]
+        self._recent_n = keep
         self._bin_start = t
-        self._queue(times, [np.stack([b[k] for b in frames]) for k in (1, 2, 3)], rows)
+        self._pending, self._due_bin = [], (times, columns, rows)   # made by the next measure()
+
+    def _push(self, t, readings, acc, rate) -> None:
+        """One frame onto the bin being filled (arrays that grow when a bin outruns them)."""
+        n = self._recent_n
+        if self._recent is None or n == len(self._recent[0]):
+            size = max(16, 2 * n, int(drift.BIN_S * self.rate_hz * 1.25) + 4 * LOWPASS_FRAMES)
+            count = len(self.segments)
+            grown = [np.empty(size), np.empty((size, count, 4), np.float32),
+                     np.empty((size, count, 3), np.float32), np.empty((size, count, 3), np.float32)]
+            if self._recent is not None:
+                for new, old in zip(grown, self._recent):
+                    new[:n] = old[:n]
+            self._recent = grown
+        for column, value in zip(self._recent, (t, readings, acc, rate)):
+            column[n] = value
+        self._recent_n = n + 1
 
     def _queue(self, times, columns, rows) -> None:
-        """The bin's inputs: calibrated orientations (and joint-centre terms) at `rows`."""
+        """The bin's inputs from its frames: calibrated orientations (and joint-centre terms'
+        inputs) at `rows`."""
         readings, acc, rate = columns
         turned = qmath.mul(turn_about_z(-self._relative)[None], readings.astype(np.float64))
-        view = Frames(times, turned.astype(np.float32), list(self.names), list(self.segments))
-        orientations = calibrated_orientations(self.calibration, view)[rows]
+        view = Frames(times[rows], turned[rows].astype(np.float32), list(self.names), list(self.segments))
+        orientations = calibrated_orientations(self.calibration, view)
         terms = None
         if any(lever is not None for lever in self._levers) and np.isfinite(acc).any():
-            # The joint-centre terms are made per edge, for its two sensors, when it is measured:
-            # the work is spread over the ticks with the measurements.
-            world = qmath.mul(np.asarray(self.calibration.world_to_hanim, np.float64), turned)
-            terms = _BinTerms(world, acc, rate, rows)
+            # The joint-centre terms are made in a step of their own (measure()), for every
+            # sensor at once: the work is spread over the ticks with the measurements.
+            terms = _BinTerms(turned, np.asarray(self.calibration.world_to_hanim, np.float64), acc, rate, rows)
         centre = float(times[rows].mean())
         self._pending = [(k, orientations, terms, times[rows], centre)
                          for k in range(len(self._edges)) if self._edges[k].constrained]
@@ -295,17 +357,35 @@ class CausalWorlds:
         e = self._edges[k]
         x, p = self._state
         predicted = x[k, 0] + x[k, 1] * (centre - self._state_t)
-        accel = None
+        accel, measured = None, None
         if terms is not None and self._levers[k] is not None:
-            a_p, b_p, a_c, b_c = self._edge_terms(k, terms) if isinstance(terms, _BinTerms) else terms
-            accel = [EdgeAccel(a_p, b_p, a_c, b_c, self._levers[k],
-                               correlated=max(CORR_S * drift.SUB_HZ, 1.0))]
-        bins = drift.bin_measurements([e], [self._scales[k]], orientations, [self._pose[k]], times,
-                                      np.full((len(times), 1), predicted), bin_s=2 * drift.BIN_S + 1,
-                                      accel=accel, twist_centres=self._twist_centres[k:k + 1])
-        xk, pk = drift.predict(x[k:k + 1], p[k:k + 1], centre - self._state_t)
-        xk, pk = drift.update(xk, pk, bins.z[0], bins.information[0])
-        # Each edge keeps its own time: bring the others to it (the state is per edge).
+            if self.reference:
+                a_p, b_p, a_c, b_c = self._reference_terms(k, terms)
+                accel = [EdgeAccel(a_p, b_p, a_c, b_c, self._levers[k], correlated=CORRELATED)]
+            else:
+                both = np.isfinite(orientations[:, e.parent, 0]) & np.isfinite(orientations[:, e.child, 0])
+                weight = min(float(np.median(np.diff(times))) / CORR_S, 1.0) if len(times) > 1 else 1.0
+                measured = (0.0, 0.0) if not both.any() else \
+                    edge_measurement(*self._edge_terms(k, terms), self._levers[k], predicted, weight, CORRELATED)
+        if measured is None:   # the reference, and the edges measured by their orientations
+            bins = drift.bin_measurements([e], [self._scales[k]], orientations, [self._pose[k]], times,
+                                          np.full((len(times), 1), predicted), bin_s=2 * drift.BIN_S + 1,
+                                          accel=accel, twist_centres=self._twist_centres[k:k + 1])
+            measured = (bins.z[0, 0], bins.information[0, 0])
+        # Each edge keeps its own time: bring them all to it (the state is per edge), then update
+        # this one.
         x, p = drift.predict(x, p, centre - self._state_t)
+        xk, pk = drift.update(x[k:k + 1], p[k:k + 1], np.array([measured[0]]), np.array([measured[1]]))
         x[k], p[k] = xk[0], pk[0]
         self._state, self._state_t = (x, p), centre
+
+    def _reference_terms(self, k, terms: _BinTerms):
+        """Edge k's joint-centre terms as the reference makes them: centre_terms for its two
+        sensors over the whole bin, then its rows."""
+        e = self._edges[k]
+        pair = [e.parent, e.child]
+        if terms.world is None:
+            terms.step(1.0 / self.rate_hz)
+        a, b = centre_terms(terms.world[:, pair], terms.acc[:, pair], terms.rate[:, pair], 1.0 / self.rate_hz)
+        rows = terms.rows
+        return (a[rows, 0], b[rows, 0], a[rows, 1], b[rows, 1])

@@ -255,8 +255,8 @@ def frames_from_take(take: dict, rate_hz: Optional[float] = None, max_gap_s: flo
 
 def measured_motion(samples: Dict[str, np.ndarray]):
     """(acceleration, angular rate) of drained columns (Source.drain()), NaN where a sample's
-    fields say it carries none (the Source leaves zeros there)."""
-    bits = np.asarray(samples["fields"], np.uint32)[:, None]
+    fields say it carries none (the Source leaves zeros there). Columns of any shape (N, ...)."""
+    bits = np.asarray(samples["fields"], np.uint32)[..., None]
     return (np.where((bits & HAS_ACCEL) > 0, samples["acceleration"], np.nan),
             np.where((bits & HAS_RATE) > 0, samples["angular_rate"], np.nan))
 

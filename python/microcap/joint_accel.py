@@ -99,21 +99,71 @@ def _lowpass(values: np.ndarray, half: int) -> np.ndarray:
     return centred
 
 
-def centre_terms(world: np.ndarray, accelerations: np.ndarray, rates: np.ndarray, dt: float):
-    """(A (F, S, 3, 3), b (F, S, 3)): u = A r + b, the specific force of a point r from each
-    sensor (its frame) in the world, for sensors' world orientations (F, S, 4), specific forces
-    (m/s²) and angular rates (rad/s) (F, S, 3), low-passed in the world frame (above); NaN where
-    anything is missing. A sensor's missing rates come from its orientations
-    (rates_from_orientations)."""
+def lowpass_at(values: np.ndarray, rows: np.ndarray, half: int = LOWPASS_FRAMES) -> np.ndarray:
+    """_lowpass(values, half)[rows], made at those rows alone (a live bin's measured frames):
+    the triangle's 2 half + 1 weights summed over the frames in reach; NaN where any of them is
+    NaN or the triangle runs off the ends, as _lowpass."""
+    rows = np.asarray(rows, np.int64)
+    if len(values) <= 2 * half:
+        return np.full((len(rows),) + values.shape[1:], np.nan)
+    weights = (half + 1 - np.abs(np.arange(-half, half + 1))) / (half + 1) ** 2
+    at = np.clip(rows, half, max(len(values) - half - 1, half))
+    out = weights[0] * values[at - half]
+    for j in range(1, 2 * half + 1):       # a few row-sized products: no (rows, F) weight matrix
+        out += weights[j] * values[at - half + j]
+    out[(rows < half) | (rows >= len(values) - half)] = np.nan
+    return out
+
+
+def _rates_and_alpha(world: np.ndarray, rates, dt: float):
+    """Angular rates (F, S, 3) (a sensor's missing ones from its orientations) and their central
+    difference, the angular accelerations (NaN at the ends)."""
     rates = np.asarray(rates, np.float64) if rates is not None else np.full(np.shape(world)[:-1] + (3,), np.nan)
     if not np.isfinite(rates).all():
         rates = np.where(np.isfinite(rates), rates, rates_from_orientations(world, dt))
     alpha = np.full_like(rates, np.nan)
     alpha[1:-1] = (rates[2:] - rates[:-2]) / (2 * dt)
+    return rates, alpha
+
+
+def centre_terms(world: np.ndarray, accelerations: np.ndarray, rates: np.ndarray, dt: float):
+    """(A (F, S, 3, 3), b (F, S, 3)): u = A r + b, the specific force of a point r from each
+    sensor (its frame) in the world, for sensors' world orientations (F, S, 4), specific forces
+    (m/s²) and angular rates (rad/s) (F, S, 3), low-passed in the world frame (above); NaN where
+    anything is missing. A sensor's missing rates come from its orientations
+    (rates_from_orientations). The reference for frame_terms + lowpass_at (the live path)."""
+    rates, alpha = _rates_and_alpha(world, rates, dt)
     rot = qmath.to_matrix(world)
     k = _skew(alpha) + _skew(rates) @ _skew(rates)
     a = _lowpass(rot @ k, LOWPASS_FRAMES)
     b = _lowpass(np.einsum("fsij,fsj->fsi", rot, np.asarray(accelerations, np.float64)), LOWPASS_FRAMES)
+    return a, b
+
+
+def frame_terms(world: np.ndarray, accelerations: np.ndarray, rates, dt: float, frames: slice):
+    """centre_terms before the low-pass, at `frames` of the frames given (the rates and their
+    differences read the frames either side): (A (n, S, 3, 3), b (n, S, 3)). In closed form,
+    skew(ω)² = ω ωᵀ - |ω|² I and the products written out, which costs a third of the
+    matrix products on a live bin (a few hundred frames)."""
+    lo, hi = frames.indices(len(world))[:2]
+    first, last = max(lo - 2, 0), min(hi + 2, len(world))
+    rates, alpha = _rates_and_alpha(world[first:last], None if rates is None else rates[first:last], dt)
+    keep = slice(lo - first, hi - first)
+    rates, alpha = rates[keep], alpha[keep]
+    rot = qmath.to_matrix(world[lo:hi])
+    k = rates[..., :, None] * rates[..., None, :]
+    k[..., [0, 1, 2], [0, 1, 2]] -= np.sum(rates * rates, axis=-1)[..., None]
+    k[..., 0, 1] -= alpha[..., 2]
+    k[..., 0, 2] += alpha[..., 1]
+    k[..., 1, 0] += alpha[..., 2]
+    k[..., 1, 2] -= alpha[..., 0]
+    k[..., 2, 0] -= alpha[..., 1]
+    k[..., 2, 1] += alpha[..., 0]
+    a = rot[..., :, 0, None] * k[..., None, 0, :]
+    a += rot[..., :, 1, None] * k[..., None, 1, :]
+    a += rot[..., :, 2, None] * k[..., None, 2, :]
+    acc = np.asarray(accelerations[lo:hi], np.float64)
+    b = rot[..., 0] * acc[..., 0, None] + rot[..., 1] * acc[..., 1, None] + rot[..., 2] * acc[..., 2, None]
     return a, b
 
 
@@ -208,3 +258,37 @@ def horizontal_residual(u_parent: np.ndarray, u_child: np.ndarray, x, sigma: flo
     r = np.stack([u_parent[..., 0] - vx, u_parent[..., 2] - vz], -1) * scale
     j = np.stack([vz, -vx], -1) * scale
     return r, j
+
+
+def edge_measurement(ap, bp, ac, bc, prior, x: float, weight: float, correlated: float = 1.0,
+                     prior_sigma: float = LEVER_SIGMA_M):
+    """One measurement of an edge's relative heading from its joint-centre terms over a bin
+    (centre_terms' A, b of the parent and the child at the bin's frames), linearised about the
+    heading x: the lever arms fitted at x (EdgeAccel.fit), then the horizontal residuals'
+    Gauss-Newton step, (z, information), as drift.bin_measurements makes it for one bin of an
+    edge with a joint-centre constraint; None where too few frames have every term (the
+    caller then measures the edge by its orientations). Written out for a live tick: the
+    frames missing a term dropped instead of zeroed, Y(-x) one matrix, no EdgeAccel."""
+    valid = (np.isfinite(ap).all(axis=(1, 2)) & np.isfinite(bp).all(axis=1)
+             & np.isfinite(ac).all(axis=(1, 2)) & np.isfinite(bc).all(axis=1))
+    if 3 * int(valid.sum()) < 12:
+        return None
+    ap, bp, ac, bc = ap[valid], bp[valid], ac[valid], bc[valid]
+    y = _yaw_matrices(float(x))
+    a = np.concatenate([ap, -(y @ ac)], axis=2).reshape(-1, 6)
+    b = (bc @ y.T - bp).reshape(-1)
+    prior = np.asarray(prior, np.float64)
+    residual = b - a @ prior
+    gram, moment = a.T @ a, a.T @ residual
+    noise = max(math.sqrt(float(residual @ residual) / len(b)), MIN_ACCEL_SIGMA)
+    lever = prior
+    for _ in range(2):     # as EdgeAccel.fit
+        scale = 1.0 / (noise ** 2 * correlated)
+        covariance = np.linalg.inv(gram * scale + np.eye(6) / prior_sigma ** 2)
+        lever = prior + covariance @ moment * scale
+        left = b - a @ lever
+        noise = max(math.sqrt(float(left @ left) / len(b)), MIN_ACCEL_SIGMA)
+    r, j = horizontal_residual(ap @ lever[:3] + bp, ac @ lever[3:] + bc, x, noise, weight)
+    information = float(np.sum(j * j))
+    z = float(np.sum(j * (j * x - r))) / information if information > 0 else 0.0
+    return z, information

@@ -150,7 +150,9 @@ class LiveWorlds:
             return 0
         # Each sensor's latest sample at each instant, all at once: the samples sorted by
         # (column, arrival), searched for (column, instant) keys.
-        column = self._column_of[np.clip(np.asarray(samples["sensor_id"], np.int64), 0, MAX_SENSOR_IDS - 1)]
+        ids = np.asarray(samples["sensor_id"], np.int64)
+        # np.clip's checks cost more than the two ufuncs on a tick's few hundred samples
+        column = self._column_of[np.minimum(np.maximum(ids, 0), MAX_SENSOR_IDS - 1)]
         ours = np.flatnonzero(column >= 0)
         span = int(max(due[-1], arrival.max()) - min(due[0], arrival.min())) + 1
         base = min(int(due[0]), int(arrival.min()))
@@ -162,12 +164,16 @@ class LiveWorlds:
         at = np.searchsorted(ordered, wanted, side="right") - 1
         found = (at >= 0) & (ordered[np.maximum(at, 0)] // span == np.arange(count)[None, :]) \
             if len(ordered) else np.zeros(wanted.shape, bool)
-        pick = rows[np.maximum(at, 0)] if len(rows) else None
-        columns = (samples["orientation"], *measured_motion(samples))
         grid = []
-        for source, last in zip(columns, self.last):
-            taken = np.asarray(source, np.float32)[pick] if pick is not None else last[None]
-            out = np.where(found[..., None], taken, last[None])
+        if len(rows):
+            pick = rows[np.maximum(at, 0)]
+            taken = {k: np.asarray(samples[k])[pick] for k in ("orientation", "fields", "acceleration",
+                                                               "angular_rate")}
+            columns = (taken["orientation"], *measured_motion(taken))   # only the samples taken
+        else:
+            columns = [last[None] for last in self.last]
+        for taken, last in zip(columns, self.last):
+            out = np.where(found[..., None], taken, last[None]).astype(np.float32, copy=False)
             last[:] = out[-1]
             grid.append(out)
         for g, t in enumerate(due):

@@ -232,7 +232,8 @@ class LiveSolver:
             cal = tracker.calibration
             self.use_calibration(cal, [ids[x.segment] for x in cal.sensors])
             self.heading_deg = float(cal.heading_deg)
-        order = [self._tracker_segments.index(seg) for seg in self._segments]
+            self._tracker_order = [self._tracker_segments.index(seg) for seg in self._segments]
+        order = self._tracker_order
         self.headings.set((tracker.offsets + self._reset_bias)[order], tracker.next_ns * 1e-9,
                           measured_drift=False)
         self.headings.drift_deg_per_min = tracker.drift_deg_per_min[order]

@@ -184,6 +184,23 @@ def read_take(path: str, packets: bool = False) -> dict:
     return take
 
 
+def drained_samples(path: str) -> dict:
+    """A take's samples as one Source.drain() gives them (the columns sensor_id, arrival_ns,
+    fields, orientation, acceleration, angular_rate), in arrival order: a recorded session fed
+    again to what a live tick feeds (live_headings.LiveWorlds, the tests and benchmarks)."""
+    sensors = read_take(path)["sensors"]
+    cols = {"sensor_id": [], "arrival_ns": [], "orientation": [], "acceleration": [], "angular_rate": []}
+    for x in sensors.values():
+        cols["sensor_id"].append(np.full(len(x["arrival_ns"]), int(x["sensor_key"]), np.int64))
+        for k in ("arrival_ns", "orientation", "acceleration", "angular_rate"):
+            cols[k].append(np.asarray(x[k]))
+    out = {k: np.concatenate(v) for k, v in cols.items()}
+    order = np.argsort(out["arrival_ns"], kind="stable")
+    out = {k: v[order] for k, v in out.items()}
+    out["fields"] = np.where(np.isfinite(out["acceleration"][:, 0]), HAS_ACCEL | HAS_RATE, 0).astype(np.uint32)
+    return out
+
+
 def packet_bytes(packets: Mapping[str, np.ndarray], i: int) -> bytes:
     """Packet i of read_take(..., packets=True)["packets"] (or Source.drain_packets()) as bytes."""
     offsets = packets["offsets"]

@@ -13,7 +13,7 @@ from microcap.live_headings import SensorHeadings
 from microcap.performance import performance_bvh
 from microcap.simulate import SimulationOptions, simulate_to_take
 from microcap.solver import LiveSolver
-from microcap.take import read_take
+from microcap.take import drained_samples, read_take
 
 
 def _take(tmp_path_factory, name, **options):
@@ -120,28 +120,13 @@ def test_reset_headings_refuses_what_it_cannot_do(takes, loa1):
         LiveSolver(loa1, worlds="auto")
 
 
-def _drained(path):
-    """A take's samples as one Source.drain() would give them, in arrival order."""
-    sensors = read_take(path)["sensors"]
-    cols = {"sensor_id": [], "arrival_ns": [], "orientation": [], "acceleration": [], "angular_rate": []}
-    for x in sensors.values():
-        cols["sensor_id"].append(np.full(len(x["arrival_ns"]), int(x["sensor_key"]), np.int64))
-        for k in ("arrival_ns", "orientation", "acceleration", "angular_rate"):
-            cols[k].append(np.asarray(x[k]))
-    out = {k: np.concatenate(v) for k, v in cols.items()}
-    order = np.argsort(out["arrival_ns"], kind="stable")
-    out = {k: v[order] for k, v in out.items()}
-    out["fields"] = np.where(np.isfinite(out["acceleration"][:, 0]), 4 | 8, 0).astype(np.uint32)
-    return out
-
-
 def test_live_heading_estimator_calibrates_own_worlds_from_the_pose_and_the_motion_after(takes, loa1):
     """A first calibration of a magnetometer-free suit, as a live session makes it: the pose
     alone cannot tell a sensor's heading from its mounting; the estimator, fed tick by tick (30 per
     second) with what a source drains, finds them from the pose and the motion after it and then
     follows the drift; each tick solves the latest readings. With accelerations."""
     _, (own, own_truth) = takes
-    samples = _drained(own.path)
+    samples = drained_samples(own.path)
     arrival = samples["arrival_ns"]
     first, end = find_still_window(own)
     pose_s = own.start_s + own.times[[first, end - 1]]

@@ -1,0 +1,66 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""The live heading estimator's cheap steps against the pure-Python reference they replace
+(causal_worlds.py, joint_accel.py): the same numbers, on random inputs with gaps."""
+import math
+
+import numpy as np
+
+from microcap import qmath
+from microcap.drift import bin_measurements
+from microcap.joint_accel import (LOWPASS_FRAMES, EdgeAccel, centre_terms, edge_measurement, frame_terms,
+                                  lowpass_at)
+from microcap.joint_constraints import CORR_S, Edge, EdgeScales
+
+
+def _inputs(rng, frames=230, sensors=5):
+    world = qmath.normalize(rng.normal(size=(frames, sensors, 4)))
+    acc = rng.normal(0.0, 3.0, (frames, sensors, 3))
+    rate = rng.normal(0.0, 2.0, (frames, sensors, 3))
+    acc[40, 1] = np.nan            # a sample without acceleration
+    rate[:, 3] = np.nan            # a sensor that sends no rates (they come from its orientations)
+    world[100:103, 2] = np.nan     # a gap
+    return world, acc, rate
+
+
+def test_centre_terms_made_in_shares_at_the_measured_rows_are_the_reference_there():
+    rng = np.random.default_rng(5)
+    world, acc, rate = _inputs(rng)
+    rows = np.concatenate([[0, LOWPASS_FRAMES, LOWPASS_FRAMES + 1], np.arange(20, 230, 5), [229]])
+    a_all, b_all = centre_terms(world, acc, rate, 0.01)
+    # Per frame in three shares (a live bin's steps), then low-passed at the rows alone.
+    parts = [frame_terms(world, acc, rate, 0.01, slice(lo, hi)) for lo, hi in ((0, 77), (77, 154), (154, 230))]
+    a = lowpass_at(np.concatenate([p[0] for p in parts]), rows)
+    b = lowpass_at(np.concatenate([p[1] for p in parts]), rows)
+    assert a.shape == (len(rows),) + a_all.shape[1:] and b.shape == (len(rows),) + b_all.shape[1:]
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(a_all[rows]))
+    np.testing.assert_array_equal(np.isnan(b), np.isnan(b_all[rows]))
+    # The triangle's reach at the ends (the angular acceleration has none at the first frame).
+    assert np.isnan(a[:2]).all() and np.isfinite(a[2, 0]).all() and np.isnan(a[-1]).all()
+    assert np.isnan(a[:, 2][np.abs(rows - 101) <= LOWPASS_FRAMES + 1]).all()
+    np.testing.assert_allclose(np.nan_to_num(a), np.nan_to_num(a_all[rows]), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.nan_to_num(b), np.nan_to_num(b_all[rows]), rtol=0, atol=1e-9)
+
+
+def test_an_edge_measured_from_its_joint_centre_terms_as_the_reference_measures_it():
+    """joint_accel.edge_measurement (a live tick's) against drift.bin_measurements with an
+    EdgeAccel, for one bin of one edge: the same measurement and information; too few frames with
+    every term: None (the reference measures the edge by its orientations then)."""
+    rng = np.random.default_rng(8)
+    rows = 40
+    a_p, a_c = rng.normal(0.0, 4.0, (2, rows, 3, 3))
+    b_p, b_c = rng.normal(0.0, 3.0, (2, rows, 3))
+    a_p[3] = np.nan                      # a frame without a term
+    prior = rng.normal(0.0, 0.1, 6)
+    times = np.arange(rows) * 0.05
+    edge = Edge(0, 1, 1, ["l_knee"], np.array([0.0, 0.0, 0.0, 1.0]), np.full(3, -1.0), np.full(3, 1.0),
+                np.zeros(3, bool), math.inf)
+    orientations = np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (rows, 2, 1))
+    weight = min(0.05 / CORR_S, 1.0)
+    for x in (0.0, 0.3, -2.0):
+        accel = EdgeAccel(a_p, b_p, a_c, b_c, prior, correlated=7.0)
+        bins = bin_measurements([edge], [EdgeScales()], orientations, [np.zeros(3)], times,
+                                np.full((rows, 1), x), bin_s=5.0, accel=[accel])
+        z, information = edge_measurement(a_p, b_p, a_c, b_c, prior, x, weight, 7.0)
+        assert information > 0
+        np.testing.assert_allclose([z, information], [bins.z[0, 0], bins.information[0, 0]], rtol=1e-9)
+    assert edge_measurement(a_p[:4], b_p[:4], a_c[:4], b_c[:4], prior, 0.0, weight, 7.0) is None
