@@ -17,7 +17,7 @@ between them.
 API
 - CausalWorlds(skeleton, segments, pose="tpose", rate_hz=100.0, names=None, pose_window_s=None,
   motion_s=calibration_headings.CAL_SECONDS (30 s), heading_deg=None, edges_per_tick=1,
-  auto_calibrate=True)
+  auto_calibrate=True, reference=False)
   segments: the sensors' H-Anim segments, one per column of the readings (every one assigned);
   pose_window_s: (start, end) seconds, on update's clock from the first frame, of the held pose
   (None: the stillest second of the first 10 s, as offline); rate_hz: the rate frames come at.
@@ -28,11 +28,17 @@ API
   operations; the one-off calibration fit runs inside the update that completes the buffer
   (about a second: call calibrate_now() from a worker thread instead, with auto_calibrate=False,
   to keep it off the tick); each bin's drift measurement is spread over the following ticks,
-  edges_per_tick edges at a time (each edge's joint-centre terms made when it is measured, for
-  its two sensors); with edges_per_tick=0 the caller paces them with measure(count, steps=True),
-  half an edge a call. Measured here (16 sensors, 100 Hz, idle, through live_headings.LiveWorlds
-  at 60 ticks a second): median 0.21 ms, p99 1.2 ms a tick after calibration; the calibration
-  fit 2-6 s.
+  edges_per_tick edges at a time; with edges_per_tick=0 the caller paces it with
+  measure(count, steps=True), one step a call: the bin's inputs, then every sensor's joint-centre
+  terms at once (the world orientations, TERMS_STEPS shares of the frames in closed form, the
+  low-pass at the measured rows alone: joint_accel.frame_terms, lowpass_at), then one edge a
+  step (joint_accel.edge_measurement), about 26 steps a bin of 120 ticks at 60 ticks a second.
+  Measured by bench/bench_live_heading.py (17 sensors, 100 Hz, 60 ticks a second, CPU time per
+  tick, the machine loaded): p99 1.4 ms against 2.5 ms with the reference steps in the same run
+  (median 0.25 ms both); the calibration fit 2-8 s.
+- reference=True: the pure-Python steps this replaced (each edge's joint-centre terms for its two
+  sensors over the whole bin, drift.bin_measurements with a joint_accel.EdgeAccel), which the
+  tests and the bench compare against.
 - calibrated (bool), calibration (calibration.Calibration or None), error (str: why calibration
   was refused, the reason worlds.headings_at_calibration gave, or ""), offsets_deg (S,) each
   sensor's current heading correction against the reference, drift_deg_per_min (S,) its
@@ -65,16 +71,17 @@ CORRELATED = max(CORR_S * drift.SUB_HZ, 1.0)   # joint-centre frames correlated 
 
 
 
-TERMS_STEPS = 3        # the steps a bin's per-frame joint-centre terms are made in
+TERMS_STEPS = 6        # the steps a bin's per-frame joint-centre terms are made in
 
 
 @dataclass
 class _BinTerms:
     """A bin's inputs to the joint-centre terms, and the terms as they are made: every sensor's
-    at once (a sensor serves up to four edges), per frame in TERMS_STEPS steps of frames, then
-    low-passed at the measured rows alone, each a step of its own before the first edge's."""
-    turned: np.ndarray  # (F, S, 4) float64 readings turned into the reference sensor's world
-    to_hanim: np.ndarray  # (4,) the calibration's world_to_hanim
+    at once (a sensor serves up to four edges): the world orientations, then per frame in
+    TERMS_STEPS steps of frames, then low-passed at the measured rows alone (b, then A), each a
+    step of its own before the first edge's."""
+    readings: np.ndarray  # (F, S, 4) float32 each sensor's, in its own world
+    to_hanim: np.ndarray  # (S, 4) q_HW Z(-δ_i): each sensor's world into H-Anim's
     acc: np.ndarray     # (F, S, 3)
     rate: np.ndarray    # (F, S, 3)
     rows: np.ndarray    # the frames measured
@@ -89,7 +96,7 @@ class _BinTerms:
         """The next step of the terms: the world orientations, a share of the frames, or the
         low-pass once all are made."""
         if self.world is None:
-            self.world = qmath.mul(self.to_hanim, self.turned)
+            self.world = qmath.mul(self.to_hanim[None], self.readings.astype(np.float64))
             return
         count = len(self.world)
         if self.frame_a is None:
@@ -101,8 +108,11 @@ class _BinTerms:
             self.frame_a[part], self.frame_b[part] = frame_terms(self.world, self.acc, self.rate, dt, part)
             self.made = end
             return
-        self.a, self.b = lowpass_at(self.frame_a, self.rows), lowpass_at(self.frame_b, self.rows)
-        self.frame_a = self.frame_b = self.world = self.turned = None
+        if self.b is None:   # the low-pass in two steps, b's (the lighter) first
+            self.b = lowpass_at(self.frame_b, self.rows)
+            return
+        self.a = lowpass_at(self.frame_a, self.rows)
+        self.frame_a = self.frame_b = self.world = self.readings = None
 
 
 class CausalWorlds:
@@ -278,9 +288,9 @@ class CausalWorlds:
 
     def measure(self, count: int, steps: bool = False) -> int:
         """Measures up to `count` edges of the last bin (update() does edges_per_tick of them
-        itself; with edges_per_tick=0 the caller paces them). With steps, `count` is in half
-        edges: an edge's joint-centre terms are one step, its measurement the next. Returns how
-        many edges are still due."""
+        itself; with edges_per_tick=0 the caller paces them). With steps, `count` is in steps:
+        the bin's inputs, each step of the joint-centre terms (_BinTerms.step) and each edge's
+        measurement are one step each. Returns how many edges are still due."""
         for _ in range(count):
             if self._due_bin is not None:   # the bin's inputs first (a step of their own)
                 self._queue(*self._due_bin)
@@ -341,14 +351,16 @@ class CausalWorlds:
         """The bin's inputs from its frames: calibrated orientations (and joint-centre terms'
         inputs) at `rows`."""
         readings, acc, rate = columns
-        turned = qmath.mul(turn_about_z(-self._relative)[None], readings.astype(np.float64))
-        view = Frames(times[rows], turned[rows].astype(np.float32), list(self.names), list(self.segments))
+        turn = turn_about_z(-self._relative)
+        turned = qmath.mul(turn[None], readings[rows].astype(np.float64))
+        view = Frames(times[rows], turned.astype(np.float32), list(self.names), list(self.segments))
         orientations = calibrated_orientations(self.calibration, view)
         terms = None
         if any(lever is not None for lever in self._levers) and np.isfinite(acc).any():
             # The joint-centre terms are made in a step of their own (measure()), for every
             # sensor at once: the work is spread over the ticks with the measurements.
-            terms = _BinTerms(turned, np.asarray(self.calibration.world_to_hanim, np.float64), acc, rate, rows)
+            to_hanim = qmath.mul(np.asarray(self.calibration.world_to_hanim, np.float64)[None], turn)
+            terms = _BinTerms(readings, to_hanim, acc, rate, rows)
         centre = float(times[rows].mean())
         self._pending = [(k, orientations, terms, times[rows], centre)
                          for k in range(len(self._edges)) if self._edges[k].constrained]

@@ -93,7 +93,7 @@ class LiveWorlds:
     sensor_ids[k] is the id of the sensor on segments[k]. The first feed() starts at
     `since_ns`, the start of the held pose, which ends at pose_end_ns; after motion_s of motion
     the estimator calibrates (once, inside that feed: about a second), then follows each
-    sensor's drift, half a joint's measurement a feed. `offsets` (S,) radians, `drift_deg_per_min` (S,), `calibration`, `error`
+    sensor's drift, one step of a bin's measurement a feed (CausalWorlds.measure). `offsets` (S,) radians, `drift_deg_per_min` (S,), `calibration`, `error`
     are the estimator's, in this object's sensor order."""
 
     def __init__(self, skeleton, sensor_ids: Sequence[int], segments: Sequence[str],
@@ -144,7 +144,8 @@ class LiveWorlds:
         arrival = np.asarray(samples["arrival_ns"], np.int64)
         if not len(arrival):
             return 0
-        due = np.arange(self.next_ns, int(arrival.max()) - self.lag_ns + 1, self.step_ns, dtype=np.int64)
+        latest, earliest = int(arrival.max()), int(arrival.min())
+        due = np.arange(self.next_ns, latest - self.lag_ns + 1, self.step_ns, dtype=np.int64)
         if not len(due):
             self._tail = {k: samples[k] for k in keys}
             return 0
@@ -154,8 +155,8 @@ class LiveWorlds:
         # np.clip's checks cost more than the two ufuncs on a tick's few hundred samples
         column = self._column_of[np.minimum(np.maximum(ids, 0), MAX_SENSOR_IDS - 1)]
         ours = np.flatnonzero(column >= 0)
-        span = int(max(due[-1], arrival.max()) - min(due[0], arrival.min())) + 1
-        base = min(int(due[0]), int(arrival.min()))
+        span = max(int(due[-1]), latest) - min(int(due[0]), earliest) + 1
+        base = min(int(due[0]), earliest)
         ordered = column[ours] * span + (arrival[ours] - base)
         order = np.argsort(ordered, kind="stable")
         ordered, rows = ordered[order], ours[order]
@@ -179,7 +180,7 @@ class LiveWorlds:
         for g, t in enumerate(due):
             self.estimator.update((t - self.since_ns) * 1e-9, grid[0][g], grid[1][g], grid[2][g],
                                   turned=False)
-        self.estimator.measure(1, steps=True)   # half a joint's measurement a feed: ticks stay light
+        self.estimator.measure(1, steps=True)   # one step of a bin's measurement a feed: ticks stay light
         self.next_ns = int(due[-1]) + self.step_ns
         later = arrival > due[-1]
         self._tail = {k: np.asarray(samples[k])[later] for k in keys}
