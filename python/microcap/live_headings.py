@@ -93,7 +93,7 @@ class LiveWorlds:
     sensor_ids[k] is the id of the sensor on segments[k]. The first feed() starts at
     `since_ns`, the start of the held pose, which ends at pose_end_ns; after motion_s of motion
     the estimator calibrates (once, inside that feed: about a second), then follows each
-    sensor's drift, half a joint's measurement a feed. `offsets` (S,) radians, `drift_deg_per_min` (S,), `calibration`, `error`
+    sensor's drift, one step of a bin's measurement a feed (CausalWorlds.measure). `offsets` (S,) radians, `drift_deg_per_min` (S,), `calibration`, `error`
     are the estimator's, in this object's sensor order."""
 
     def __init__(self, skeleton, sensor_ids: Sequence[int], segments: Sequence[str],
@@ -144,16 +144,19 @@ class LiveWorlds:
         arrival = np.asarray(samples["arrival_ns"], np.int64)
         if not len(arrival):
             return 0
-        due = np.arange(self.next_ns, int(arrival.max()) - self.lag_ns + 1, self.step_ns, dtype=np.int64)
+        latest, earliest = int(arrival.max()), int(arrival.min())
+        due = np.arange(self.next_ns, latest - self.lag_ns + 1, self.step_ns, dtype=np.int64)
         if not len(due):
             self._tail = {k: samples[k] for k in keys}
             return 0
         # Each sensor's latest sample at each instant, all at once: the samples sorted by
         # (column, arrival), searched for (column, instant) keys.
-        column = self._column_of[np.clip(np.asarray(samples["sensor_id"], np.int64), 0, MAX_SENSOR_IDS - 1)]
+        ids = np.asarray(samples["sensor_id"], np.int64)
+        # np.clip's checks cost more than the two ufuncs on a tick's few hundred samples
+        column = self._column_of[np.minimum(np.maximum(ids, 0), MAX_SENSOR_IDS - 1)]
         ours = np.flatnonzero(column >= 0)
-        span = int(max(due[-1], arrival.max()) - min(due[0], arrival.min())) + 1
-        base = min(int(due[0]), int(arrival.min()))
+        span = max(int(due[-1]), latest) - min(int(due[0]), earliest) + 1
+        base = min(int(due[0]), earliest)
         ordered = column[ours] * span + (arrival[ours] - base)
         order = np.argsort(ordered, kind="stable")
         ordered, rows = ordered[order], ours[order]
@@ -162,18 +165,22 @@ class LiveWorlds:
         at = np.searchsorted(ordered, wanted, side="right") - 1
         found = (at >= 0) & (ordered[np.maximum(at, 0)] // span == np.arange(count)[None, :]) \
             if len(ordered) else np.zeros(wanted.shape, bool)
-        pick = rows[np.maximum(at, 0)] if len(rows) else None
-        columns = (samples["orientation"], *measured_motion(samples))
         grid = []
-        for source, last in zip(columns, self.last):
-            taken = np.asarray(source, np.float32)[pick] if pick is not None else last[None]
-            out = np.where(found[..., None], taken, last[None])
+        if len(rows):
+            pick = rows[np.maximum(at, 0)]
+            taken = {k: np.asarray(samples[k])[pick] for k in ("orientation", "fields", "acceleration",
+                                                               "angular_rate")}
+            columns = (taken["orientation"], *measured_motion(taken))   # only the samples taken
+        else:
+            columns = [last[None] for last in self.last]
+        for taken, last in zip(columns, self.last):
+            out = np.where(found[..., None], taken, last[None]).astype(np.float32, copy=False)
             last[:] = out[-1]
             grid.append(out)
         for g, t in enumerate(due):
             self.estimator.update((t - self.since_ns) * 1e-9, grid[0][g], grid[1][g], grid[2][g],
                                   turned=False)
-        self.estimator.measure(1, steps=True)   # half a joint's measurement a feed: ticks stay light
+        self.estimator.measure(1, steps=True)   # one step of a bin's measurement a feed: ticks stay light
         self.next_ns = int(due[-1]) + self.step_ns
         later = arrival > due[-1]
         self._tail = {k: np.asarray(samples[k])[later] for k in keys}
