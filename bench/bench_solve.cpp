@@ -1,7 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
 // The whole solve on LOA-1 (17 sensors -> calibrated segment orientations -> local rotations ->
 // restricted -> forward kinematics), frames per second on one core, beside forward kinematics
-// alone and the scalar reference solve, all measured in the same run. Each path of the job
+// alone and the scalar reference solve, all measured in the same run. The restriction runs both
+// ways: redistributed (the default: what a joint may not take goes to its parent's twist) and
+// clipped joint by joint ("_clip", the projection before issue 14, the baseline). Each path of the job
 // (scalar, SSE2 blocks of 4 frames, AVX2 blocks of 8) is measured too, on two takes: random
 // 30-degree local rotations, and a "realistic" one (see Take).
 #include <benchmark/benchmark.h>
@@ -93,8 +95,9 @@ struct Take {
     removed.resize(frames * joints);
     flags.resize(frames);
   }
-  SolveJob job(std::size_t frames, bool restrict_dofs) {
+  SolveJob job(std::size_t frames, bool restrict_dofs, bool redistribute = true) {
     SolveJob j;
+    j.redistribute = redistribute;
     j.skeleton = &loa1();
     j.world_to_hanim = world_to_hanim;
     j.sensor_joints = sensor_joints;
@@ -118,9 +121,9 @@ void report(benchmark::State& state, std::size_t frames) {
 
 constexpr std::size_t kFrames = 4096;
 
-void BM_Solve(benchmark::State& state, bool restrict_dofs) {
+void BM_Solve(benchmark::State& state, bool restrict_dofs, bool redistribute) {
   Take take(kFrames);
-  const SolveJob job = take.job(kFrames, restrict_dofs);
+  const SolveJob job = take.job(kFrames, restrict_dofs, redistribute);
   for (auto _ : state) {
     job.Run();
     benchmark::DoNotOptimize(take.position.data());
@@ -156,9 +159,10 @@ void BM_ForwardKinematicsOnly(benchmark::State& state) {
 }
 
 // One path of the job (lowered to what the CPU has), on the random or the realistic take.
-void BM_SolvePath(benchmark::State& state, detail::Isa isa, bool restrict_dofs, bool realistic) {
+void BM_SolvePath(benchmark::State& state, detail::Isa isa, bool restrict_dofs, bool realistic,
+                  bool redistribute = true) {
   Take take(kFrames, realistic);
-  const SolveJob job = take.job(kFrames, restrict_dofs);
+  const SolveJob job = take.job(kFrames, restrict_dofs, redistribute);
   for (auto _ : state) {
     detail::run_solve(job, isa);
     benchmark::DoNotOptimize(take.position.data());
@@ -171,17 +175,22 @@ void BM_SolvePath(benchmark::State& state, detail::Isa isa, bool restrict_dofs, 
   report(state, kFrames);
 }
 
-BENCHMARK_CAPTURE(BM_Solve, restricted, true);
-BENCHMARK_CAPTURE(BM_Solve, unrestricted, false);
+BENCHMARK_CAPTURE(BM_Solve, restricted, true, true);
+BENCHMARK_CAPTURE(BM_Solve, restricted_clip, true, false);
+BENCHMARK_CAPTURE(BM_Solve, unrestricted, false, true);
 BENCHMARK_CAPTURE(BM_SolvePath, avx2_restricted, detail::Isa::avx2, true, false);
+BENCHMARK_CAPTURE(BM_SolvePath, avx2_restricted_clip, detail::Isa::avx2, true, false, false);
 BENCHMARK_CAPTURE(BM_SolvePath, avx2_unrestricted, detail::Isa::avx2, false, false);
 BENCHMARK_CAPTURE(BM_SolvePath, sse2_restricted, detail::Isa::sse2, true, false);
 BENCHMARK_CAPTURE(BM_SolvePath, sse2_unrestricted, detail::Isa::sse2, false, false);
 BENCHMARK_CAPTURE(BM_SolvePath, scalar_restricted, detail::Isa::scalar, true, false);
 BENCHMARK_CAPTURE(BM_SolvePath, scalar_unrestricted, detail::Isa::scalar, false, false);
 BENCHMARK_CAPTURE(BM_SolvePath, avx2_restricted_realistic, detail::Isa::avx2, true, true);
+BENCHMARK_CAPTURE(BM_SolvePath, avx2_restricted_realistic_clip, detail::Isa::avx2, true, true, false);
 BENCHMARK_CAPTURE(BM_SolvePath, sse2_restricted_realistic, detail::Isa::sse2, true, true);
+BENCHMARK_CAPTURE(BM_SolvePath, sse2_restricted_realistic_clip, detail::Isa::sse2, true, true, false);
 BENCHMARK_CAPTURE(BM_SolvePath, scalar_restricted_realistic, detail::Isa::scalar, true, true);
+BENCHMARK_CAPTURE(BM_SolvePath, scalar_restricted_realistic_clip, detail::Isa::scalar, true, true, false);
 BENCHMARK(BM_SolveReference);
 BENCHMARK(BM_ForwardKinematicsOnly);
 

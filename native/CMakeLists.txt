@@ -33,6 +33,7 @@ target_link_libraries(microcap_body PUBLIC glm::glm microcap_simd PRIVATE nlohma
 
 microcap_library(microcap_solve
   src/solve/solve.cpp
+  src/solve/solve_reference.cpp
   src/solve/solve_simd.cpp
 )
 target_link_libraries(microcap_solve PUBLIC microcap_body)

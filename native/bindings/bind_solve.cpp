@@ -89,7 +89,8 @@ void microcap::bind::bind_solve(py::module_& m) {
   m.def("solve", [](const Skeleton& sk, const FloatArray& world_to_hanim, const py::sequence& assignment,
                     const FloatArray& mountings, const FloatArray& readings,
                     const std::optional<FloatArray>& root_translations, bool restrict_dofs,
-                    float limit_report_angle, const std::optional<py::array>& hold) {
+                    float limit_report_angle, const std::optional<py::array>& hold,
+                    bool redistribute) {
     const std::vector<JointIndex> sensor_joints = sensor_joints_of(sk, assignment);
     const auto sensors = py::ssize_t(sensor_joints.size());
     const auto joints = py::ssize_t(sk.joint_count());
@@ -112,6 +113,7 @@ void microcap::bind::bind_solve(py::module_& m) {
     job.sensor_joints = sensor_joints;
     job.mountings = {quats(mountings, "mountings"), std::size_t(sensors)};
     job.restrict_dofs = restrict_dofs;
+    job.redistribute = redistribute;
     job.limit_report_angle = limit_report_angle;
     job.frame_count = std::size_t(frames);
     job.readings = {quats(readings, "readings"), std::size_t(frames * sensors)};
@@ -134,9 +136,12 @@ void microcap::bind::bind_solve(py::module_& m) {
   }, py::arg("skeleton"), py::arg("world_to_hanim"), py::arg("assignment"), py::arg("mountings"),
      py::arg("readings"), py::arg("root_translations") = py::none(), py::arg("restrict") = true,
      py::arg("limit_report_angle") = 0.1745329f, py::arg("hold") = py::none(),
+     py::arg("redistribute") = true,
      "Solves frames of readings (F, S, 4) q_WS (NaN: no sample) into the skeleton's pose: "
      "segment orientation q_HW q_WS q_SB, local joint rotations, restriction to each joint's "
-     "degrees of freedom (restrict=True), forward kinematics. Returns a dict of local_rotations, "
+     "degrees of freedom (restrict=True; redistribute=True hands what a joint may not take to "
+     "its parent's twist, False clips each joint on its own), forward kinematics. Returns a "
+     "dict of local_rotations, "
      "world_rotations (F, J, 4), world_positions (F, J, 3), removed_angles (F, J) radians, flags "
      "(F,) (1 sensor missing, 2 limited, 4 root held) and hold (J, 4): pass it back to carry "
      "held poses across calls.");

@@ -78,3 +78,46 @@ def summary(errors: Dict[str, np.ndarray]) -> dict:
     return {"mean": float(table.mean()), "worst": float(table.max()),
             "worst_frame_mean": float(table.mean(axis=1).max()),
             "per_bone": {b: float(e.mean()) for b, e in errors.items()}}
+
+
+# The points the redistribution must keep where the sensors put them (issue 14): fingertips and
+# toe tips of LOA-1 (rigs/hanim/loa1.json sites).
+LIMB_END_SITES = ("l_carpal_distal_phalanx_3_tip", "r_carpal_distal_phalanx_3_tip",
+                  "l_forefoot_tip", "r_forefoot_tip")
+
+
+def site_positions(skeleton, world_rotations: np.ndarray, world_positions: np.ndarray,
+                   sites: Sequence[str] = LIMB_END_SITES) -> np.ndarray:
+    """(F, len(sites), 3) positions of the skeleton's named sites in a solve's pose."""
+    names = list(skeleton.site_names)
+    index = [names.index(s) for s in sites]
+    joints = np.asarray(skeleton.site_joints)[index]
+    offsets = np.asarray(skeleton.site_positions)[index] - np.asarray(skeleton.rest_positions)[joints]
+    rot = np.ascontiguousarray(world_rotations[:, joints], np.float32)
+    return world_positions[:, joints] + quat.rotate(rot, np.broadcast_to(offsets.astype(np.float32), rot.shape[:-1] + (3,)).copy())
+
+
+def planted_foot_slide(skeleton, reference: tuple, solved: tuple) -> np.ndarray:
+    """How far the planted foot slides with root motion on (microcap.root_motion), metres per
+    frame: (world_rotations, world_positions) of a `reference` solve (root at rest) say when a
+    foot is planted (its contact share above 0.9 on two frames running, the same lowest point on
+    both); for those frames, the horizontal motion of that point of the `solved` foot, with the
+    solved pose's own root path from foot contact."""
+    from .root_motion import _FootPoints, foot_contact_root_motion
+
+    points = _FootPoints(skeleton)
+    ref_points = points(*reference)
+    _, left_share = foot_contact_root_motion(skeleton, *reference)
+    shares = np.stack([left_share, 1.0 - left_share], axis=1)              # (F, 2)
+    lowest = np.argmin(ref_points[..., 1], axis=-1)                         # (F, 2)
+    root, _ = foot_contact_root_motion(skeleton, *solved)
+    world = points(*solved) + root[:, None, None, :]
+    slides = []
+    for foot in range(2):
+        planted = (shares[:-1, foot] > 0.9) & (shares[1:, foot] > 0.9) & \
+                  (lowest[:-1, foot] == lowest[1:, foot])
+        k = np.flatnonzero(planted)
+        p = lowest[k, foot]
+        moved = world[k + 1, foot, p] - world[k, foot, p]
+        slides.append(np.hypot(moved[:, 0], moved[:, 2]))
+    return np.concatenate(slides)

@@ -121,22 +121,22 @@ def _pose_locals(skeleton, kind: str) -> np.ndarray:
     return out
 
 
-def performance_parameters(times, skeleton):
-    """(F, J, 3) joint-frame swing-twist parameters (degrees) and the root's heading and forward
-    lean (F,), (F,) degrees: the choreography of the module docstring."""
-    t = np.asarray(times, np.float64)
-    names = list(skeleton.joint_names)
+def pose_parameters(skeleton, kind: str) -> np.ndarray:
+    """(J, 3) joint-frame swing-twist parameters (degrees) of one of the rig's poses."""
     frames = np.asarray(skeleton.joint_frames, np.float64)
-    J = len(names)
+    local = _pose_locals(skeleton, kind)
+    q_joint = qmath.mul(qmath.mul(qmath.conj(frames), local), frames)
+    return np.degrees(_swing_twist_params(q_joint))
+
+
+def held_then_relaxed(t, skeleton):
+    """The opening every procedural motion shares: the T-pose held to 2 s, then by 3 s a relaxed
+    stand. Returns the (F, J, 3) parameters (degrees), add(joint, axis, value) adding to them, and
+    the knee's rest bend (degrees) the poses straighten."""
+    names = list(skeleton.joint_names)
     ix = {n: i for i, n in enumerate(names)}
-
-    def params_of(kind):
-        local = _pose_locals(skeleton, kind)
-        q_joint = qmath.mul(qmath.mul(qmath.conj(frames), local), frames)
-        return np.degrees(_swing_twist_params(q_joint))
-
-    n_pose, t_pose = params_of("npose"), params_of("tpose")
-    P = np.broadcast_to(n_pose, (len(t), J, 3)).copy()
+    n_pose, t_pose = pose_parameters(skeleton, "npose"), pose_parameters(skeleton, "tpose")
+    P = np.broadcast_to(n_pose, (len(t), len(names), 3)).copy()
 
     def add(joint, axis, value):
         P[:, ix[joint], "xyz".index(axis)] += value
@@ -153,7 +153,15 @@ def performance_parameters(times, skeleton):
     knee_rest_bend = -float(n_pose[ix["l_knee"], 2])
     for side in ("l", "r"):
         add(f"{side}_talocrural", "z", knee_rest_bend * relaxed)
+    return P, add, knee_rest_bend
 
+
+def performance_parameters(times, skeleton):
+    """(F, J, 3) joint-frame swing-twist parameters (degrees) and the root's heading and forward
+    lean (F,), (F,) degrees: the choreography of the module docstring."""
+    t = np.asarray(times, np.float64)
+    ix = {n: i for i, n in enumerate(skeleton.joint_names)}
+    P, add, knee_rest_bend = held_then_relaxed(t, skeleton)
     lean = np.zeros(len(t))
     heading = np.zeros(len(t))
 
@@ -220,10 +228,11 @@ def performance_parameters(times, skeleton):
     return P, heading, lean
 
 
-def performance_local_rotations(times, skeleton):
+def performance_local_rotations(times, skeleton, parameters=None):
     """(F, J, 4) float64 local rotations x y z w of the performance at `times` on `skeleton`
-    (without the root translation)."""
-    P, heading, lean = performance_parameters(times, skeleton)
+    (without the root translation); `parameters` another choreography in the form of
+    performance_parameters (microcap.offhinge)."""
+    P, heading, lean = (parameters or performance_parameters)(times, skeleton)
     frames = np.asarray(skeleton.joint_frames, np.float64)
     local = _compose(np.radians(P), frames)
     # The root: heading about +Y, then a forward lean about +X (the body's own pitch).
@@ -238,9 +247,11 @@ def performance_local_rotations(times, skeleton):
     return local
 
 
-def performance_motion(rate_hz: float = DEFAULT_RATE_HZ, skeleton=None, duration_s: float = DURATION_S):
+def performance_motion(rate_hz: float = DEFAULT_RATE_HZ, skeleton=None, duration_s: float = DURATION_S,
+                       local_rotations=None):
     """The built-in performance as a microcap.motion.Motion on `skeleton` (default LOA-1), with
-    its root path from foot contact."""
+    its root path from foot contact. `local_rotations(times, skeleton)` makes another procedural
+    motion the same way (microcap.offhinge)."""
     from ._core import forward_kinematics
     from .motion import Motion
     from .rig import load_skeleton
@@ -250,7 +261,7 @@ def performance_motion(rate_hz: float = DEFAULT_RATE_HZ, skeleton=None, duration
         raise ValueError(f"rate must be a positive number, got {rate_hz!r}")
     sk = skeleton if skeleton is not None else load_skeleton("hanim/loa1")
     times = np.arange(int(round(duration_s * rate_hz)) + 1) / rate_hz
-    local = np.ascontiguousarray(performance_local_rotations(times, sk), np.float32)
+    local = np.ascontiguousarray((local_rotations or performance_local_rotations)(times, sk), np.float32)
     world_rot, world_pos = forward_kinematics(sk, local, np.zeros((len(times), 3), np.float32))
     root, _ = foot_contact_root_motion(sk, world_rot, world_pos)
     return Motion.from_local(sk, times, local, root)

@@ -40,14 +40,17 @@ class SolveFlags(enum.IntFlag):
     native solver's values, so `flags & SolveFlags.LIMITED` works on its uint32 arrays."""
     NONE = 0
     SENSOR_MISSING = int(_core.SOLVE_SENSOR_MISSING)  # a sensor had no sample: its joint held
-    LIMITED = int(_core.SOLVE_LIMITED)                # a joint lost more than 10 deg to its limits
+    LIMITED = int(_core.SOLVE_LIMITED)                # a segment left > 10 deg off by the limits
     NO_ROOT = int(_core.SOLVE_NO_ROOT)                # nothing sensed the root: it held
 
 
 def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = True,
-          filter_mode: str = "off", amount: float = 0.5, root_translations=None) -> dict:
+          filter_mode: str = "off", amount: float = 0.5, root_translations=None,
+          redistribute: bool = True) -> dict:
     """Solves every frame: readings -> (filtered) -> segment orientations -> local rotations ->
-    restricted -> forward kinematics. Returns local_rotations, world_rotations (F, J, 4),
+    restricted -> forward kinematics. With restrict, what a joint's limits forbid goes to its
+    parent's twist (redistribute, docs/dynamics.md), or is clipped off each joint on its own
+    (redistribute=False, the restriction before issue 14). Returns local_rotations, world_rotations (F, J, 4),
     world_positions (F, J, 3), removed_angles (F, J) radians, flags (F,) (SolveFlags) and hold
     (J, 4), plus "times" and "joint_names". Sensors are matched to the calibration by segment."""
     frames = frames.assigned(skeleton)
@@ -62,7 +65,7 @@ def solve(skeleton, calibration: Calibration, frames: Frames, restrict: bool = T
         readings = _core.filter_orientations(readings, filter_mode, amount, frames.frame_time)
     out = _core.solve(skeleton, calibration.world_to_hanim, calibration.segments,
                       calibration.mountings, readings, root_translations=root_translations,
-                      restrict=restrict)
+                      restrict=restrict, redistribute=redistribute)
     out["times"] = frames.times
     out["joint_names"] = list(skeleton.joint_names)
     return out

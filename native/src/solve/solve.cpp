@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <numbers>
 #include <vector>
 
 #include "microcap/body/dynamics.h"
@@ -248,7 +249,7 @@ inline void sincos_0_pi(float x, float& s, float& c) {
 // transcendental functions as polynomials, so a joint at its limits (locked axes are, in every
 // frame, by noise) costs no libm call. Tests compare it with restrict_rotation().
 inline Quat restrict_fast(const Quat& local, const JointLimits& l, const JointDof& dof,
-                          float* removed) {
+                          float* removed, bool* fell_back = nullptr) {
   if (l.free) {
     *removed = 0.0f;
     return local;
@@ -257,7 +258,10 @@ inline Quat restrict_fast(const Quat& local, const JointLimits& l, const JointDo
   if (q.w < 0.0f) q = -q;
   // q = swing * twist, twist = (w, x, 0, 0) / tn about X, swing = q * twist* = (tn, 0, sy, sz).
   const float tn = std::sqrt(q.w * q.w + q.x * q.x);
-  if (tn < 1e-4f) return restrict_rotation(local, l.frame, dof, removed);  // a half-turn swing
+  if (tn < 1e-4f) {  // a half-turn swing
+    if (fell_back) *fell_back = true;
+    return restrict_rotation(local, l.frame, dof, removed);
+  }
   const float inv = 1.0f / tn;
   float tw = q.w * inv, tx = q.x * inv;
   const float sy = (q.y * q.w - q.z * q.x) * inv;
@@ -302,11 +306,84 @@ inline Quat restrict_fast(const Quat& local, const JointLimits& l, const JointDo
 // detail::solve_local(), inlined into the scalar frame loop: the kernels' fallback and the scalar
 // path are this one piece of code.
 [[gnu::always_inline]] inline Quat local_of(const detail::SolvePlan& plan, std::size_t j,
-                                            const Quat& raw_parent, const Quat& raw, float* removed) {
+                                            const Quat& raw_parent, const Quat& raw, float* removed,
+                                            bool* fell_back = nullptr) {
   *removed = 0.0f;
   if (j == 0) return glm::normalize(raw);
   const Quat free_local = glm::normalize(conjugate(raw_parent) * raw);
-  return restrict_fast(free_local, plan.limits[j], plan.dofs[j], removed);
+  return restrict_fast(free_local, plan.limits[j], plan.dofs[j], removed, fell_back);
+}
+
+// 2 atan2(|x|, w) with the sign of x, for w >= 0 and (x, w) not both 0: a twist's angle.
+inline float signed_twist(float x, float w) {
+  const float a = 2.0f * atan2_positive(std::abs(x), w);
+  return x < 0.0f ? -a : a;
+}
+
+// The redistribution's residual (docs/dynamics.md): the angle between the segment the sensor gave
+// (`target`) and the one solved, by direction or, for whole_orientation segments, orientation.
+inline float residual_of(const detail::SolvePlan& plan, std::size_t j, const Quat& target,
+                         const Quat& world_j) {
+  if (plan.limits[j].free) return 0.0f;
+  float a, c;
+  if (plan.share.whole_orientation[j]) {
+    const Quat diff = conjugate(target) * world_j;
+    a = std::sqrt(diff.x * diff.x + diff.y * diff.y + diff.z * diff.z), c = std::abs(diff.w);
+  } else {
+    const Vec3 d = rotate(world_j, plan.share.bone_axis[j]), t = rotate(target, plan.share.bone_axis[j]);
+    a = glm::length(d - t), c = glm::length(d + t);  // 2 sin, 2 cos of half the angle
+  }
+  return a + c > 0.0f ? 2.0f * atan2_positive(a, c) : 0.0f;
+}
+
+// What joint j's box forbids, handed to its parent p's twist by damped least squares
+// (docs/dynamics.md): kShareSteps Gauss-Newton steps on the parent's twist alpha, each followed by
+// j's restriction against the twisted parent. Leaves everything as it was when a restriction on
+// the way needs the exact fallback (a half-turn swing, where swing and twist are ill-defined).
+// The kernels do the same per lane (solve_simd.cpp).
+void share_with_parent(const detail::SolvePlan& plan, std::size_t j, std::size_t p,
+                       const Quat& target, Quat& local_p, Quat& world_p, Quat& local_j) {
+  using detail::kShareDamping;
+  const JointLimits& lp = plan.limits[p];
+  Quat q = lp.frame_conj * local_p * lp.frame;
+  if (q.w < 0.0f) q = -q;
+  if (q.w * q.w + q.x * q.x < 1e-8f) return;
+  const float twist = signed_twist(q.x, q.w);
+  const DofRange& range = plan.dofs[p].axes[0];
+  const float lo = std::max(range.min - twist, -detail::kSolvePi);
+  const float hi = std::min(range.max - twist, detail::kSolvePi);
+  const Vec3 bp = plan.share.bone_axis[p], bj = plan.share.bone_axis[j];
+  const Vec3 dp = rotate(world_p, bp), want = rotate(target, bj);
+  const bool whole = plan.share.whole_orientation[j];
+  float alpha = 0.0f;
+  Quat wp = world_p, lj = local_j, turn(1.0f, 0.0f, 0.0f, 0.0f);
+  Quat wj = wp * lj;
+  for (int step = 0; step < detail::kShareSteps; ++step) {
+    const Vec3 d = rotate(wj, bj);
+    const Vec3 jd = glm::cross(dp, d);
+    float num = glm::dot(jd, want - d) - kShareDamping * kShareDamping * alpha;
+    float den = glm::dot(jd, jd) + kShareDamping * kShareDamping;
+    if (whole) {  // the orientation's rows: the rotation from solved to sensor, about dp
+      Quat r = target * conjugate(wj);
+      if (r.w < 0.0f) r = -r;
+      num += 2.0f * (dp.x * r.x + dp.y * r.y + dp.z * r.z);
+      den += 1.0f;
+    }
+    alpha = std::clamp(alpha + num / den, lo, hi);
+    float sh, ch;
+    detail::sincos_series(0.5f * alpha, sh, ch);
+    turn = Quat(ch, bp.x * sh, bp.y * sh, bp.z * sh);
+    wp = world_p * turn;
+    float removed;
+    bool fell_back = false;
+    lj = restrict_fast(glm::normalize(conjugate(wp) * target), plan.limits[j], plan.dofs[j],
+                       &removed, &fell_back);
+    if (fell_back) return;
+    wj = wp * lj;
+  }
+  local_p = local_p * turn;
+  world_p = wp;
+  local_j = lj;
 }
 
 // Each reading's segment orientation composes as q_HW * q_WS * q_SB. Frames [first, last) one
@@ -327,6 +404,10 @@ void solve_frames_scalar(const detail::SolvePlan& plan, std::size_t first, std::
     for (std::size_t j = 0; j < joints; ++j) {
       const std::int16_t s = plan.sensor[j];
       const std::size_t p = j == 0 ? 0 : std::size_t(plan.parents[j]);
+      // What joint j turns against: its parent's sensor orientation (clip), or its parent as
+      // solved (redistribute).
+      const Quat& base = plan.redistribute && j > 0 ? world[p] : raw[p];
+      bool held = false;
       if (s >= 0 && is_unit(reading[s])) {
         raw[j] = job.world_to_hanim * reading[s] * job.mountings[std::size_t(s)];
       } else if (j == 0) {
@@ -335,13 +416,22 @@ void solve_frames_scalar(const detail::SolvePlan& plan, std::size_t first, std::
         flags |= kSolveNoRoot | (s >= 0 ? kSolveSensorMissing : 0u);
       } else if (s >= 0) {
         // A sensor without a reading: its joint holds its last local rotation.
-        raw[j] = raw[p] * plan.previous_local(f, j);
+        raw[j] = base * plan.previous_local(f, j);
         flags |= kSolveSensorMissing;
+        held = true;
       } else {
-        raw[j] = raw[p];  // no sensor on this segment: it follows its parent
+        raw[j] = base;  // no sensor on this segment: it follows its parent
       }
       float removed = 0.0f;
-      local[j] = local_of(plan, j, raw[p], raw[j], &removed);
+      bool fell_back = false;
+      local[j] = local_of(plan, j, base, raw[j], &removed, &fell_back);
+      if (plan.redistribute && j > 0) {
+        const std::int16_t sp = plan.share.share_parent[j];
+        if (sp >= 0 && s >= 0 && !held && !fell_back && removed > 0.0f) {
+          share_with_parent(plan, j, std::size_t(sp), raw[j], local[sp], world[sp], local[j]);
+        }
+        removed = residual_of(plan, j, raw[j], world[p] * local[j]);
+      }
       if (j == 0) {
         world[0] = local[0];
         position[0] = plan.root_rest +
@@ -388,13 +478,43 @@ SolvePlan::SolvePlan(const SolveJob& j)
       parents(j.skeleton->parents().data()),
       offsets(j.skeleton->rest_offsets().data()),
       dofs(j.skeleton->dofs().data()),
-      root_rest(j.skeleton->rest_positions()[0]) {
+      root_rest(j.skeleton->rest_positions()[0]),
+      redistribute(j.restrict_dofs && j.redistribute),
+      share(*j.skeleton) {
   const SensorTable table(joints, j.sensor_joints);
   for (std::size_t k = 0; k < joints; ++k) sensor[k] = table.of_joint[k];
   // The root's orientation: its own sensor, else the centre of gravity's.
   if (joints > 0 && sensor[0] < 0) sensor[0] = table.of_joint[std::size_t(j.skeleton->centre_of_gravity())];
   for (std::size_t k = 0; k < joints; ++k) {
     limits[k] = j.restrict_dofs ? limits_of(j.skeleton->joint_frames()[k], dofs[k]) : JointLimits{};
+  }
+  std::array<bool, kMaxJoints> sharing{};
+  for (std::size_t k = 0; k < joints; ++k) {
+    if (share.share_parent[k] < 0) continue;
+    sharing[k] = true;
+    sharing[std::size_t(share.share_parent[k])] = true;
+  }
+  for (std::size_t k = 0; k < joints && redistribute; ++k) {
+    if (sharing[k] && table.of_joint[k] >= 0) sharing_sensors[sharing_sensor_count++] = table.of_joint[k];
+  }
+}
+
+void solve_frames(const SolvePlan& plan, std::size_t first, std::size_t last) {
+  solve_frames_scalar(plan, first, last);
+}
+
+ShareTables::ShareTables(const Skeleton& sk) {
+  const std::size_t joints = sk.joint_count();
+  std::array<int, kMaxJoints> children{};
+  for (std::size_t k = 1; k < joints; ++k) ++children[std::size_t(sk.parents()[k])];
+  for (std::size_t k = 0; k < joints; ++k) {
+    bone_axis[k] = rotate(sk.joint_frames()[k], Vec3(1.0f, 0.0f, 0.0f));
+    whole_orientation[k] = children[k] != 1;
+    share_parent[k] = -1;
+    if (k == 0) continue;
+    const std::size_t p = std::size_t(sk.parents()[k]);
+    const DofRange& twist = sk.dofs()[p].axes[0];
+    if (p != 0 && children[p] == 1 && twist.min < twist.max) share_parent[k] = std::int16_t(p);
   }
 }
 
@@ -404,8 +524,8 @@ const Quat& SolvePlan::previous_local(std::size_t frame, std::size_t j) const {
 }
 
 Quat solve_local(const SolvePlan& plan, std::size_t j, const Quat& raw_parent, const Quat& raw,
-                 float* removed) {
-  return local_of(plan, j, raw_parent, raw, removed);
+                 float* removed, bool* fell_back) {
+  return local_of(plan, j, raw_parent, raw, removed, fell_back);
 }
 
 bool run_solve(const SolveJob& job, Isa isa, std::string* why) {
@@ -421,67 +541,6 @@ bool SolveJob::Run(std::string* why) const {
   if (!Validate(why)) return false;
   const ScopedFlushDenormals flush;
   run_validated(*this, detail::best_isa());
-  return true;
-}
-
-bool solve_reference(const SolveJob& job, std::string* why) {
-  if (!job.Validate(why)) return false;
-  const Skeleton& sk = *job.skeleton;
-  const std::size_t joints = sk.joint_count(), sensors = job.sensor_joints.size();
-  std::vector<int> sensor_of(joints, -1);
-  for (std::size_t s = 0; s < sensors; ++s) sensor_of[std::size_t(job.sensor_joints[s])] = int(s);
-  const int cog = sensor_of[std::size_t(sk.centre_of_gravity())];
-  std::vector<Quat> previous(job.hold.begin(), job.hold.end());
-  if (previous.empty()) previous.assign(joints, kIdentity);
-  std::vector<Quat> segment(joints);
-  for (std::size_t f = 0; f < job.frame_count; ++f) {
-    std::uint32_t flags = 0;
-    float worst = 0.0f;
-    // 1. Segment orientations: q_HB = q_HW q_WS q_SB where a sensor reads; else hold or follow.
-    for (std::size_t j = 0; j < joints; ++j) {
-      int s = sensor_of[j];
-      if (j == 0 && s < 0) s = cog;
-      const Quat* q = s >= 0 ? &job.readings[f * sensors + std::size_t(s)] : nullptr;
-      if (q && is_valid_reading(*q)) {
-        segment[j] = hamilton(hamilton(job.world_to_hanim, *q), job.mountings[std::size_t(s)]);
-      } else if (j == 0) {
-        segment[j] = previous[0];
-        flags |= kSolveNoRoot | (s >= 0 ? kSolveSensorMissing : 0u);
-      } else {
-        const Quat parent = segment[std::size_t(sk.parents()[j])];
-        segment[j] = s >= 0 ? hamilton(parent, previous[j]) : parent;
-        if (s >= 0) flags |= kSolveSensorMissing;
-      }
-    }
-    // 2. Local rotations q_local = q_HB(parent)* q_HB(joint), 3. restricted, 4. FK.
-    for (std::size_t j = 0; j < joints; ++j) {
-      const std::size_t k = f * joints + j;
-      float removed = 0.0f;
-      Quat local;
-      if (j == 0) {
-        local = glm::normalize(segment[0]);
-      } else {
-        local = glm::normalize(hamilton(conjugate(segment[std::size_t(sk.parents()[j])]), segment[j]));
-        if (job.restrict_dofs) local = restrict_rotation(local, sk.joint_frames()[j], sk.dofs()[j], &removed);
-      }
-      job.local_rotations[k] = local;
-      if (!job.removed_angles.empty()) job.removed_angles[k] = removed;
-      worst = std::max(worst, removed);
-      if (j == 0) {
-        job.world_rotations[k] = local;
-        job.world_positions[k] = sk.rest_positions()[0] +
-            (job.root_translations.empty() ? Vec3(0.0f) : job.root_translations[f]);
-      } else {
-        const std::size_t p = f * joints + std::size_t(sk.parents()[j]);
-        job.world_rotations[k] = hamilton(job.world_rotations[p], local);
-        job.world_positions[k] = job.world_positions[p] + rotate(job.world_rotations[p], sk.rest_offsets()[j]);
-      }
-    }
-    for (std::size_t j = 0; j < joints; ++j) previous[j] = job.local_rotations[f * joints + j];
-    if (worst > job.limit_report_angle) flags |= kSolveLimited;
-    if (!job.frame_flags.empty()) job.frame_flags[f] = flags;
-  }
-  if (!job.hold.empty()) std::copy(previous.begin(), previous.end(), job.hold.begin());
   return true;
 }
 

@@ -205,6 +205,97 @@ template <class V>
   return fallback;
 }
 
+// --- The redistribution (share_with_parent() and residual_of() of solve.cpp, per lane) ---------
+
+template <class V>
+[[MICROCAP_LANES]] inline Vec3Lanes<V> rotate_lanes(const QuatLanes<V>& q, const Vec3& v) {
+  // microcap::rotate: v + w t + u x t, t = 2 u x v.
+  const V tx = 2.0f * (q.y * v.z - q.z * v.y);
+  const V ty = 2.0f * (q.z * v.x - q.x * v.z);
+  const V tz = 2.0f * (q.x * v.y - q.y * v.x);
+  return {v.x + q.w * tx + (q.y * tz - q.z * ty), v.y + q.w * ty + (q.z * tx - q.x * tz),
+          v.z + q.w * tz + (q.x * ty - q.y * tx)};
+}
+
+template <class V>
+[[MICROCAP_LANES]] inline V length_lanes(const V& x, const V& y, const V& z) {
+  return vsqrt(x * x + y * y + z * z);
+}
+
+// The angle between the segment the sensor gave (`target`) and the one solved.
+template <class V>
+[[MICROCAP_LANES]] inline V residual_lanes(const SolvePlan& plan, std::size_t j,
+                                          const QuatLanes<V>& target, const QuatLanes<V>& world_j) {
+  const V zero{};
+  if (plan.limits[j].free) return zero;
+  V a, c;
+  if (plan.share.whole_orientation[j]) {
+    const QuatLanes<V> diff = conj_hamilton(target, world_j);
+    a = length_lanes(diff.x, diff.y, diff.z), c = vabs(diff.w);
+  } else {
+    const Vec3Lanes<V> d = rotate_lanes(world_j, plan.share.bone_axis[j]);
+    const Vec3Lanes<V> t = rotate_lanes(target, plan.share.bone_axis[j]);
+    a = length_lanes(d.x - t.x, d.y - t.y, d.z - t.z);
+    c = length_lanes(d.x + t.x, d.y + t.y, d.z + t.z);
+  }
+  return a + c > 0.0f ? 2.0f * atan2_positive(a, c) : zero;
+}
+
+// What joint j's box forbids, handed to parent p's twist in the `active` lanes; the lanes whose
+// restriction needs the exact fallback on the way keep what they had, as in the scalar path.
+template <class V>
+[[MICROCAP_LANES]] inline void share_lanes(const SolvePlan& plan, std::size_t j, std::size_t p,
+                                          MaskOf<V> active, const QuatLanes<V>& target,
+                                          QuatLanes<V>& local_p, QuatLanes<V>& world_p,
+                                          QuatLanes<V>& local_j) {
+  using M = MaskOf<V>;
+  constexpr float damping2 = kShareDamping * kShareDamping;
+  const JointLimits& lp = plan.limits[p];
+  const QuatLanes<V> q = hamilton(hamilton(splat<V>(lp.frame_conj), local_p), splat<V>(lp.frame));
+  const M flip = q.w < 0.0f;
+  const V qx = flip ? -q.x : q.x, qw = flip ? -q.w : q.w;
+  active &= ~(qw * qw + qx * qx < 1e-8f);
+  const V magnitude = 2.0f * atan2_positive(vabs(qx), qw);
+  const V twist = qx < 0.0f ? -magnitude : magnitude;
+  const DofRange& range = plan.dofs[p].axes[0];
+  const V lo = vmax(range.min - twist, splat<V>(-kSolvePi));
+  const V hi_raw = range.max - twist, pi = splat<V>(kSolvePi);
+  const V hi = pi < hi_raw ? pi : hi_raw;
+  const Vec3 bp = plan.share.bone_axis[p], bj = plan.share.bone_axis[j];
+  const Vec3Lanes<V> dp = rotate_lanes(world_p, bp), want = rotate_lanes(target, bj);
+  const bool whole = plan.share.whole_orientation[j];
+  V alpha{};
+  QuatLanes<V> wp = world_p, lj = local_j, turn = splat<V>(Quat(1.0f, 0.0f, 0.0f, 0.0f));
+  QuatLanes<V> wj = hamilton(wp, lj);
+  M bad{};
+  for (int step = 0; step < kShareSteps; ++step) {
+    const Vec3Lanes<V> d = rotate_lanes(wj, bj);
+    const V jx = dp.y * d.z - dp.z * d.y, jy = dp.z * d.x - dp.x * d.z, jz = dp.x * d.y - dp.y * d.x;
+    V num = jx * (want.x - d.x) + jy * (want.y - d.y) + jz * (want.z - d.z) - damping2 * alpha;
+    V den = jx * jx + jy * jy + jz * jz + damping2;
+    if (whole) {
+      const QuatLanes<V> r = hamilton(target, QuatLanes<V>{-wj.x, -wj.y, -wj.z, wj.w});
+      const V dot = dp.x * r.x + dp.y * r.y + dp.z * r.z;
+      num += 2.0f * (r.w < 0.0f ? -dot : dot);
+      den += 1.0f;
+    }
+    const V next = alpha + num / den;
+    alpha = next < lo ? lo : (hi < next ? hi : next);
+    V sh, ch;
+    sincos_series(0.5f * alpha, sh, ch);
+    turn = {bp.x * sh, bp.y * sh, bp.z * sh, ch};
+    wp = hamilton(world_p, turn);
+    lj = normalized(conj_hamilton(wp, target));
+    V removed;
+    bad |= restrict_lanes(lj, plan.limits[j], removed);
+    wj = hamilton(wp, lj);
+  }
+  const M use = active & ~bad;
+  local_p = select(use, hamilton(local_p, turn), local_p);
+  world_p = select(use, wp, world_p);
+  local_j = select(use, lj, local_j);
+}
+
 // --- Loads and stores -----------------------------------------------------------------------
 // `stride` is the distance in floats from one frame's element to the next frame's same element.
 // Frame i of the block sits in lane i. For 8 lanes, register row k holds frame k in its low half
@@ -359,6 +450,19 @@ template <class V>
   return valid;
 }
 
+// Whether a sensor of a joint that takes a child's share misses a reading in the block's
+// `lanes` frames (SolvePlan::sharing_sensors).
+[[gnu::always_inline]] inline bool has_sharing_gap(const SolvePlan& plan, const Quat* readings,
+                                                   std::size_t lanes) {
+  for (std::size_t k = 0; k < plan.sharing_sensor_count; ++k) {
+    const std::size_t s = std::size_t(plan.sharing_sensors[k]);
+    for (std::size_t i = 0; i < lanes; ++i) {
+      if (!is_valid_reading(readings[i * plan.sensors + s])) return true;
+    }
+  }
+  return false;
+}
+
 // The block loop, for both widths. See the top of the file.
 template <class V>
 [[MICROCAP_LANES]] inline std::size_t solve_blocks(const SolvePlan& plan, std::size_t first,
@@ -372,7 +476,7 @@ template <class V>
   const V limit = splat<V>(job.limit_report_angle);
   const M all = splat_mask<M>(-1);
   // The block's segment orientations (before restriction) and world poses so far.
-  QuatLanes<V> raw[kSolveSimdMaxJoints];
+  QuatLanes<V> raw[kSolveSimdMaxJoints], locals[kSolveSimdMaxJoints];
   JointLanes<V> world[kSolveSimdMaxJoints];
   std::size_t f = first;
   for (; f + N <= last; f += N) {
@@ -380,11 +484,19 @@ template <class V>
     float* local_out = reinterpret_cast<float*>(job.local_rotations.data() + f * joints);
     float* rot_out = reinterpret_cast<float*>(job.world_rotations.data() + f * joints);
     float* pos_out = reinterpret_cast<float*>(job.world_positions.data() + f * joints);
+    if (has_sharing_gap(plan, readings, N)) {
+      solve_frames(plan, f, f + N);
+      continue;
+    }
     M flags{};
     V worst{};
     for (std::size_t j = 0; j < joints; ++j) {
       const std::int16_t s = plan.sensor[j];
       const std::size_t p = j == 0 ? 0 : std::size_t(plan.parents[j]);
+      // What joint j turns against: its parent's sensor orientation (clip), or its parent as
+      // solved (redistribute). The root has none (raw[0] is not set yet).
+      const QuatLanes<V> base =
+          j == 0 ? identity : (plan.redistribute ? world[p].rotation : raw[p]);
       QuatLanes<V> r;
       M missing;
       if (s >= 0) {
@@ -393,13 +505,13 @@ template <class V>
         missing = ~valid_readings(q, readings + s, sensors);
         r = hamilton(hamilton(hw, q), splat<V>(job.mountings[std::size_t(s)]));
         // Lanes without a reading are finished below; until then they stay finite.
-        r = select(missing, j == 0 ? identity : raw[p], r);
+        r = select(missing, base, r);
       } else if (j == 0) {
         missing = all;  // nothing gives the root's orientation: it holds, in every lane
         r = identity;
       } else {
         missing = M{};
-        r = raw[p];  // no sensor on this segment: it follows its parent
+        r = base;  // no sensor on this segment: it follows its parent
       }
       QuatLanes<V> local;
       V removed{};
@@ -407,14 +519,14 @@ template <class V>
       if (j == 0) {
         local = normalized(r);
       } else {
-        local = normalized(conj_hamilton(raw[p], r));
+        local = normalized(conj_hamilton(base, r));
         const JointLimits& l = plan.limits[j];
         if (!l.free) redo |= restrict_lanes(local, l, removed);
       }
       if (const int redo_bits = bits(redo)) {
         LaneQuats lp, lr, ll;
         alignas(32) float lrem[N];
-        spill(j == 0 ? identity : raw[p], lp);  // the root has no parent (raw[0] is not set yet)
+        spill(base, lp);
         spill(r, lr);
         spill(local, ll);
         std::memcpy(lrem, &removed, sizeof(V));
@@ -423,7 +535,20 @@ template <class V>
         unspill(ll, local);
         std::memcpy(&removed, lrem, sizeof(V));
       }
+      if (plan.redistribute && j > 0) {
+        const std::int16_t sp = plan.share.share_parent[j];
+        if (sp >= 0 && s >= 0) {
+          const M active = ~redo & (removed > 0.0f);
+          if (bits(active)) {
+            share_lanes(plan, j, std::size_t(sp), active, r, locals[sp], world[sp].rotation, local);
+            store_quats(local_out + 4 * sp, q_stride, locals[sp]);
+            store_quats(rot_out + 4 * sp, q_stride, world[sp].rotation);
+          }
+        }
+        removed = residual_lanes(plan, j, r, hamilton(world[p].rotation, local));
+      }
       raw[j] = r;
+      locals[j] = local;
       const std::uint32_t missing_flags =
           j == 0 ? kSolveNoRoot | (s >= 0 ? kSolveSensorMissing : 0u) : kSolveSensorMissing;
       flags |= missing & splat_mask<M>(std::int32_t(missing_flags));

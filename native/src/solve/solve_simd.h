@@ -34,6 +34,25 @@ struct JointLimits {
   DofRange swing_y, swing_z;
 };
 
+// The redistribution's damped least squares (docs/dynamics.md): the damping lambda of the
+// parent's twist (radians against the unit direction error) and the Gauss-Newton steps per joint.
+constexpr float kShareDamping = 0.1f;
+constexpr int kShareSteps = 2;
+
+// The skeleton's side of the redistribution, shared by SolvePlan and solve_reference():
+// - share_parent: the parent that takes what joint j's box forbids as its own twist, or -1: a
+//   parent other than the root that carries no other child (so no sibling is solved already)
+//   and may twist;
+// - bone_axis: the segment's X (toward its child joint or end site) in the segment's frame;
+// - whole_orientation: the segment's error is its orientation's (an end segment, or one with
+//   several children), not only its direction's.
+struct ShareTables {
+  std::array<std::int16_t, kMaxJoints> share_parent;
+  std::array<Vec3, kMaxJoints> bone_axis;
+  std::array<bool, kMaxJoints> whole_orientation;
+  explicit ShareTables(const Skeleton& sk);
+};
+
 // A validated job's tables, built once per Run (on the stack: Run allocates nothing).
 struct SolvePlan {
   const SolveJob& job;
@@ -46,6 +65,14 @@ struct SolvePlan {
   // own sensor, else the centre of gravity's (H-Anim's humanoid_root follows the pelvis).
   std::array<std::int16_t, kMaxJoints> sensor;
   std::array<JointLimits, kMaxJoints> limits;  // free for every joint when !restrict_dofs
+  bool redistribute;  // restrict_dofs && job.redistribute
+  ShareTables share;
+  // The sensors of the joints that share with their parent or take a child's share. A gap in
+  // one of them makes its joint hold the previous frame's local rotation as the shares left it,
+  // which a block of lanes has not finished yet: the kernels give such a block to
+  // solve_frames().
+  std::array<std::int16_t, kMaxJoints> sharing_sensors;
+  std::size_t sharing_sensor_count = 0;
 
   explicit SolvePlan(const SolveJob& job);
 
@@ -63,7 +90,7 @@ struct SolvePlan {
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
 
-constexpr float kSolveQuarterPi = 0.785398163f, kSolveHalfPi = 1.570796327f;
+constexpr float kSolveQuarterPi = 0.785398163f, kSolveHalfPi = 1.570796327f, kSolvePi = 3.141592654f;
 constexpr float kSolveTanEighthPi = 0.414213562f;  // atan's range reduction: |u| <= tan(pi/8)
 
 // atan(u) for |u| <= tan(pi/8): the Taylor series to u^15 (its first omitted term is below 3e-8).
@@ -106,8 +133,13 @@ template <class T>
 // parent and the joint to the (restricted) local rotation; for the root (j == 0), the normalised
 // orientation. `removed` receives the angle the restriction took away (0 for the root).
 // The SIMD kernels call it for the lanes they do not finish themselves.
+// `raw_parent` is the parent's segment orientation before restriction (clip), or as solved
+// (redistribute). `fell_back`, when given, is set when the exact fallback ran.
 Quat solve_local(const SolvePlan& plan, std::size_t j, const Quat& raw_parent, const Quat& raw,
-                 float* removed);
+                 float* removed, bool* fell_back = nullptr);
+
+// Frames [first, last) one by one, as the scalar path does; the frames before are solved.
+void solve_frames(const SolvePlan& plan, std::size_t first, std::size_t last);
 
 #if MICROCAP_SIMD
 // Each solves the whole blocks (4 frames for SSE2, 8 for AVX2) that fit in frames [first, last),

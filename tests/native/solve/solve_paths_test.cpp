@@ -162,9 +162,12 @@ TEST(SolvePaths, EveryPathMatchesTheReferenceWithGapsAndLimits) {
     const std::vector<Quat> readings = gappy_readings(suit, frames, rng);
     for (bool with_hold : {false, true}) {
       SolveJob job = suit.job(readings, frames);
+      // Both restrictions: redistributed (the default) and clipped joint by joint.
+      job.redistribute = frames % 2 == 1 || !with_hold;
       const std::vector<Quat> hold = with_hold ? random_hold(sk.joint_count(), rng) : std::vector<Quat>{};
       const Coverage c = expect_every_path_matches_reference(
-          sk, job, hold, std::to_string(frames) + " frames" + (with_hold ? ", hold" : ""));
+          sk, job, hold, std::to_string(frames) + " frames" + (with_hold ? ", hold" : "") +
+                             (job.redistribute ? "" : ", clipped"));
       if (HasFatalFailure()) return;
       total.missing_frames += c.missing_frames;
       total.no_root_frames += c.no_root_frames;
@@ -262,8 +265,11 @@ TEST(SolvePaths, EveryPathAgreesAtTheUnitThresholdAndForHalfTurnSwings) {
   const Coverage c = expect_every_path_matches_reference(sk, job, {}, "threshold and half turns");
   if (HasFatalFailure()) return;
   EXPECT_GT(c.missing_frames, 0u);
-  // The half turns are far outside an elbow's or a knee's limits and are clamped away.
+  // The half turns are far outside an elbow's or a knee's limits and are clamped away (clipped,
+  // where the removed angle is what each joint's box took).
   GuardedOutput out(frames, joints, {});
+  job.redistribute = false;
+  EXPECT_GT(expect_every_path_matches_reference(sk, job, {}, "half turns clipped").clamped_joints, 0u);
   out.attach(job);
   ASSERT_TRUE(detail::run_solve(job, detail::Isa::avx2));
   std::size_t turned = 0;

@@ -5,6 +5,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <numbers>
@@ -200,6 +201,7 @@ TEST(Solve, RestrictionClampsAKneeBentSideways) {
   const std::vector<Quat> readings{Quat(1, 0, 0, 0), sideways};
   SolveOutput out(1, joints);
   SolveJob job = suit.job(readings, 1);
+  job.redistribute = false;  // clipped on its own (RedistributionKeepsTheShankWhereTheSensorsPutIt)
   out.attach(job);
   ASSERT_TRUE(job.Run());
   EXPECT_NEAR(out.removed[std::size_t(shank)], 40 * kDeg, 1e-3f);
@@ -210,6 +212,75 @@ TEST(Solve, RestrictionClampsAKneeBentSideways) {
   ASSERT_TRUE(job.Run());
   EXPECT_LT(angle_between(out.world[std::size_t(shank)], sideways), 1e-5f);
   EXPECT_EQ(out.flags[0], std::uint32_t(kSolveNoRoot));
+}
+
+// Whether a local rotation lies within its joint's box (to float rounding): its swing-twist
+// parameters in the joint frame against the ranges.
+bool within_limits(const Skeleton& sk, std::size_t j, const Quat& local) {
+  const Vec3 x(1, 0, 0);
+  Quat q = conjugate(sk.joint_frames()[j]) * local * sk.joint_frames()[j];
+  if (q.w < 0.0f) q = -q;
+  const SwingTwistT<float> st = swing_twist(q, x);
+  const float twist = twist_angle(st.twist, x);
+  const Vec3 swing = to_rotation_vector(st.swing);
+  const auto& a = sk.dofs()[j].axes;
+  const float eps = 1e-5f;
+  return twist >= a[0].min - eps && twist <= a[0].max + eps && swing.y >= a[1].min - eps &&
+         swing.y <= a[1].max + eps && swing.z >= a[2].min - eps && swing.z <= a[2].max + eps;
+}
+
+// A knee bent 60 degrees and turned 10 degrees sideways (ab/adduction, which LOA-1's hinge knee
+// locks): redistributed, the hip twists so that the bent knee's plane holds the shank where its
+// sensor put it, the thigh keeps its direction, the foot its orientation, and every joint stays
+// within its limits; clipped on its own, the shank and with it the foot lose the 10 degrees.
+TEST(Solve, RedistributionKeepsTheShankWhereTheSensorsPutIt) {
+  const Skeleton sk = load_loa1();
+  const std::size_t joints = sk.joint_count();
+  const std::size_t pelvis = std::size_t(sk.centre_of_gravity());
+  const std::size_t hip = std::size_t(sk.find_joint("l_hip"));
+  const std::size_t knee = std::size_t(sk.find_joint("l_knee"));
+  const std::size_t ankle = std::size_t(sk.find_joint("l_talocrural"));
+  RandomRotations rng(7);
+  const Suit suit(sk, {JointIndex(pelvis), JointIndex(hip), JointIndex(knee), JointIndex(ankle)},
+                  {rng.next_float(), rng.next_float(), rng.next_float(), rng.next_float()},
+                  rng.next_float());
+  auto in_frame = [&](std::size_t j, Vec3 rotation_vector) {
+    const Quat f = sk.joint_frames()[j];
+    return f * from_rotation_vector(rotation_vector) * conjugate(f);
+  };
+  // Segment orientations: the thigh flexed 30 degrees, the knee 60 and 10 sideways, the foot
+  // turned 5 degrees about the shank.
+  std::vector<Quat> segments(joints, Quat(1, 0, 0, 0));
+  segments[hip] = in_frame(hip, Vec3(0, 0, -30 * kDeg));
+  segments[knee] = segments[hip] * in_frame(knee, Vec3(0, 10 * kDeg, 60 * kDeg));
+  segments[ankle] = segments[knee] * in_frame(ankle, Vec3(5 * kDeg, 0, 0));
+  const std::vector<Quat> readings = suit.readings_for(segments, 1);
+  auto bone = [&](const std::vector<Quat>& world, std::size_t j) {
+    return rotate(world[j], rotate(sk.joint_frames()[j], Vec3(1, 0, 0)));
+  };
+  auto direction_error = [&](const std::vector<Quat>& world, std::size_t j) {
+    const Vec3 a = bone(world, j), b = bone(segments, j);
+    return 2.0f * std::atan2(glm::length(a - b), glm::length(a + b));
+  };
+  SolveOutput out(1, joints);
+  SolveJob job = suit.job(readings, 1);
+  out.attach(job);
+  ASSERT_TRUE(job.Run());
+  EXPECT_LT(direction_error(out.world, hip), 0.01f * kDeg);
+  EXPECT_LT(direction_error(out.world, knee), 0.5f * kDeg);
+  EXPECT_LT(angle_between(out.world[ankle], segments[ankle]), 0.5f * kDeg);
+  for (std::size_t j = 1; j < joints; ++j) EXPECT_TRUE(within_limits(sk, j, out.local[j])) << sk.names()[j];
+  // The hip took the twist (the knee's plane turned), and nothing was left unplaced.
+  const float hip_twist = angle_between(out.local[hip], conjugate(segments[pelvis]) * segments[hip]);
+  EXPECT_GT(hip_twist, 5 * kDeg);
+  EXPECT_LT(out.removed[knee], 0.5f * kDeg);
+  EXPECT_EQ(out.flags[0], 0u);
+  // The same pose clipped joint by joint: the shank and the foot are 10 degrees off.
+  job.redistribute = false;
+  ASSERT_TRUE(job.Run());
+  EXPECT_GT(direction_error(out.world, knee), 8 * kDeg);
+  EXPECT_GT(angle_between(out.world[ankle], segments[ankle]), 8 * kDeg);
+  EXPECT_NEAR(out.removed[knee], 10 * kDeg, 0.5f * kDeg);
 }
 
 TEST(Solve, ValidateNamesWhatIsWrong) {

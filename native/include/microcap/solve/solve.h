@@ -60,8 +60,18 @@ enum SolveFlags : std::uint32_t {
 //   centre of gravity's segment (H-Anim's humanoid_root follows the pelvis).
 // - A sensor without a valid reading in a frame: its joint holds its last local rotation (from
 //   `hold`, or the previous frame), and the frame is flagged.
-// Local rotations are computed from the unrestricted (sensor) orientations of both segments, so
-// a joint clamped at its limit does not push its error into its children.
+// The restriction (restrict_dofs) works one of two ways:
+// - redistribute (the default, docs/dynamics.md): each joint's local rotation is taken against
+//   its parent as solved, so what a parent could not take is taken up by its children; the part
+//   a joint's box forbids is handed to the twist of its parent (when the parent carries only this
+//   child) by damped least squares on the segment's direction (and, for an end segment, its
+//   orientation), so the limb below keeps the direction the sensors gave it. removed_angles are
+//   then what the body could not place: the angle between the solved and the sensor's direction
+//   of a segment with one child, or orientation of any other segment.
+// - clip (redistribute = false, the projection before issue 14, the benchmark's baseline): local
+//   rotations from the unrestricted (sensor) orientations of both segments, each clipped to its box
+//   on its own, so a clamped joint moves the whole limb below it; removed_angles are what each
+//   joint's box took away.
 // Run() solves blocks of frames side by side (8 frames with AVX2+FMA, 4 with SSE2, picked at run
 // time; the remaining frames, and other CPUs, one by one) with the same results to float rounding
 // and exactly the same gaps, holds and flags as frame by frame.
@@ -71,6 +81,7 @@ struct SolveJob {
   std::span<const JointIndex> sensor_joints;   // sensor_count; at most one sensor per joint
   std::span<const Quat> mountings;             // sensor_count: q_SB
   bool restrict_dofs = true;
+  bool redistribute = true;                    // with restrict_dofs: see above (false: clip)
   float limit_report_angle = 0.1745329f;       // radians (10 degrees): flags kSolveLimited
 
   std::size_t frame_count = 0;
@@ -91,8 +102,8 @@ struct SolveJob {
   bool Run(std::string* why = nullptr) const;
 };
 
-// Plain scalar reference of SolveJob: each step spelt out with the convention's products and
-// restrict_rotation(); tests compare the job against it.
+// Plain scalar reference of SolveJob: each step spelt out with the convention's products,
+// restrict_rotation() and libm; tests compare the job against it.
 bool solve_reference(const SolveJob& job, std::string* why = nullptr);
 
 // Filtering of orientation streams before the solve, one "amount" in [0, 1]:
