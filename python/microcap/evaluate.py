@@ -98,26 +98,30 @@ def site_positions(skeleton, world_rotations: np.ndarray, world_positions: np.nd
 
 
 def planted_foot_slide(skeleton, reference: tuple, solved: tuple) -> np.ndarray:
-    """How far the planted foot slides with root motion on (microcap.root_motion), metres per
-    frame: (world_rotations, world_positions) of a `reference` solve (root at rest) say when a
-    foot is planted (its contact share above 0.9 on two frames running, the same lowest point on
-    both); for those frames, the horizontal motion of that point of the `solved` foot, with the
-    solved pose's own root path from foot contact."""
+    """How much more the planted foot slides in a `solved` pose than in a `reference` one (the
+    unrestricted solve, which is the motion), root motion on (microcap.root_motion), metres per
+    frame. Each is (world_rotations, world_positions) with the root at rest. Where the
+    reference's foot carries the contact (its share above 0.9 on two frames running, the same
+    lowest point on both), the horizontal difference between that point's motion in the two,
+    each moved by its own root path from foot contact."""
     from .root_motion import _FootPoints, foot_contact_root_motion
 
     points = _FootPoints(skeleton)
-    ref_points = points(*reference)
-    _, left_share = foot_contact_root_motion(skeleton, *reference)
+
+    def moving(pose):
+        root, left_share = foot_contact_root_motion(skeleton, *pose)
+        return points(*pose) + root[:, None, None, :], left_share
+
+    ref_world, left_share = moving(reference)
+    world, _ = moving(solved)
     shares = np.stack([left_share, 1.0 - left_share], axis=1)              # (F, 2)
-    lowest = np.argmin(ref_points[..., 1], axis=-1)                         # (F, 2)
-    root, _ = foot_contact_root_motion(skeleton, *solved)
-    world = points(*solved) + root[:, None, None, :]
+    lowest = np.argmin(points(*reference)[..., 1], axis=-1)                 # (F, 2)
     slides = []
     for foot in range(2):
         planted = (shares[:-1, foot] > 0.9) & (shares[1:, foot] > 0.9) & \
                   (lowest[:-1, foot] == lowest[1:, foot])
         k = np.flatnonzero(planted)
         p = lowest[k, foot]
-        moved = world[k + 1, foot, p] - world[k, foot, p]
+        moved = (world[k + 1, foot, p] - world[k, foot, p]) - (ref_world[k + 1, foot, p] - ref_world[k, foot, p])
         slides.append(np.hypot(moved[:, 0], moved[:, 2]))
     return np.concatenate(slides)

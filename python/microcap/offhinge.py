@@ -65,6 +65,7 @@ def offhinge_parameters(times, skeleton):
         leg(side, crouch, 45.0, 70.0, 25.0, 12.0, 10.0)
         add(f"{side}_talocrural", "z", 20.0 * push)
         add(f"{side}_shoulder", "z", 50.0 * push)
+        add(f"{side}_elbow", "z", 40.0 * crouch + 60.0 * push)  # the arms swing bent
     lean += 15.0 * crouch
 
     # A deep landing: the knees bend to 95 degrees and collapse inward (valgus) as they absorb.
@@ -72,6 +73,7 @@ def offhinge_parameters(times, skeleton):
     for side in ("l", "r"):
         leg(side, land, 70.0, 95.0, 35.0, 15.0, 12.0)
         add(f"{side}_shoulder", "z", 40.0 * land)
+        add(f"{side}_elbow", "z", 70.0 * land)
     lean += 25.0 * land
 
     # Lunges: the front thigh forward, its knee over the foot and a little inward; the rear leg
@@ -81,6 +83,8 @@ def offhinge_parameters(times, skeleton):
         leg(front, w, 80.0, 90.0, 20.0, 10.0, 8.0)
         leg(rear, w, -12.0, 80.0, -15.0, -6.0, -12.0)
         add("vl5", "z", 8.0 * w)
+        for side in ("l", "r"):
+            add(f"{side}_elbow", "z", 90.0 * w)  # hands on the hips
     # Kneeling on the right knee: the left foot planted in front, the right shank on the floor.
     k = _window(t, 10.5, 11.3, 12.7, 13.5)
     leg("l", k, 90.0, 90.0, 15.0, 8.0, 10.0)

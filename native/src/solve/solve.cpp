@@ -336,54 +336,68 @@ inline float residual_of(const detail::SolvePlan& plan, std::size_t j, const Qua
   return a + c > 0.0f ? 2.0f * atan2_positive(a, c) : 0.0f;
 }
 
-// What joint j's box forbids, handed to its parent p's twist by damped least squares
-// (docs/dynamics.md): kShareSteps Gauss-Newton steps on the parent's twist alpha, each followed by
-// j's restriction against the twisted parent. Leaves everything as it was when a restriction on
-// the way needs the exact fallback (a half-turn swing, where swing and twist are ill-defined).
-// The kernels do the same per lane (solve_simd.cpp).
-void share_with_parent(const detail::SolvePlan& plan, std::size_t j, std::size_t p,
-                       const Quat& target, Quat& local_p, Quat& world_p, Quat& local_j) {
+// What joint j's box forbids, handed to the twist of its ancestor g = share_parent[j]
+// (docs/dynamics.md): kShareSteps Gauss-Newton steps on g's twist alpha, each followed by j's
+// restriction against its parent as twisted; a parent in between (share_via) keeps its local
+// rotation, and keeping its segment's direction is one more row. Leaves everything as it was when a
+// restriction on the way needs the exact fallback (a half-turn swing, where swing and twist are
+// ill-defined). `local`, `world` and `raw` are the frame's joints. The kernels do the same per
+// lane (solve_simd.cpp).
+void share_with_parent(const detail::SolvePlan& plan, std::size_t j, Quat* local, Quat* world,
+                       const Quat* raw) {
   using detail::kShareDamping;
-  const JointLimits& lp = plan.limits[p];
-  Quat q = lp.frame_conj * local_p * lp.frame;
+  const std::size_t g = std::size_t(plan.share.share_parent[j]);
+  const std::int16_t via = plan.share.share_via[j];
+  const JointLimits& lg = plan.limits[g];
+  Quat q = lg.frame_conj * local[g] * lg.frame;
   if (q.w < 0.0f) q = -q;
   if (q.w * q.w + q.x * q.x < 1e-8f) return;
   const float twist = signed_twist(q.x, q.w);
-  const DofRange& range = plan.dofs[p].axes[0];
+  const DofRange& range = plan.dofs[g].axes[0];
   const float lo = std::max(range.min - twist, -detail::kSolvePi);
   const float hi = std::min(range.max - twist, detail::kSolvePi);
-  const Vec3 bp = plan.share.bone_axis[p], bj = plan.share.bone_axis[j];
-  const Vec3 dp = rotate(world_p, bp), want = rotate(target, bj);
+  const Vec3 bg = plan.share.bone_axis[g], bj = plan.share.bone_axis[j];
+  const Vec3 dg = rotate(world[g], bg), want = rotate(raw[j], bj);
+  const Vec3 bm = via >= 0 ? plan.share.bone_axis[via] : Vec3(0.0f);
+  const Vec3 want_m = via >= 0 ? rotate(world[via], bm) : Vec3(0.0f);  // kept where it is
   const bool whole = plan.share.whole_orientation[j];
   float alpha = 0.0f;
-  Quat wp = world_p, lj = local_j, turn(1.0f, 0.0f, 0.0f, 0.0f);
+  Quat wg = world[g], wp = world[g], lj = local[j], turn(1.0f, 0.0f, 0.0f, 0.0f);
+  if (via >= 0) wp = world[via];
   Quat wj = wp * lj;
   for (int step = 0; step < detail::kShareSteps; ++step) {
     const Vec3 d = rotate(wj, bj);
-    const Vec3 jd = glm::cross(dp, d);
+    const Vec3 jd = glm::cross(dg, d);
     float num = glm::dot(jd, want - d) - kShareDamping * kShareDamping * alpha;
     float den = glm::dot(jd, jd) + kShareDamping * kShareDamping;
-    if (whole) {  // the orientation's rows: the rotation from solved to sensor, about dp
-      Quat r = target * conjugate(wj);
+    if (whole) {  // the orientation's rows: the rotation from solved to sensor, about dg
+      Quat r = raw[j] * conjugate(wj);
       if (r.w < 0.0f) r = -r;
-      num += 2.0f * (dp.x * r.x + dp.y * r.y + dp.z * r.z);
+      num += 2.0f * (dg.x * r.x + dg.y * r.y + dg.z * r.z);
       den += 1.0f;
+    }
+    if (via >= 0) {  // the segment in between keeps its direction
+      const Vec3 dm = rotate(wp, bm), jm = glm::cross(dg, dm);
+      num += detail::kShareKeep * glm::dot(jm, want_m - dm);
+      den += detail::kShareKeep * glm::dot(jm, jm);
     }
     alpha = std::clamp(alpha + num / den, lo, hi);
     float sh, ch;
     detail::sincos_series(0.5f * alpha, sh, ch);
-    turn = Quat(ch, bp.x * sh, bp.y * sh, bp.z * sh);
-    wp = world_p * turn;
+    turn = Quat(ch, bg.x * sh, bg.y * sh, bg.z * sh);
+    wg = world[g] * turn;
+    wp = via >= 0 ? wg * local[via] : wg;
     float removed;
     bool fell_back = false;
-    lj = restrict_fast(glm::normalize(conjugate(wp) * target), plan.limits[j], plan.dofs[j],
+    lj = restrict_fast(glm::normalize(conjugate(wp) * raw[j]), plan.limits[j], plan.dofs[j],
                        &removed, &fell_back);
     if (fell_back) return;
     wj = wp * lj;
   }
-  local_p = local_p * turn;
-  world_p = wp;
-  local_j = lj;
+  local[g] = local[g] * turn;
+  world[g] = wg;
+  if (via >= 0) world[via] = wp;
+  local[j] = lj;
 }
 
 // Each reading's segment orientation composes as q_HW * q_WS * q_SB. Frames [first, last) one
@@ -428,7 +442,7 @@ void solve_frames_scalar(const detail::SolvePlan& plan, std::size_t first, std::
       if (plan.redistribute && j > 0) {
         const std::int16_t sp = plan.share.share_parent[j];
         if (sp >= 0 && s >= 0 && !held && !fell_back && removed > 0.0f) {
-          share_with_parent(plan, j, std::size_t(sp), raw[j], local[sp], world[sp], local[j]);
+          share_with_parent(plan, j, local, world, raw.data());
         }
         removed = residual_of(plan, j, raw[j], world[p] * local[j]);
       }
@@ -493,6 +507,7 @@ SolvePlan::SolvePlan(const SolveJob& j)
     if (share.share_parent[k] < 0) continue;
     sharing[k] = true;
     sharing[std::size_t(share.share_parent[k])] = true;
+    if (share.share_via[k] >= 0) sharing[std::size_t(share.share_via[k])] = true;
   }
   for (std::size_t k = 0; k < joints && redistribute; ++k) {
     if (sharing[k] && table.of_joint[k] >= 0) sharing_sensors[sharing_sensor_count++] = table.of_joint[k];
@@ -510,11 +525,18 @@ ShareTables::ShareTables(const Skeleton& sk) {
   for (std::size_t k = 0; k < joints; ++k) {
     bone_axis[k] = rotate(sk.joint_frames()[k], Vec3(1.0f, 0.0f, 0.0f));
     whole_orientation[k] = children[k] != 1;
-    share_parent[k] = -1;
+    share_parent[k] = share_via[k] = -1;
     if (k == 0) continue;
+    auto may_take = [&](std::size_t a) { return a != 0 && children[a] == 1; };
+    auto twists = [&](std::size_t a) { return sk.dofs()[a].axes[0].min < sk.dofs()[a].axes[0].max; };
     const std::size_t p = std::size_t(sk.parents()[k]);
-    const DofRange& twist = sk.dofs()[p].axes[0];
-    if (p != 0 && children[p] == 1 && twist.min < twist.max) share_parent[k] = std::int16_t(p);
+    if (!may_take(p)) continue;
+    if (twists(p)) {
+      share_parent[k] = std::int16_t(p);
+    } else if (const std::size_t g = std::size_t(sk.parents()[p]); may_take(g) && twists(g)) {
+      share_parent[k] = std::int16_t(g);
+      share_via[k] = std::int16_t(p);
+    }
   }
 }
 

@@ -28,41 +28,51 @@ bool near_half_turn(const Quat& local, const Quat& frame) {
 
 // share_with_parent() spelt out with restrict_rotation() and libm.
 void share_reference(const Skeleton& sk, const detail::ShareTables& t, std::size_t j,
-                     std::size_t p, const Quat& target, Quat& local_p, Quat& world_p,
-                     Quat& local_j) {
+                     Quat* local, Quat* world, const Quat* segment) {
   const float damping2 = detail::kShareDamping * detail::kShareDamping;
-  const Quat frame = sk.joint_frames()[p];
-  Quat q = hamilton(hamilton(conjugate(frame), local_p), frame);
+  const std::size_t g = std::size_t(t.share_parent[j]);
+  const int via = t.share_via[j];
+  const Quat frame = sk.joint_frames()[g];
+  Quat q = hamilton(hamilton(conjugate(frame), local[g]), frame);
   if (q.w < 0.0f) q = -q;
   if (q.w * q.w + q.x * q.x < 1e-8f) return;
   const float twist = 2.0f * std::atan2(q.x, q.w);
-  const DofRange& range = sk.dofs()[p].axes[0];
+  const DofRange& range = sk.dofs()[g].axes[0];
   const float pi = std::numbers::pi_v<float>;
   const float lo = std::max(range.min - twist, -pi), hi = std::min(range.max - twist, pi);
-  const Vec3 bp = t.bone_axis[p], bj = t.bone_axis[j];
-  const Vec3 dp = rotate(world_p, bp), want = rotate(target, bj);
+  const Vec3 bg = t.bone_axis[g], bj = t.bone_axis[j];
+  const Vec3 dg = rotate(world[g], bg), want = rotate(segment[j], bj);
   float alpha = 0.0f;
-  Quat wp = world_p, lj = local_j, turn(1.0f, 0.0f, 0.0f, 0.0f);
+  Quat wg = world[g], wp = via >= 0 ? world[via] : world[g], lj = local[j];
+  Quat turn(1.0f, 0.0f, 0.0f, 0.0f);
   for (int step = 0; step < detail::kShareSteps; ++step) {
     const Quat wj = hamilton(wp, lj);
-    const Vec3 d = rotate(wj, bj), jd = glm::cross(dp, d);
+    const Vec3 d = rotate(wj, bj), jd = glm::cross(dg, d);
     float num = glm::dot(jd, want - d) - damping2 * alpha, den = glm::dot(jd, jd) + damping2;
     if (t.whole_orientation[j]) {
-      Quat r = hamilton(target, conjugate(wj));
+      Quat r = hamilton(segment[j], conjugate(wj));
       if (r.w < 0.0f) r = -r;
-      num += 2.0f * glm::dot(dp, Vec3(r.x, r.y, r.z));
+      num += 2.0f * glm::dot(dg, Vec3(r.x, r.y, r.z));
       den += 1.0f;
     }
+    if (via >= 0) {
+      const Vec3 bm = t.bone_axis[via];
+      const Vec3 dm = rotate(wp, bm), jm = glm::cross(dg, dm);
+      num += detail::kShareKeep * glm::dot(jm, rotate(world[via], bm) - dm);
+      den += detail::kShareKeep * glm::dot(jm, jm);
+    }
     alpha = std::clamp(alpha + num / den, lo, hi);
-    turn = from_axis_angle(bp, alpha);
-    wp = hamilton(world_p, turn);
-    const Quat asked = glm::normalize(hamilton(conjugate(wp), target));
+    turn = from_axis_angle(bg, alpha);
+    wg = hamilton(world[g], turn);
+    wp = via >= 0 ? hamilton(wg, local[via]) : wg;
+    const Quat asked = glm::normalize(hamilton(conjugate(wp), segment[j]));
     if (near_half_turn(asked, sk.joint_frames()[j])) return;
     lj = restrict_rotation(asked, sk.joint_frames()[j], sk.dofs()[j]);
   }
-  local_p = hamilton(local_p, turn);
-  world_p = wp;
-  local_j = lj;
+  local[g] = hamilton(local[g], turn);
+  world[g] = wg;
+  if (via >= 0) world[via] = wp;
+  local[j] = lj;
 }
 
 // residual_of() with libm.
@@ -132,7 +142,7 @@ bool solve_reference(const SolveJob& job, std::string* why) {
           if (redistribute) {
             const int sp = share.share_parent[j];
             if (sp >= 0 && sensor_of[j] >= 0 && !held && !half_turn && removed > 0.0f) {
-              share_reference(sk, share, j, std::size_t(sp), segment[j], local[sp], world[sp], local[j]);
+              share_reference(sk, share, j, local, world, segment.data());
             }
             removed = residual_reference(sk, share, j, segment[j], hamilton(world[p], local[j]));
           }

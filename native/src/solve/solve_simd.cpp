@@ -241,58 +241,73 @@ template <class V>
   return a + c > 0.0f ? 2.0f * atan2_positive(a, c) : zero;
 }
 
-// What joint j's box forbids, handed to parent p's twist in the `active` lanes; the lanes whose
-// restriction needs the exact fallback on the way keep what they had, as in the scalar path.
+// What joint j's box forbids, handed to the twist of g = share_parent[j] in the `active` lanes;
+// the lanes whose restriction needs the exact fallback on the way keep what they had, as in the
+// scalar path. `locals`, `world` and `raw` are the block's joints.
 template <class V>
-[[MICROCAP_LANES]] inline void share_lanes(const SolvePlan& plan, std::size_t j, std::size_t p,
-                                          MaskOf<V> active, const QuatLanes<V>& target,
-                                          QuatLanes<V>& local_p, QuatLanes<V>& world_p,
-                                          QuatLanes<V>& local_j) {
+[[MICROCAP_LANES]] inline void share_lanes(const SolvePlan& plan, std::size_t j, MaskOf<V> active,
+                                          QuatLanes<V>* locals, JointLanes<V>* world,
+                                          const QuatLanes<V>* raw, QuatLanes<V>& local_j) {
   using M = MaskOf<V>;
   constexpr float damping2 = kShareDamping * kShareDamping;
-  const JointLimits& lp = plan.limits[p];
-  const QuatLanes<V> q = hamilton(hamilton(splat<V>(lp.frame_conj), local_p), splat<V>(lp.frame));
+  const std::size_t g = std::size_t(plan.share.share_parent[j]);
+  const std::int16_t via = plan.share.share_via[j];
+  const JointLimits& lg = plan.limits[g];
+  const QuatLanes<V> q = hamilton(hamilton(splat<V>(lg.frame_conj), locals[g]), splat<V>(lg.frame));
   const M flip = q.w < 0.0f;
   const V qx = flip ? -q.x : q.x, qw = flip ? -q.w : q.w;
   active &= ~(qw * qw + qx * qx < 1e-8f);
   const V magnitude = 2.0f * atan2_positive(vabs(qx), qw);
   const V twist = qx < 0.0f ? -magnitude : magnitude;
-  const DofRange& range = plan.dofs[p].axes[0];
+  const DofRange& range = plan.dofs[g].axes[0];
   const V lo = vmax(range.min - twist, splat<V>(-kSolvePi));
   const V hi_raw = range.max - twist, pi = splat<V>(kSolvePi);
   const V hi = pi < hi_raw ? pi : hi_raw;
-  const Vec3 bp = plan.share.bone_axis[p], bj = plan.share.bone_axis[j];
-  const Vec3Lanes<V> dp = rotate_lanes(world_p, bp), want = rotate_lanes(target, bj);
+  const Vec3 bg = plan.share.bone_axis[g], bj = plan.share.bone_axis[j];
+  const QuatLanes<V> world_g = world[g].rotation;
+  const Vec3Lanes<V> dg = rotate_lanes(world_g, bg), want = rotate_lanes(raw[j], bj);
+  const Vec3 bm = via >= 0 ? plan.share.bone_axis[via] : Vec3(0.0f);
+  const Vec3Lanes<V> want_m = via >= 0 ? rotate_lanes(world[via].rotation, bm) : Vec3Lanes<V>{};
   const bool whole = plan.share.whole_orientation[j];
   V alpha{};
-  QuatLanes<V> wp = world_p, lj = local_j, turn = splat<V>(Quat(1.0f, 0.0f, 0.0f, 0.0f));
+  QuatLanes<V> wg = world_g, wp = via >= 0 ? world[via].rotation : world_g, lj = local_j;
+  QuatLanes<V> turn = splat<V>(Quat(1.0f, 0.0f, 0.0f, 0.0f));
   QuatLanes<V> wj = hamilton(wp, lj);
   M bad{};
   for (int step = 0; step < kShareSteps; ++step) {
     const Vec3Lanes<V> d = rotate_lanes(wj, bj);
-    const V jx = dp.y * d.z - dp.z * d.y, jy = dp.z * d.x - dp.x * d.z, jz = dp.x * d.y - dp.y * d.x;
+    const V jx = dg.y * d.z - dg.z * d.y, jy = dg.z * d.x - dg.x * d.z, jz = dg.x * d.y - dg.y * d.x;
     V num = jx * (want.x - d.x) + jy * (want.y - d.y) + jz * (want.z - d.z) - damping2 * alpha;
     V den = jx * jx + jy * jy + jz * jz + damping2;
     if (whole) {
-      const QuatLanes<V> r = hamilton(target, QuatLanes<V>{-wj.x, -wj.y, -wj.z, wj.w});
-      const V dot = dp.x * r.x + dp.y * r.y + dp.z * r.z;
+      const QuatLanes<V> r = hamilton(raw[j], QuatLanes<V>{-wj.x, -wj.y, -wj.z, wj.w});
+      const V dot = dg.x * r.x + dg.y * r.y + dg.z * r.z;
       num += 2.0f * (r.w < 0.0f ? -dot : dot);
       den += 1.0f;
+    }
+    if (via >= 0) {
+      const Vec3Lanes<V> dm = rotate_lanes(wp, bm);
+      const V mx = dg.y * dm.z - dg.z * dm.y, my = dg.z * dm.x - dg.x * dm.z;
+      const V mz = dg.x * dm.y - dg.y * dm.x;
+      num += kShareKeep * (mx * (want_m.x - dm.x) + my * (want_m.y - dm.y) + mz * (want_m.z - dm.z));
+      den += kShareKeep * (mx * mx + my * my + mz * mz);
     }
     const V next = alpha + num / den;
     alpha = next < lo ? lo : (hi < next ? hi : next);
     V sh, ch;
     sincos_series(0.5f * alpha, sh, ch);
-    turn = {bp.x * sh, bp.y * sh, bp.z * sh, ch};
-    wp = hamilton(world_p, turn);
-    lj = normalized(conj_hamilton(wp, target));
+    turn = {bg.x * sh, bg.y * sh, bg.z * sh, ch};
+    wg = hamilton(world_g, turn);
+    wp = via >= 0 ? hamilton(wg, locals[via]) : wg;
+    lj = normalized(conj_hamilton(wp, raw[j]));
     V removed;
     bad |= restrict_lanes(lj, plan.limits[j], removed);
     wj = hamilton(wp, lj);
   }
   const M use = active & ~bad;
-  local_p = select(use, hamilton(local_p, turn), local_p);
-  world_p = select(use, wp, world_p);
+  locals[g] = select(use, hamilton(locals[g], turn), locals[g]);
+  world[g].rotation = select(use, wg, world_g);
+  if (via >= 0) world[via].rotation = select(use, wp, world[via].rotation);
   local_j = select(use, lj, local_j);
 }
 
@@ -540,9 +555,13 @@ template <class V>
         if (sp >= 0 && s >= 0) {
           const M active = ~redo & (removed > 0.0f);
           if (bits(active)) {
-            share_lanes(plan, j, std::size_t(sp), active, r, locals[sp], world[sp].rotation, local);
+            raw[j] = r;  // the target, which share_lanes reads with the one of the joint between
+            share_lanes(plan, j, active, locals, world, raw, local);
             store_quats(local_out + 4 * sp, q_stride, locals[sp]);
             store_quats(rot_out + 4 * sp, q_stride, world[sp].rotation);
+            if (const std::int16_t via = plan.share.share_via[j]; via >= 0) {
+              store_quats(rot_out + 4 * via, q_stride, world[via].rotation);
+            }
           }
         }
         removed = residual_lanes(plan, j, r, hamilton(world[p].rotation, local));

@@ -38,16 +38,22 @@ struct JointLimits {
 // parent's twist (radians against the unit direction error) and the Gauss-Newton steps per joint.
 constexpr float kShareDamping = 0.1f;
 constexpr int kShareSteps = 2;
+// The weight (squared) of keeping the direction of a segment between the joint and the ancestor
+// that takes its share: limb directions come before an end segment's orientation.
+constexpr float kShareKeep = 100.0f;
 
 // The skeleton's side of the redistribution, shared by SolvePlan and solve_reference():
-// - share_parent: the parent that takes what joint j's box forbids as its own twist, or -1: a
-//   parent other than the root that carries no other child (so no sibling is solved already)
-//   and may twist;
+// - share_parent: the ancestor that takes what joint j's box forbids as its own twist, or -1:
+//   the parent, or where the parent may not twist (a hinge knee) the grandparent, other than
+//   the root, each carrying no other child (so no sibling is solved already);
+// - share_via: the parent in between when share_parent is the grandparent, else -1: it keeps
+//   its local rotation and turns with the grandparent, its direction one more row of the
+//   least squares;
 // - bone_axis: the segment's X (toward its child joint or end site) in the segment's frame;
 // - whole_orientation: the segment's error is its orientation's (an end segment, or one with
 //   several children), not only its direction's.
 struct ShareTables {
-  std::array<std::int16_t, kMaxJoints> share_parent;
+  std::array<std::int16_t, kMaxJoints> share_parent, share_via;
   std::array<Vec3, kMaxJoints> bone_axis;
   std::array<bool, kMaxJoints> whole_orientation;
   explicit ShareTables(const Skeleton& sk);

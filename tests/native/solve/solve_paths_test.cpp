@@ -73,7 +73,9 @@ struct Coverage {
   std::size_t missing_frames = 0, no_root_frames = 0, limited_frames = 0, clamped_joints = 0;
 };
 
-// `got` against `want`: 1e-3 rad, 1e-4 m, removed angle 1e-3, flags exactly.
+// `got` against `want`: 1e-3 rad, 3e-4 m (a leg's length times the 1e-3 rad's share that the
+// redistribution's damped steps carry from the reference's libm rounding into a twist, at most
+// 1 / (2 lambda) = 5 times it), removed angle 1e-3, flags exactly.
 void expect_same_solve(const Skeleton& sk, const GuardedOutput& got, const GuardedOutput& want,
                        const std::string& where, Coverage* coverage = nullptr) {
   const std::size_t joints = sk.joint_count();
@@ -83,7 +85,7 @@ void expect_same_solve(const Skeleton& sk, const GuardedOutput& got, const Guard
                            sk.names()[(k - 1) % joints];
     ASSERT_LT(angle_between(got.local[k], want.local[k]), 1e-3f) << at;
     ASSERT_LT(angle_between(got.world[k], want.world[k]), 1e-3f) << at;
-    ASSERT_LT(glm::length(got.position[k] - want.position[k]), 1e-4f) << at;
+    ASSERT_LT(glm::length(got.position[k] - want.position[k]), 3e-4f) << at;
     ASSERT_NEAR(got.removed[k], want.removed[k], 1e-3f) << at;
     if (coverage) coverage->clamped_joints += want.removed[k] > 1e-3f;
   }
