@@ -299,7 +299,10 @@ def _swapped_by_motion(skeleton, frames: Frames, pose_world, q_hw, mountings, wi
     names = list(skeleton.joint_names)
     segs = list(skeleton.segment_names)
     joint_of = [names.index(s) if s in names else segs.index(s) for s in frames.segments]
-    base = _core.solve(skeleton, q_hw, frames.segments, mountings, sample)["removed_angles"]
+    # What each joint's box takes away (redistribute=False): the dynamics model's verdict on a
+    # joint, which redistribution would hand on to other joints (docs/dynamics.md).
+    base = _core.solve(skeleton, q_hw, frames.segments, mountings, sample,
+                       redistribute=False)["removed_angles"]
     window_readings = np.ascontiguousarray(frames.readings[window[0]:window[1]])
     for i, seg in enumerate(frames.segments):
         if not seg.startswith("l_") or ("r_" + seg[2:]) not in frames.segments:
@@ -315,7 +318,8 @@ def _swapped_by_motion(skeleton, frames: Frames, pose_world, q_hw, mountings, wi
         swapped_window = np.ascontiguousarray(window_readings[:, order])
         m, _, _ = _core.calibrate(skeleton, pose_world, q_hw, frames.segments, swapped_window)
         after = float(np.mean(np.degrees(_core.solve(
-            skeleton, q_hw, frames.segments, m, np.ascontiguousarray(sample[:, order]))["removed_angles"][:, joints])))
+            skeleton, q_hw, frames.segments, m, np.ascontiguousarray(sample[:, order]),
+            redistribute=False)["removed_angles"][:, joints])))
         if after < SWAP_RATIO * before:
             out.append(f"sensors '{frames.names[i]}' ({seg}) and '{frames.names[j]}' "
                        f"({frames.segments[j]}) look swapped: exchanged, their joints lose "
@@ -367,7 +371,8 @@ def refine_mounting_twists(skeleton, frames: Frames, q_hw: np.ndarray, mountings
     axes = pose_axes / np.linalg.norm(pose_axes, axis=1, keepdims=True)
 
     def removed(readings, joints):
-        out = _core.solve(skeleton, q_hw, frames.segments, mountings, readings, restrict=True)
+        out = _core.solve(skeleton, q_hw, frames.segments, mountings, readings, restrict=True,
+                          redistribute=False)  # what each joint's own box takes away
         return out["removed_angles"][:, joints]
 
     def turn(i, deg):
