@@ -130,7 +130,7 @@ void BM_Solve(benchmark::State& state, bool restrict_dofs, bool redistribute) {
     benchmark::ClobberMemory();
   }
   std::size_t limited = 0;
-  for (float r : take.removed) limited += r > 0.0f;
+  for (float r : take.removed) limited += r > 1e-4f;  // clipped, or left off (redistributed)
   state.counters["limited_joints_%"] = 100.0 * double(limited) / double(take.removed.size());
   report(state, kFrames);
 }
@@ -169,7 +169,7 @@ void BM_SolvePath(benchmark::State& state, detail::Isa isa, bool restrict_dofs, 
     benchmark::ClobberMemory();
   }
   std::size_t limited = 0;
-  for (float r : take.removed) limited += r > 0.0f;
+  for (float r : take.removed) limited += r > 1e-4f;  // clipped, or left off (redistributed)
   state.counters["limited_joints_%"] = 100.0 * double(limited) / double(take.removed.size());
   if (std::min(isa, detail::best_isa()) != isa) state.SetLabel("CPU lacks this path: ran a narrower one");
   report(state, kFrames);
