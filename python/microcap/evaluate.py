@@ -78,3 +78,50 @@ def summary(errors: Dict[str, np.ndarray]) -> dict:
     return {"mean": float(table.mean()), "worst": float(table.max()),
             "worst_frame_mean": float(table.mean(axis=1).max()),
             "per_bone": {b: float(e.mean()) for b, e in errors.items()}}
+
+
+# The points the redistribution must keep where the sensors put them (issue 14): fingertips and
+# toe tips of LOA-1 (rigs/hanim/loa1.json sites).
+LIMB_END_SITES = ("l_carpal_distal_phalanx_3_tip", "r_carpal_distal_phalanx_3_tip",
+                  "l_forefoot_tip", "r_forefoot_tip")
+
+
+def site_positions(skeleton, world_rotations: np.ndarray, world_positions: np.ndarray,
+                   sites: Sequence[str] = LIMB_END_SITES) -> np.ndarray:
+    """(F, len(sites), 3) positions of the skeleton's named sites in a solve's pose."""
+    names = list(skeleton.site_names)
+    index = [names.index(s) for s in sites]
+    joints = np.asarray(skeleton.site_joints)[index]
+    offsets = np.asarray(skeleton.site_positions)[index] - np.asarray(skeleton.rest_positions)[joints]
+    rot = np.ascontiguousarray(world_rotations[:, joints], np.float32)
+    return world_positions[:, joints] + quat.rotate(rot, np.broadcast_to(offsets.astype(np.float32), rot.shape[:-1] + (3,)).copy())
+
+
+def planted_foot_slide(skeleton, reference: tuple, solved: tuple) -> np.ndarray:
+    """How much more the planted foot slides in a `solved` pose than in a `reference` one (the
+    unrestricted solve, which is the motion), root motion on (microcap.root_motion), metres per
+    frame. Each is (world_rotations, world_positions) with the root at rest. Where the
+    reference's foot carries the contact (its share above 0.9 on two frames running, the same
+    lowest point on both), the horizontal difference between that point's motion in the two,
+    each moved by its own root path from foot contact."""
+    from .root_motion import _FootPoints, foot_contact_root_motion
+
+    points = _FootPoints(skeleton)
+
+    def moving(pose):
+        root, left_share = foot_contact_root_motion(skeleton, *pose)
+        return points(*pose) + root[:, None, None, :], left_share
+
+    ref_world, left_share = moving(reference)
+    world, _ = moving(solved)
+    shares = np.stack([left_share, 1.0 - left_share], axis=1)              # (F, 2)
+    lowest = np.argmin(points(*reference)[..., 1], axis=-1)                 # (F, 2)
+    slides = []
+    for foot in range(2):
+        planted = (shares[:-1, foot] > 0.9) & (shares[1:, foot] > 0.9) & \
+                  (lowest[:-1, foot] == lowest[1:, foot])
+        k = np.flatnonzero(planted)
+        p = lowest[k, foot]
+        moved = (world[k + 1, foot, p] - world[k, foot, p]) - (ref_world[k + 1, foot, p] - ref_world[k, foot, p])
+        slides.append(np.hypot(moved[:, 0], moved[:, 2]))
+    return np.concatenate(slides)

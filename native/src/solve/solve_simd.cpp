@@ -205,6 +205,112 @@ template <class V>
   return fallback;
 }
 
+// --- The redistribution (share_with_parent() and residual_of() of solve.cpp, per lane) ---------
+
+template <class V>
+[[MICROCAP_LANES]] inline Vec3Lanes<V> rotate_lanes(const QuatLanes<V>& q, const Vec3& v) {
+  // microcap::rotate: v + w t + u x t, t = 2 u x v.
+  const V tx = 2.0f * (q.y * v.z - q.z * v.y);
+  const V ty = 2.0f * (q.z * v.x - q.x * v.z);
+  const V tz = 2.0f * (q.x * v.y - q.y * v.x);
+  return {v.x + q.w * tx + (q.y * tz - q.z * ty), v.y + q.w * ty + (q.z * tx - q.x * tz),
+          v.z + q.w * tz + (q.x * ty - q.y * tx)};
+}
+
+template <class V>
+[[MICROCAP_LANES]] inline V length_lanes(const V& x, const V& y, const V& z) {
+  return vsqrt(x * x + y * y + z * z);
+}
+
+// The angle between the segment the sensor gave (`target`) and the one solved.
+template <class V>
+[[MICROCAP_LANES]] inline V residual_lanes(const SolvePlan& plan, std::size_t j,
+                                          const QuatLanes<V>& target, const QuatLanes<V>& world_j) {
+  const V zero{};
+  if (plan.limits[j].free) return zero;
+  V a, c;
+  if (plan.share.whole_orientation[j]) {
+    const QuatLanes<V> diff = conj_hamilton(target, world_j);
+    a = length_lanes(diff.x, diff.y, diff.z), c = vabs(diff.w);
+  } else {
+    const Vec3Lanes<V> d = rotate_lanes(world_j, plan.share.bone_axis[j]);
+    const Vec3Lanes<V> t = rotate_lanes(target, plan.share.bone_axis[j]);
+    a = length_lanes(d.x - t.x, d.y - t.y, d.z - t.z);
+    c = length_lanes(d.x + t.x, d.y + t.y, d.z + t.z);
+  }
+  return a + c > 0.0f ? 2.0f * atan2_positive(a, c) : zero;
+}
+
+// What joint j's box forbids, handed to the twist of g = share_parent[j] in the `active` lanes;
+// the lanes whose restriction needs the exact fallback on the way keep what they had, as in the
+// scalar path. `locals`, `world` and `raw` are the block's joints.
+template <class V>
+[[MICROCAP_LANES]] inline void share_lanes(const SolvePlan& plan, std::size_t j, MaskOf<V> active,
+                                          QuatLanes<V>* locals, JointLanes<V>* world,
+                                          const QuatLanes<V>* raw, QuatLanes<V>& local_j) {
+  using M = MaskOf<V>;
+  constexpr float damping2 = kShareDamping * kShareDamping;
+  const std::size_t g = std::size_t(plan.share.share_parent[j]);
+  const std::int16_t via = plan.share.share_via[j];
+  const JointLimits& lg = plan.limits[g];
+  const QuatLanes<V> q = hamilton(hamilton(splat<V>(lg.frame_conj), locals[g]), splat<V>(lg.frame));
+  const M flip = q.w < 0.0f;
+  const V qx = flip ? -q.x : q.x, qw = flip ? -q.w : q.w;
+  active &= ~(qw * qw + qx * qx < 1e-8f);
+  const V magnitude = 2.0f * atan2_positive(vabs(qx), qw);
+  const V twist = qx < 0.0f ? -magnitude : magnitude;
+  const DofRange& range = plan.dofs[g].axes[0];
+  const V lo = vmax(range.min - twist, splat<V>(-kSolvePi));
+  const V hi_raw = range.max - twist, pi = splat<V>(kSolvePi);
+  const V hi = pi < hi_raw ? pi : hi_raw;
+  const Vec3 bg = plan.share.bone_axis[g], bj = plan.share.bone_axis[j];
+  const QuatLanes<V> world_g = world[g].rotation;
+  const Vec3Lanes<V> dg = rotate_lanes(world_g, bg), want = rotate_lanes(raw[j], bj);
+  const Vec3 bm = via >= 0 ? plan.share.bone_axis[via] : Vec3(0.0f);
+  const Vec3Lanes<V> want_m = via >= 0 ? rotate_lanes(world[via].rotation, bm) : Vec3Lanes<V>{};
+  const bool whole = plan.share.whole_orientation[j];
+  V alpha{};
+  QuatLanes<V> wg = world_g, wp = via >= 0 ? world[via].rotation : world_g, lj = local_j;
+  QuatLanes<V> turn = splat<V>(Quat(1.0f, 0.0f, 0.0f, 0.0f));
+  QuatLanes<V> wj = hamilton(wp, lj);
+  M bad{};
+  for (int step = 0; step < kShareSteps; ++step) {
+    const Vec3Lanes<V> d = rotate_lanes(wj, bj);
+    const V jx = dg.y * d.z - dg.z * d.y, jy = dg.z * d.x - dg.x * d.z, jz = dg.x * d.y - dg.y * d.x;
+    V num = jx * (want.x - d.x) + jy * (want.y - d.y) + jz * (want.z - d.z) - damping2 * alpha;
+    V den = jx * jx + jy * jy + jz * jz + damping2;
+    if (whole) {
+      const QuatLanes<V> r = hamilton(raw[j], QuatLanes<V>{-wj.x, -wj.y, -wj.z, wj.w});
+      const V dot = dg.x * r.x + dg.y * r.y + dg.z * r.z;
+      num += 2.0f * (r.w < 0.0f ? -dot : dot);
+      den += 1.0f;
+    }
+    if (via >= 0) {
+      const Vec3Lanes<V> dm = rotate_lanes(wp, bm);
+      const V mx = dg.y * dm.z - dg.z * dm.y, my = dg.z * dm.x - dg.x * dm.z;
+      const V mz = dg.x * dm.y - dg.y * dm.x;
+      num += kShareKeep * (mx * (want_m.x - dm.x) + my * (want_m.y - dm.y) + mz * (want_m.z - dm.z));
+      den += kShareKeep * (mx * mx + my * my + mz * mz);
+    }
+    const V next = alpha + num / den;
+    alpha = next < lo ? lo : (hi < next ? hi : next);
+    V sh, ch;
+    sincos_series(0.5f * alpha, sh, ch);
+    turn = {bg.x * sh, bg.y * sh, bg.z * sh, ch};
+    wg = hamilton(world_g, turn);
+    wp = via >= 0 ? hamilton(wg, locals[via]) : wg;
+    lj = normalized(conj_hamilton(wp, raw[j]));
+    V removed;
+    bad |= restrict_lanes(lj, plan.limits[j], removed);
+    wj = hamilton(wp, lj);
+  }
+  const M use = active & ~bad;
+  locals[g] = select(use, hamilton(locals[g], turn), locals[g]);
+  world[g].rotation = select(use, wg, world_g);
+  if (via >= 0) world[via].rotation = select(use, wp, world[via].rotation);
+  local_j = select(use, lj, local_j);
+}
+
 // --- Loads and stores -----------------------------------------------------------------------
 // `stride` is the distance in floats from one frame's element to the next frame's same element.
 // Frame i of the block sits in lane i. For 8 lanes, register row k holds frame k in its low half
@@ -359,6 +465,19 @@ template <class V>
   return valid;
 }
 
+// Whether a sensor of a joint that takes a child's share misses a reading in the block's
+// `lanes` frames (SolvePlan::sharing_sensors).
+[[gnu::always_inline]] inline bool has_sharing_gap(const SolvePlan& plan, const Quat* readings,
+                                                   std::size_t lanes) {
+  for (std::size_t k = 0; k < plan.sharing_sensor_count; ++k) {
+    const std::size_t s = std::size_t(plan.sharing_sensors[k]);
+    for (std::size_t i = 0; i < lanes; ++i) {
+      if (!is_valid_reading(readings[i * plan.sensors + s])) return true;
+    }
+  }
+  return false;
+}
+
 // The block loop, for both widths. See the top of the file.
 template <class V>
 [[MICROCAP_LANES]] inline std::size_t solve_blocks(const SolvePlan& plan, std::size_t first,
@@ -372,7 +491,7 @@ template <class V>
   const V limit = splat<V>(job.limit_report_angle);
   const M all = splat_mask<M>(-1);
   // The block's segment orientations (before restriction) and world poses so far.
-  QuatLanes<V> raw[kSolveSimdMaxJoints];
+  QuatLanes<V> raw[kSolveSimdMaxJoints], locals[kSolveSimdMaxJoints];
   JointLanes<V> world[kSolveSimdMaxJoints];
   std::size_t f = first;
   for (; f + N <= last; f += N) {
@@ -380,11 +499,19 @@ template <class V>
     float* local_out = reinterpret_cast<float*>(job.local_rotations.data() + f * joints);
     float* rot_out = reinterpret_cast<float*>(job.world_rotations.data() + f * joints);
     float* pos_out = reinterpret_cast<float*>(job.world_positions.data() + f * joints);
+    if (has_sharing_gap(plan, readings, N)) {
+      solve_frames(plan, f, f + N);
+      continue;
+    }
     M flags{};
     V worst{};
     for (std::size_t j = 0; j < joints; ++j) {
       const std::int16_t s = plan.sensor[j];
       const std::size_t p = j == 0 ? 0 : std::size_t(plan.parents[j]);
+      // What joint j turns against: its parent's sensor orientation (clip), or its parent as
+      // solved (redistribute). The root has none (raw[0] is not set yet).
+      const QuatLanes<V> base =
+          j == 0 ? identity : (plan.redistribute ? world[p].rotation : raw[p]);
       QuatLanes<V> r;
       M missing;
       if (s >= 0) {
@@ -393,13 +520,13 @@ template <class V>
         missing = ~valid_readings(q, readings + s, sensors);
         r = hamilton(hamilton(hw, q), splat<V>(job.mountings[std::size_t(s)]));
         // Lanes without a reading are finished below; until then they stay finite.
-        r = select(missing, j == 0 ? identity : raw[p], r);
+        r = select(missing, base, r);
       } else if (j == 0) {
         missing = all;  // nothing gives the root's orientation: it holds, in every lane
         r = identity;
       } else {
         missing = M{};
-        r = raw[p];  // no sensor on this segment: it follows its parent
+        r = base;  // no sensor on this segment: it follows its parent
       }
       QuatLanes<V> local;
       V removed{};
@@ -407,14 +534,14 @@ template <class V>
       if (j == 0) {
         local = normalized(r);
       } else {
-        local = normalized(conj_hamilton(raw[p], r));
+        local = normalized(conj_hamilton(base, r));
         const JointLimits& l = plan.limits[j];
         if (!l.free) redo |= restrict_lanes(local, l, removed);
       }
       if (const int redo_bits = bits(redo)) {
         LaneQuats lp, lr, ll;
         alignas(32) float lrem[N];
-        spill(j == 0 ? identity : raw[p], lp);  // the root has no parent (raw[0] is not set yet)
+        spill(base, lp);
         spill(r, lr);
         spill(local, ll);
         std::memcpy(lrem, &removed, sizeof(V));
@@ -423,7 +550,24 @@ template <class V>
         unspill(ll, local);
         std::memcpy(&removed, lrem, sizeof(V));
       }
+      if (plan.redistribute && j > 0) {
+        const std::int16_t sp = plan.share.share_parent[j];
+        if (sp >= 0 && s >= 0) {
+          const M active = ~redo & (removed > 0.0f);
+          if (bits(active)) {
+            raw[j] = r;  // the target, which share_lanes reads with the one of the joint between
+            share_lanes(plan, j, active, locals, world, raw, local);
+            store_quats(local_out + 4 * sp, q_stride, locals[sp]);
+            store_quats(rot_out + 4 * sp, q_stride, world[sp].rotation);
+            if (const std::int16_t via = plan.share.share_via[j]; via >= 0) {
+              store_quats(rot_out + 4 * via, q_stride, world[via].rotation);
+            }
+          }
+        }
+        removed = residual_lanes(plan, j, r, hamilton(world[p].rotation, local));
+      }
       raw[j] = r;
+      locals[j] = local;
       const std::uint32_t missing_flags =
           j == 0 ? kSolveNoRoot | (s >= 0 ? kSolveSensorMissing : 0u) : kSolveSensorMissing;
       flags |= missing & splat_mask<M>(std::int32_t(missing_flags));

@@ -73,7 +73,9 @@ struct Coverage {
   std::size_t missing_frames = 0, no_root_frames = 0, limited_frames = 0, clamped_joints = 0;
 };
 
-// `got` against `want`: 1e-3 rad, 1e-4 m, removed angle 1e-3, flags exactly.
+// `got` against `want`: 1e-3 rad, 3e-4 m (a leg's length times the 1e-3 rad's share that the
+// redistribution's damped steps carry from the reference's libm rounding into a twist, at most
+// 1 / (2 lambda) = 5 times it), removed angle 1e-3, flags exactly.
 void expect_same_solve(const Skeleton& sk, const GuardedOutput& got, const GuardedOutput& want,
                        const std::string& where, Coverage* coverage = nullptr) {
   const std::size_t joints = sk.joint_count();
@@ -83,7 +85,7 @@ void expect_same_solve(const Skeleton& sk, const GuardedOutput& got, const Guard
                            sk.names()[(k - 1) % joints];
     ASSERT_LT(angle_between(got.local[k], want.local[k]), 1e-3f) << at;
     ASSERT_LT(angle_between(got.world[k], want.world[k]), 1e-3f) << at;
-    ASSERT_LT(glm::length(got.position[k] - want.position[k]), 1e-4f) << at;
+    ASSERT_LT(glm::length(got.position[k] - want.position[k]), 3e-4f) << at;
     ASSERT_NEAR(got.removed[k], want.removed[k], 1e-3f) << at;
     if (coverage) coverage->clamped_joints += want.removed[k] > 1e-3f;
   }
@@ -162,9 +164,12 @@ TEST(SolvePaths, EveryPathMatchesTheReferenceWithGapsAndLimits) {
     const std::vector<Quat> readings = gappy_readings(suit, frames, rng);
     for (bool with_hold : {false, true}) {
       SolveJob job = suit.job(readings, frames);
+      // Both restrictions: redistributed (the default) and clipped joint by joint.
+      job.redistribute = frames % 2 == 1 || !with_hold;
       const std::vector<Quat> hold = with_hold ? random_hold(sk.joint_count(), rng) : std::vector<Quat>{};
       const Coverage c = expect_every_path_matches_reference(
-          sk, job, hold, std::to_string(frames) + " frames" + (with_hold ? ", hold" : ""));
+          sk, job, hold, std::to_string(frames) + " frames" + (with_hold ? ", hold" : "") +
+                             (job.redistribute ? "" : ", clipped"));
       if (HasFatalFailure()) return;
       total.missing_frames += c.missing_frames;
       total.no_root_frames += c.no_root_frames;
@@ -262,8 +267,11 @@ TEST(SolvePaths, EveryPathAgreesAtTheUnitThresholdAndForHalfTurnSwings) {
   const Coverage c = expect_every_path_matches_reference(sk, job, {}, "threshold and half turns");
   if (HasFatalFailure()) return;
   EXPECT_GT(c.missing_frames, 0u);
-  // The half turns are far outside an elbow's or a knee's limits and are clamped away.
+  // The half turns are far outside an elbow's or a knee's limits and are clamped away (clipped,
+  // where the removed angle is what each joint's box took).
   GuardedOutput out(frames, joints, {});
+  job.redistribute = false;
+  EXPECT_GT(expect_every_path_matches_reference(sk, job, {}, "half turns clipped").clamped_joints, 0u);
   out.attach(job);
   ASSERT_TRUE(detail::run_solve(job, detail::Isa::avx2));
   std::size_t turned = 0;
