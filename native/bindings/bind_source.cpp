@@ -5,6 +5,7 @@
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -38,7 +39,7 @@ class SampleColumns final : public SampleSink {
     py::array_t<std::uint32_t> sensor(n), fields(n), status(n);
     py::array_t<std::uint64_t> counter(n);
     py::array_t<double> time(n);
-    py::array_t<std::int64_t> arrival(n);
+    py::array_t<std::int64_t> arrival(n), sequence(n);
     FloatArray orientation({n, py::ssize_t(4)}), acceleration({n, py::ssize_t(3)}),
         rate({n, py::ssize_t(3)});
     for (py::ssize_t i = 0; i < n; ++i) {
@@ -49,6 +50,7 @@ class SampleColumns final : public SampleSink {
       counter.mutable_at(i) = s.counter;
       time.mutable_at(i) = s.device_time_s;
       arrival.mutable_at(i) = s.arrival_ns;
+      sequence.mutable_at(i) = s.sequence;
       quats(orientation)[i] = s.orientation;
       vecs(acceleration)[i] = s.acceleration;
       vecs(rate)[i] = s.angular_rate;
@@ -64,6 +66,7 @@ class SampleColumns final : public SampleSink {
     d["angular_rate"] = rate;
     d["status"] = status;
     d["fields"] = fields;
+    d["sequence"] = sequence;
     return d;
   }
 
@@ -250,19 +253,22 @@ void bind_decoders(py::module_& m) {
   py::class_<Source>(m, "Source",
       "A sensor source named by a URL (udp://HOST:PORT, serial:///dev/tty..., file://PATH, with "
       "?protocol=NAME&baud=N&buffer=N&packets=1), read on its own thread. packets=True (or "
-      "?packets=1) also keeps every raw transport read for drain_packets().")
-      .def(py::init([](const std::string& url, bool packets) {
+      "?packets=1) also keeps every raw transport read for drain_packets(). keep_late=True (for "
+      "recording) delivers through drain() the samples that come after their successor, "
+      "'sequence' telling their place, instead of dropping them.")
+      .def(py::init([](const std::string& url, bool packets, bool keep_late) {
         std::string error;
         std::unique_ptr<Source> source;
         {
           py::gil_scoped_release release;
           SourceOptions options;
           options.keep_packets = packets;
+          options.keep_late = keep_late;
           source = Source::open(url, options, &error);
         }
         if (!source) throw py::value_error(error);
         return source;
-      }), py::arg("url"), py::kw_only(), py::arg("packets") = false)
+      }), py::arg("url"), py::kw_only(), py::arg("packets") = false, py::arg("keep_late") = false)
       .def("latest", [](const Source& self) {
         std::vector<SensorSample> out(Source::kMaxSensors);
         const std::size_t n = self.latest(out);
@@ -271,17 +277,25 @@ void bind_decoders(py::module_& m) {
         return columns.take();
       }, "The latest sample of each sensor seen so far (never waits for the reader).")
       .def("drain", [](Source& self, std::size_t max) {
-        std::vector<SensorSample> out(max);
-        std::size_t n;
+        // In growing chunks, so an idle poll does not clear room for `max` samples it never gets.
+        std::vector<SensorSample> out;
+        std::size_t n = 0;
         {
           py::gil_scoped_release release;
-          n = self.drain(out);
+          for (std::size_t chunk = 256; n < max; chunk = std::min<std::size_t>(chunk * 2, 1 << 14)) {
+            const std::size_t want = std::min(chunk, max - n);
+            out.resize(n + want);
+            const std::size_t got = self.drain(std::span(out).subspan(n, want));
+            n += got;
+            if (got < want) break;
+          }
         }
         SampleColumns columns;
         for (std::size_t i = 0; i < n; ++i) columns.on_sample(out[i]);
         return columns.take();
       }, py::arg("max") = std::size_t(1) << 16,
-         "Every sample since the previous call, oldest first (at most `max`).")
+         "Every sample since the previous call, oldest first (at most `max`). 'sequence' is each "
+         "sensor's counter unwrapped (the order a late sample belongs in with keep_late).")
       .def("drain_packets", [](Source& self, std::size_t max) {
         auto packets = std::make_unique<RawPackets>();
         {
@@ -295,6 +309,13 @@ void bind_decoders(py::module_& m) {
          "i is bytes[offsets[i]:offsets[i + 1]]), 'arrival_ns': int64 (N,), 'origin': uint32 "
          "(N,) the UDP sender}. Empty unless the source keeps packets.")
       .def_property_readonly("keeps_packets", &Source::keeps_packets)
+      .def("wait", [](Source& self, double timeout_s) {
+        if (!(timeout_s >= 0.0)) throw py::value_error("wait: timeout_s must be >= 0");
+        py::gil_scoped_release release;
+        return self.wait(int(std::min(timeout_s, 3600.0) * 1000.0 + 0.5));
+      }, py::arg("timeout_s"),
+         "Blocks (without the GIL) until samples or packets were delivered or the state changed "
+         "since the previous call, or timeout_s passed; True if something came. For one waiter.")
       .def("status", [](const Source& self) { return status_dict(self.status()); },
            "State, decoder statistics, per-sensor rate, missing, duplicates, late, jitter, age, and "
            "'connections': the devices that keep one with the source (SlimeVR trackers), each "

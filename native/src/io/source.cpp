@@ -5,7 +5,9 @@
 #include "microcap/io/source.h"
 
 #include <algorithm>
+#include <bitset>
 #include <chrono>
+#include <condition_variable>
 #include <cmath>
 #include <cstring>
 #include <mutex>
@@ -103,6 +105,28 @@ struct Source::Shared {
   std::atomic<std::uint64_t> packets_missed{0}, packet_bytes_missed{0};
   std::array<Slot, kMaxSensors> slots;
   std::atomic<std::uint32_t> slot_count{0};
+  // Source::wait(): the reader counts what it delivered and state changes in `activity`, and
+  // takes the mutex to wake a consumer only when one is waiting.
+  std::atomic<std::uint64_t> activity{0};
+  std::atomic<int> waiters{0};
+  std::mutex wait_mutex;
+  std::condition_variable woken;
+  std::uint64_t heads_seen = 0;  // reader thread: head + packet_head at the last notify_if_new()
+
+  void notify() {
+    activity.fetch_add(1);
+    if (waiters.load() > 0) {
+      const std::lock_guard lock(wait_mutex);
+      woken.notify_all();
+    }
+  }
+  // Reader thread: wakes a waiting consumer when samples or packets were delivered since last time.
+  void notify_if_new() {
+    const std::uint64_t heads = head.load(std::memory_order_relaxed) + packet_head.load(std::memory_order_relaxed);
+    if (heads == heads_seen) return;
+    heads_seen = heads;
+    notify();
+  }
   // State and decoder statistics change rarely; the reader only ever try_locks, so a consumer
   // holding the lock delays a status update, never a sample.
   mutable std::mutex status_mutex;
@@ -122,6 +146,7 @@ class Source::Sink final : public SampleSink {
 
   std::uint32_t origin = 0;  // the sender of the bytes being decoded (see Transport::origin)
   bool wait_for_consumer = false;
+  bool keep_late = false;  // SourceOptions::keep_late
   bool paced = false;  // replay at the pace the device's clock recorded
 
   // Holds a replayed sample back until its device time, measured from the first one, has come.
@@ -154,11 +179,19 @@ class Source::Sink final : public SampleSink {
     SensorSample s = in;
     s.sensor_id = sensor_key(in.sensor_id);
     s.arrival_ns = arrival_ns;
-    if (s.has(SensorSample::kCounter) && !accept_counter(t, s.counter)) {
+    const std::int64_t back = s.has(SensorSample::kCounter) ? accept_counter(t, s.counter) : 0;
+    if (!s.has(SensorSample::kCounter)) ++t.sequence;
+    SensorStats& st = t.data.stats;
+    if (back != 0) {
+      if (back > 0) {  // late, kept for the recorder in its place; latest() never goes back
+        s.sequence = t.sequence - back;
+        ++st.samples;
+        push(s);
+      }
       publish(slot, t);
       return;
     }
-    SensorStats& st = t.data.stats;
+    s.sequence = t.sequence;
     if (st.samples > 0) {
       const double interval = double(arrival_ns - st.last_arrival_ns) * 1e-9;
       if (t.mean_interval <= 0.0) {
@@ -189,7 +222,7 @@ class Source::Sink final : public SampleSink {
   void on_counter_only(std::uint32_t sensor_id, std::uint64_t counter) override {
     const int slot = slot_of(sensor_key(sensor_id));
     if (slot < 0 || tracks_[std::size_t(slot)].data.stats.samples == 0) return;
-    if (accept_counter(tracks_[std::size_t(slot)], counter)) publish(slot, tracks_[std::size_t(slot)]);
+    if (accept_counter(tracks_[std::size_t(slot)], counter) >= 0) publish(slot, tracks_[std::size_t(slot)]);
   }
 
   // After the transport reopened: each sensor's next counter is taken as after a long silence
@@ -207,35 +240,54 @@ class Source::Sink final : public SampleSink {
     bool counter_is_stuck = false;
     int late_run = 0, duplicate_run = 0;
     std::uint64_t last_counter = 0;
+    std::bitset<kLateWindow> seen;  // bit i: counter last_counter - i was delivered
+    std::int64_t sequence = 0;      // SensorSample::sequence of the newest delivered
     double mean_interval = 0.0, jitter = 0.0;
   };
 
-  // Orders one sensor's samples by counter: true to deliver (counting the gap before it), false
-  // for a duplicate or a sample older than one already delivered. A counter that keeps reading
-  // as "late", or goes backwards after a silence of a second, has started again (the device
-  // reset or reconnected): it is followed from there, and the restart counted. A counter that
-  // never moves is not a counter: that sensor's samples are delivered as they come.
-  bool accept_counter(Track& t, std::uint64_t counter) {
+  // Orders one sensor's samples by counter: 0 to deliver as the newest (counting the gap before
+  // it), -1 to drop a duplicate or a late sample, or how many counters behind the newest a late
+  // sample is that keep_late delivers (it fills its gap: no longer missing). A counter that
+  // keeps reading as behind, or goes backwards after a silence of a second, has started again
+  // (the device reset or reconnected): it is followed from there, and the restart counted. A
+  // counter that never moves is not a counter: that sensor's samples are delivered as they come.
+  std::int64_t accept_counter(Track& t, std::uint64_t counter) {
     constexpr int kRunMeansRestart = 8;
     constexpr std::int64_t kSilenceMeansRestartNs = 1'000'000'000;
-    if (t.counter_is_stuck) return true;  // a board that sends one constant counter: no ordering
+    SensorStats& st = t.data.stats;
+    if (t.counter_is_stuck) {  // a board that sends one constant counter: no ordering
+      ++t.sequence;
+      return 0;
+    }
     if (t.has_counter) {
       // Distance from the last counter, in the counter's own period where it has one.
       const std::uint64_t d = modulus_ ? (counter - t.last_counter) % modulus_ : counter - t.last_counter;
       const std::uint64_t half = modulus_ ? modulus_ / 2 : (std::uint64_t(1) << 63);
-      const bool silent =
-          t.reopened || arrival_ns - t.data.stats.last_arrival_ns > kSilenceMeansRestartNs;
+      const bool silent = t.reopened || arrival_ns - st.last_arrival_ns > kSilenceMeansRestartNs;
       if (d != 0 && d < half) {
-        if (modulus_) t.data.stats.missing += d - 1;  // forward: what lies between was lost
+        if (modulus_) st.missing += d - 1;  // forward: what lies between was lost (or is late)
+        t.seen = d >= kLateWindow ? std::bitset<kLateWindow>() : t.seen << d;
+        t.sequence += std::int64_t(d);
       } else if (d == 0 && !silent) {
-        ++t.data.stats.duplicates;
+        ++st.duplicates;
         if (++t.duplicate_run >= kRunMeansRestart) t.counter_is_stuck = true;
-        return false;
+        return -1;
       } else if (!silent && ++t.late_run < kRunMeansRestart) {
-        ++t.data.stats.late;
-        return false;
+        const std::uint64_t back =
+            modulus_ ? (t.last_counter - counter) % modulus_ : t.last_counter - counter;
+        if (back < kLateWindow && t.seen[back]) {
+          ++st.duplicates;  // a late copy of one already delivered
+          return -1;
+        }
+        ++st.late;
+        if (!keep_late || back >= kLateWindow) return -1;
+        t.seen[back] = true;
+        if (modulus_ && st.missing > 0) --st.missing;
+        return std::int64_t(back);
       } else {
-        ++t.data.stats.restarts;  // backwards for good: not a gap, nothing between was lost
+        ++st.restarts;  // backwards for good: not a gap, nothing between was lost
+        t.seen.reset();
+        ++t.sequence;
       }
     }
     t.late_run = 0;
@@ -243,7 +295,8 @@ class Source::Sink final : public SampleSink {
     t.has_counter = true;
     t.reopened = false;
     t.last_counter = counter;
-    return true;
+    t.seen[0] = true;
+    return 0;
   }
 
   // A second board or tracker sending to the same UDP port numbers its sensors from 0 too: its
@@ -405,17 +458,19 @@ std::unique_ptr<Source> Source::open(std::string_view text, const SourceOptions&
   }
   std::unique_ptr<Source> source(
       new Source(std::move(*url), std::move(transport), std::move(decoder), buffer,
-                 keep_packets ? packet_buffer : 0));
+                 keep_packets ? packet_buffer : 0, options.keep_late));
   source->thread_ = std::thread([s = source.get()] { s->run(); });
   return source;
 }
 
 Source::Source(SourceUrl url, std::unique_ptr<Transport> transport,
-               std::unique_ptr<Decoder> decoder, std::size_t buffer, std::size_t packet_buffer)
+               std::unique_ptr<Decoder> decoder, std::size_t buffer, std::size_t packet_buffer,
+               bool keep_late)
     : url_(std::move(url)),
       transport_(std::move(transport)),
       decoder_(std::move(decoder)),
-      shared_(std::make_unique<Shared>(buffer, packet_buffer)) {}
+      shared_(std::make_unique<Shared>(buffer, packet_buffer)),
+      keep_late_(keep_late) {}
 
 Source::~Source() { close(); }
 
@@ -423,11 +478,28 @@ void Source::close() {
   const std::lock_guard closing(close_mutex_);
   shared_->running.store(false);
   if (thread_.joinable()) thread_.join();
-  std::lock_guard lock(shared_->status_mutex);
-  if (shared_->state == SourceState::streaming || shared_->state == SourceState::reconnecting) {
-    shared_->state = SourceState::closed;
-    shared_->message = "closed";
+  {
+    std::lock_guard lock(shared_->status_mutex);
+    if (shared_->state == SourceState::streaming || shared_->state == SourceState::reconnecting) {
+      shared_->state = SourceState::closed;
+      shared_->message = "closed";
+    }
   }
+  shared_->notify();
+}
+
+bool Source::wait(int timeout_ms) {
+  Shared& sh = *shared_;
+  sh.waiters.fetch_add(1);
+  bool came;
+  {
+    std::unique_lock lock(sh.wait_mutex);
+    came = sh.woken.wait_for(lock, std::chrono::milliseconds(std::max(timeout_ms, 0)),
+                             [&] { return sh.activity.load() != waited_activity_; });
+  }
+  sh.waiters.fetch_sub(1);
+  waited_activity_ = sh.activity.load();
+  return came;
 }
 
 void Source::run() {
@@ -436,6 +508,7 @@ void Source::run() {
 #endif
   Sink sink(*shared_, decoder_->counter_modulus());
   sink.wait_for_consumer = transport_->paced_by_consumer();
+  sink.keep_late = keep_late_;
   if (const auto it = url_.options.find("pace"); it != url_.options.end()) sink.paced = it->second == "recorded";
   std::vector<std::uint8_t> buffer(1 << 16);
   auto set_state = [&](SourceState state, std::string message) {
@@ -443,6 +516,7 @@ void Source::run() {
     shared_->state = state;
     shared_->message = std::move(message);
     shared_->decode = decoder_->stats();
+    shared_->notify();
   };
   // Only datagrams have a sender to answer; the decoder's keep-alives go out on this thread's
   // clock, which the read timeout wakes at least every 100 ms.
@@ -469,6 +543,7 @@ void Source::run() {
         sink.arrival_ns = steady_ns();
         decoder_->tick(sink.arrival_ns, sink, messages);
         if (!decoder_->peers().empty()) publish_stats(sink.arrival_ns);
+        shared_->notify_if_new();  // samples held back by the decoder
       }
       continue;
     }
@@ -506,6 +581,7 @@ void Source::run() {
       decoder_->feed(bytes, sink);
     }
     publish_stats(sink.arrival_ns);
+    shared_->notify_if_new();
   }
 }
 

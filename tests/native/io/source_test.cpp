@@ -214,6 +214,62 @@ TEST(Source, KeepsEachSlimeVrTrackerAliveOnItsOwn) {
   EXPECT_NE(st.peers[0].origin, st.peers[1].origin);
 }
 
+TEST(Source, KeepLateDeliversReorderedSamplesWithTheirPlace) {
+  std::string error;
+  SourceOptions options;
+  options.keep_late = true;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", options, &error);
+  ASSERT_TRUE(source) << error;
+  UdpSender sender(source->local_port());
+  // As above: 50..54 lost, 60 twice, 70 after 71, and 70 once more after 72 (a late duplicate).
+  for (std::uint16_t c = 0; c < 200; ++c) {
+    if ((c >= 50 && c < 55) || c == 70) continue;
+    sender.send(frame(c, 1));
+    if (c == 60) sender.send(frame(c, 1));
+    if (c == 71) sender.send(frame(70, 1));
+    if (c == 72) sender.send(frame(70, 1));
+    if (c % 20 == 0) std::this_thread::sleep_for(1ms);
+  }
+  const auto samples = drain_until(*source, 200 - 5);
+  ASSERT_EQ(samples.size(), 200u - 5u);
+  for (std::size_t i = 0; i < samples.size(); ++i) {
+    EXPECT_EQ(samples[i].sequence, std::int64_t(samples[i].counter)) << "the counter's place";
+    if (samples[i].counter == 70) EXPECT_EQ(samples[i - 1].counter, 71u) << "delivered as it came";
+  }
+  const SensorStats s = source->status().sensors.at(0);
+  EXPECT_EQ(s.samples, 195u);
+  EXPECT_EQ(s.missing, 5u) << "70 came late, not never";
+  EXPECT_EQ(s.duplicates, 2u) << "60 again, and 70 again";
+  EXPECT_EQ(s.late, 1u);
+  std::vector<SensorSample> latest(1);
+  ASSERT_EQ(source->latest(latest), 1u);
+  EXPECT_EQ(latest[0].counter, 199u) << "latest never goes back";
+}
+
+TEST(Source, WaitBlocksUntilSomethingComes) {
+  std::string error;
+  auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);
+  ASSERT_TRUE(source) << error;
+  const auto t0 = std::chrono::steady_clock::now();
+  EXPECT_FALSE(source->wait(150)) << "nothing sent";
+  EXPECT_GE(std::chrono::steady_clock::now() - t0, 140ms);
+  std::thread later([port = source->local_port()] {
+    std::this_thread::sleep_for(50ms);
+    UdpSender(port).send(frame(0, 1));
+  });
+  const auto t1 = std::chrono::steady_clock::now();
+  EXPECT_TRUE(source->wait(5000));
+  EXPECT_LT(std::chrono::steady_clock::now() - t1, 4000ms) << "woken by the datagram, not the timeout";
+  later.join();
+  EXPECT_EQ(drain_until(*source, 1).size(), 1u);
+  std::thread closer([&] {
+    std::this_thread::sleep_for(50ms);
+    source->close();
+  });
+  EXPECT_TRUE(source->wait(5000)) << "closing wakes a waiter";
+  closer.join();
+}
+
 TEST(Source, FollowsACounterThatStartsAgain) {
   std::string error;
   auto source = Source::open("udp://127.0.0.1:0?protocol=microcap", &error);

@@ -29,8 +29,10 @@ struct SensorStats {
   std::uint32_t sensor_id = 0;
   std::uint64_t samples = 0;      // delivered
   std::uint64_t missing = 0;      // counter gaps: samples never delivered (lost, or came too late)
-  std::uint64_t duplicates = 0;   // same counter again: dropped
-  std::uint64_t late = 0;         // older than one already delivered (reordered): dropped
+  std::uint64_t duplicates = 0;   // a counter already delivered, again: dropped
+  // Came after a later counter (reordered): dropped, and counted in `missing` too, unless the
+  // source keeps late samples (SourceOptions::keep_late), which delivers them through drain().
+  std::uint64_t late = 0;
   std::uint64_t restarts = 0;     // the counter started again (device reset, reconnect, long pause)
   double rate_hz = 0.0;           // from the mean arrival interval
   double jitter_ms = 0.0;         // mean deviation of arrival intervals from their mean
@@ -74,11 +76,16 @@ struct RawPackets {
 
 struct SourceOptions {
   bool keep_packets = false;  // as ?packets=1: the URL or this turns the raw tap on
+  // For recording: a sample that comes after its successor (but not a duplicate) still goes to
+  // drain(), with its place in SensorSample::sequence, instead of being dropped; latest() never
+  // goes back. Each sensor remembers its last kLateWindow counters to tell late from duplicate.
+  bool keep_late = false;
 };
 
 class Source {
  public:
   static constexpr std::size_t kMaxSensors = 256;
+  static constexpr std::size_t kLateWindow = 256;  // counters behind the newest a late one may be
 
   // Opens the transport and starts its reader thread; nullptr and *error on failure.
   static std::unique_ptr<Source> open(std::string_view url, std::string* error);
@@ -101,6 +108,10 @@ class Source {
   // Always 0 when packets are not kept.
   std::size_t drain_packets(RawPackets& out, std::size_t max_packets = SIZE_MAX);
   bool keeps_packets() const;
+  // Blocks until the reader has delivered something (samples or packets) or changed state since
+  // the previous call, or until timeout_ms has passed; true if something came. A consumer that
+  // polls drain() wakes here instead of spinning while nothing arrives. Meant for one waiter.
+  bool wait(int timeout_ms);
   SourceStatus status() const;
   int local_port() const;
   const SourceUrl& url() const { return url_; }
@@ -108,7 +119,7 @@ class Source {
 
  private:
   Source(SourceUrl url, std::unique_ptr<Transport> transport, std::unique_ptr<Decoder> decoder,
-         std::size_t buffer, std::size_t packet_buffer);
+         std::size_t buffer, std::size_t packet_buffer, bool keep_late);
   void run();
   void keep_packet(std::span<const std::uint8_t> bytes, std::int64_t arrival_ns,
                    std::uint32_t origin, bool wait_for_consumer);
@@ -121,6 +132,8 @@ class Source {
   std::unique_ptr<Decoder> decoder_;
   std::unique_ptr<Shared> shared_;
   std::thread thread_;
+  bool keep_late_ = false;
+  std::atomic<std::uint64_t> waited_activity_{0};  // the activity count the last wait() saw
   std::mutex consumer_mutex_, packet_consumer_mutex_, close_mutex_;
 };
 

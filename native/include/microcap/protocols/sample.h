@@ -34,6 +34,10 @@ struct SensorSample {
   Vec3 angular_rate{0.0f};       // rad/s, sensor frame
   std::uint32_t status = 0;      // protocol-specific status bits
   SensorWorld world = SensorWorld::unknown;
+  // Set by the Source, not the decoder: the sensor's counter unwrapped and continued across
+  // restarts (its delivery index where it has no counter), so a recorder can put a sample that
+  // came after its successor back in its place. 0 from a decoder.
+  std::int64_t sequence = 0;
 
   bool has(Field f) const { return (fields & f) != 0; }
 };
