@@ -65,83 +65,15 @@ def cmd_decode(args) -> int:
 
 
 def cmd_record(args) -> int:
-    import time
+    from .record import cmd_record as record
 
-    from ._core import Source
-    from .take import TakeWriter
-
-    # Checked before anything is opened or created, so a typo leaves no take behind.
-    assignment = parse_assignments(args.assign or [])
-    if assignment:
-        from .rig import load_skeleton
-        segments = list(load_skeleton().segment_names)
-        for key, segment in assignment.items():
-            if not key.isdigit():
-                raise ValueError(f"--assign {key}={segment}: while recording, name a sensor by its "
-                                 f"protocol id (e.g. 0=pelvis); rename later with microcap assign")
-            if segment and segment not in segments:
-                raise ValueError(f"--assign {key}={segment}: '{segment}' is not a segment of the "
-                                 f"H-Anim LOA-1 rig ({', '.join(segments)})")
-    source = Source(args.source, packets=True)  # the take keeps the raw bytes as well
-    interactive = sys.stderr.isatty()
-    started = time.monotonic()
-    last_line = 0.0
-
-    def save(take, source_id, everything=False):
-        # Samples first: a sample's packet is kept before it is decoded, so it is among the
-        # packets drained after it, in the same 100 ms transaction or an earlier one.
-        take.append(source_id, source.drain())
-        while True:
-            packets = source.drain_packets()
-            take.append_packets(source_id, packets)
-            if not everything or not len(packets["arrival_ns"]):
-                break
-
-    with TakeWriter(args.out, {"source": args.source}) as take:
-        source_id = take.add_source(args.source, source.protocol)
-        for key, segment in assignment.items():
-            take.label_sensor(source_id, int(key), segment=segment)
-        try:
-            while args.duration is None or time.monotonic() - started < args.duration:
-                save(take, source_id)
-                status = source.status()
-                if status["state"] in ("finished", "failed"):
-                    break
-                if interactive and time.monotonic() - last_line > 0.5:
-                    last_line = time.monotonic()
-                    rate = sum(s["rate_hz"] for s in status["sensors"])
-                    missing = sum(s["missing"] for s in status["sensors"])
-                    errors = sum(n for k, n in status["decode"]["dropped"].items() if k != "garbage")
-                    print(f"\r{take.samples_written} samples, {len(status['sensors'])} sensors, "
-                          f"{rate:.0f} samples/s, {missing} missing, {errors} errors   ",
-                          end="", file=sys.stderr, flush=True)
-                time.sleep(0.01)
-        except KeyboardInterrupt:
-            pass
-        source.close()
-        save(take, source_id, everything=True)
-        status = source.status()
-    if interactive:
-        print(file=sys.stderr)
-    missed = status["missed_by_consumer"]
-    missed_packets = status["packets_missed_by_consumer"]
-    print(f"{args.out}: {take.samples_written} samples from {len(status['sensors'])} sensors, "
-          f"{take.packets_written} packets ({status['state']}: {status['message'] or 'stopped'})"
-          + (f"; {missed} samples LOST because recording fell behind" if missed else "")
-          + (f"; {missed_packets} raw packets LOST because recording fell behind" if missed_packets else ""),
-          file=sys.stderr)
-    return 1 if status["state"] == "failed" or missed or missed_packets else 0
+    return record(args)
 
 
 def parse_assignments(items) -> dict:
-    """NAME=SEGMENT arguments as {name: segment}; an empty SEGMENT clears it."""
-    out = {}
-    for item in items:
-        name, sep, segment = item.partition("=")
-        if not sep or not name:
-            raise ValueError(f"'{item}': expected SENSOR=SEGMENT (SENSOR: its name or id)")
-        out[name] = segment
-    return out
+    from .record import parse_assignments as parse
+
+    return parse(items)
 
 
 def cmd_assign(args) -> int:
@@ -361,10 +293,57 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_repair(args) -> int:
+    from .repair import describe_repair, repair_take
+
+    if os.path.abspath(args.out) == os.path.abspath(args.take):
+        print(f"microcap repair: --out must be a new file; {args.take} is never written", file=sys.stderr)
+        return 2
+    report = repair_take(args.take, args.out)
+    print(describe_repair(args.take, args.out, report), file=sys.stderr)
+    return 0
+
+
+def info_of_source(url: str) -> int:
+    """`microcap info file://PATH?protocol=NAME`: the capture read through a Source, as record
+    and convert read it."""
+    from ._core import Source
+
+    if not url.startswith("file://"):
+        print(f"microcap info: {url}: info reads files: a take, a raw capture, or "
+              f"file://PATH?protocol=NAME; record a live source into a take first", file=sys.stderr)
+        return 1
+    sensors, samples = set(), 0
+    with Source(url) as source:  # a file waits for its reader, so nothing is missed
+        while True:
+            source.wait(0.1)
+            drained = source.drain()
+            samples += len(drained["sensor_id"])
+            sensors.update(drained["sensor_id"].tolist())
+            status = source.status()
+            if status["state"] in ("finished", "failed"):
+                drained = source.drain()
+                samples += len(drained["sensor_id"])
+                sensors.update(drained["sensor_id"].tolist())
+                break
+    if status["state"] == "failed":
+        print(f"microcap info: {url}: {status['message']}", file=sys.stderr)
+        return 1
+    stats = dict(status["decode"], samples=samples)
+    print(describe_stats(url, stats).replace(": ", f": {source.protocol} capture, ", 1)
+          + f"; sensors {sorted(sensors)}")
+    if not samples:
+        print(f"microcap info: {url}: no {source.protocol} samples in it", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_info(args) -> int:
     """What a take or a raw capture holds."""
     from .take import TakeError, read_take
 
+    if "://" in args.file:
+        return info_of_source(args.file)
     try:
         take = read_take(args.file)
     except TakeError as exc:
@@ -511,9 +490,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="do not restrict joints to the dynamics model's degrees of freedom")
     c.add_argument("--verbose", action="store_true", help="progress messages even when not on a terminal")
     c.set_defaults(run=cmd_convert)
-    n = verbs.add_parser("info", help="what a take or a raw capture holds")
+    n = verbs.add_parser("info", help="what a take or a raw capture holds",
+                         description="FILE: a take, a raw capture (its protocol guessed), or "
+                                     "file://PATH?protocol=NAME as record and convert take it.")
     n.add_argument("file")
     n.set_defaults(run=cmd_info)
+    p = verbs.add_parser("repair", help="save what can be read of a truncated or damaged take",
+                         description="Reads every row SQLite can still read of TAKE (a copy of it: "
+                                     "TAKE is never written) into the new take NEW, stepping over "
+                                     "damaged pages, and says how much was saved.")
+    p.add_argument("take")
+    p.add_argument("--out", required=True, metavar="NEW", help="the take file to create")
+    p.set_defaults(run=cmd_repair)
     s = verbs.add_parser("simulate", help="turn a recorded motion into the streams of a sensor suit",
                          description="Straps virtual IMUs on a BVH motion's segments and sends "
                                      "what they would, in the protocol asked (MicroCap frames, "
@@ -529,7 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the motion (e.g. a CMU capture); default: the built-in performance "
                         "(microcap/performance.py: a T-pose hold, a walk, an arm raise, a squat "
                         "and a turn on the LOA-1 skeleton, 21 s, joints named as CMU's)")
-    from .simulate import PROTOCOLS as SIM_PROTOCOLS
+    from .simulate import DEFAULT_SENSORS, PROTOCOLS as SIM_PROTOCOLS
     s.add_argument("--protocol", default="microcap", choices=list(SIM_PROTOCOLS),
                    help="; ".join(f"{k}: {v}" for k, v in SIM_PROTOCOLS.items())
                    + " (default microcap)")
@@ -538,8 +526,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "printed)")
     s.add_argument("--sensor", action="append", metavar="JOINT[=SEGMENT]",
                    help="a BVH joint to strap a sensor on, and its H-Anim segment (known for "
-                        "CMU joints); repeat for more; sensor ids follow this order (default: 15 "
-                        "CMU joints, pelvis to feet). xbus takes exactly one")
+                        "CMU joints); repeat for more; sensor ids follow this order (default: "
+                        f"{len(DEFAULT_SENSORS)} CMU joints, pelvis to feet). xbus takes exactly one")
     s.add_argument("--precision", choices=["float32", "fp1220", "fp1632", "float64"],
                    help="xbus only: the Quaternion's number format (default float32)")
     s.add_argument("--bundle", action="store_true",

@@ -33,6 +33,19 @@ def test_info_on_a_raw_capture_and_on_nonsense(shared_data, tmp_path, capsys):
     assert cli.main(["info", str(tmp_path / "missing")]) == 1
 
 
+def test_info_takes_a_source_url_as_the_other_verbs_do(shared_data, tmp_path, capsys):
+    capture = os.path.join(shared_data, "xsens_xbus", "testdata5", "output.bin")
+    assert cli.main(["info", f"file://{os.path.abspath(capture)}?protocol=xbus"]) == 0
+    assert "xbus capture, 92 samples from 100 frames" in capsys.readouterr().out
+    assert cli.main(["info", "udp://127.0.0.1:0?protocol=microcap"]) == 1
+    assert "info reads files" in capsys.readouterr().err
+    text = tmp_path / "notes.txt"
+    text.write_text("neither a take nor a capture\n")
+    assert cli.main(["info", str(text)]) == 1
+    assert cli.main(["info", f"file://{text}?protocol=xbus"]) == 1
+    assert "no xbus samples" in capsys.readouterr().err
+
+
 def test_import_errors_name_the_input(tmp_path, capsys):
     bad = tmp_path / "bad.mvnx"
     bad.write_text("<mvnx><broken")
