@@ -101,21 +101,33 @@ class TakeWriter:
         """Appends the arrays of Source.drain() / Decoder.feed()."""
         n = len(samples["sensor_id"])
         if n:
-            fields = samples["fields"]
-            q, a, g = samples["orientation"], samples["acceleration"], samples["angular_rate"]
-            rows = []
-            for i in range(n):
-                f = int(fields[i])
-                rows.append((
-                    self._sensor(source_id, int(samples["sensor_id"][i])), int(samples["arrival_ns"][i]),
-                    float(samples["device_time_s"][i]) if f & HAS_TIME else None,
-                    int(samples["counter"][i]) if f & HAS_COUNTER else None,
-                    float(q[i, 0]), float(q[i, 1]), float(q[i, 2]), float(q[i, 3]),
-                    *((float(a[i, 0]), float(a[i, 1]), float(a[i, 2])) if f & HAS_ACCEL else (None,) * 3),
-                    *((float(g[i, 0]), float(g[i, 1]), float(g[i, 2])) if f & HAS_RATE else (None,) * 3),
-                    int(samples["status"][i]) if f & HAS_STATUS else None,
-                    1 if f & OWN_HEADING else None,
-                ))
+            # Column by column in numpy, NULL where the sample's field bit says the protocol does
+            # not carry the value: a row at a time in Python would cost a recorder of 32 sensors
+            # at 1000 Hz most of a core.
+            fields = np.asarray(samples["fields"], np.uint32)
+            keys, first, inverse = np.unique(np.asarray(samples["sensor_id"]), return_index=True,
+                                             return_inverse=True)
+            row_of = {}
+            for k in np.argsort(first):  # a new sensor's row made in the order it first appears
+                row_of[k] = self._sensor(source_id, int(keys[k]))
+            ids = np.array([row_of[k] for k in range(len(keys))], np.int64)[inverse]
+
+            def column(values, bit, kind=np.float64):
+                out = np.asarray(values).astype(kind).astype(object)
+                out[(fields & bit) == 0] = None
+                return out.tolist()
+
+            q = np.asarray(samples["orientation"], np.float64)
+            a = np.asarray(samples["acceleration"], np.float64)
+            g = np.asarray(samples["angular_rate"], np.float64)
+            own = np.where((fields & OWN_HEADING) != 0, 1, None).tolist()
+            rows = zip(ids.tolist(), np.asarray(samples["arrival_ns"], np.int64).tolist(),
+                       column(samples["device_time_s"], HAS_TIME),
+                       column(samples["counter"], HAS_COUNTER, np.int64),
+                       *(q[:, k].tolist() for k in range(4)),
+                       *(column(a[:, k], HAS_ACCEL) for k in range(3)),
+                       *(column(g[:, k], HAS_RATE) for k in range(3)),
+                       column(samples["status"], HAS_STATUS, np.int64), own)
             self._db.executemany("INSERT INTO samples VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)", rows)
             self.samples_written += n
         self._commit_when_due()
