@@ -216,14 +216,14 @@ def character_file():
     return DEFAULT_CHARACTER
 
 
-def worker_command(args, blend, share, report, label, claims=None):
+def worker_command(args, blend, share, report, label, claims=None, out=None):
     """blender -b on `blend` running this script on the pairs in `share` (JSON), writing its
-    results to `report`: the options are this run's."""
+    results to `report`: the options are this run's (--out absolute unless `out` is given)."""
     import bpy
 
     cmd = [bpy.app.binary_path, "-b", "--factory-startup", blend, "--python",
            os.path.abspath(__file__), "--", "--share", share, "--report", report,
-           "--label", label, "--out", os.path.abspath(args.out), "--mapping", args.mapping,
+           "--label", label, "--out", os.path.abspath(args.out) if out is None else out, "--mapping", args.mapping,
            "--calibrate", args.calibrate, "--root-motion", args.root_motion, "--worlds", args.worlds,
            "--formats", ",".join(args.formats), "--build", os.path.abspath(args.build)]
     if args.armature:
@@ -250,7 +250,9 @@ def run_jobs(args, pairs):
     procs = []
     for k in range(1, jobs):
         report = os.path.join(tmp, f"report{k}.json")
-        cmd = worker_command(args, blend, share_path, report, f"[job {k + 1}/{jobs}]", claims)
+        # --out as the user wrote it (the processes share this one's working directory), so every
+        # process names its outputs alike and the summary does not mix path styles.
+        cmd = worker_command(args, blend, share_path, report, f"[job {k + 1}/{jobs}]", claims, out=args.out)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         procs.append((proc, report))
     print(f"batch_convert: {len(pairs)} inputs on {jobs} Blender processes", flush=True)

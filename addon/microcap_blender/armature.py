@@ -27,7 +27,7 @@ import numpy as np
 
 from . import blender_frames, qmath
 from .core import require
-from .errors import LinkedDataError, MicroCapBlenderError, NotAnArmatureError, not_a
+from .errors import LinkedDataError, MicroCapBlenderError, NotAnArmatureError, NotInSceneError, not_a
 
 _ALONG_X_COS = 0.9999  # a child joint or site at most ~0.8 deg off the frame's X is x_toward
 
@@ -35,7 +35,8 @@ _ALONG_X_COS = 0.9999  # a child joint or site at most ~0.8 deg off the frame's 
 def require_armature(obj, animated: bool = False):
     """The object if it is an armature object, else NotAnArmatureError naming what it is: THE
     armature check of the add-on. animated=True (bake, live): it must also be one this file can
-    animate, local or a library override, else LinkedDataError."""
+    animate, local or a library override, else LinkedDataError, and in a scene (a bake onto an
+    armature no scene holds would move nothing anyone sees), else NotInSceneError."""
     if obj is None:
         raise NotAnArmatureError("no armature given: pick one in the panel or make it the active object")
     if getattr(obj, "type", None) != "ARMATURE":
@@ -43,6 +44,10 @@ def require_armature(obj, animated: bool = False):
     if animated and obj.library is not None and getattr(obj, "override_library", None) is None:
         raise LinkedDataError(f"armature '{obj.name}' is linked from {obj.library.filepath}: make a "
                               f"library override of it (Object > Library Override > Make) and use that")
+    if animated and not obj.users_scene:
+        raise NotInSceneError(f"armature '{obj.name}' is in no scene, so nothing would show its motion: "
+                              f"link it into the scene first (Object > Link/Transfer Data > Link "
+                              f"Objects to Scene, or scene.collection.objects.link(obj))")
     return obj
 
 

@@ -358,7 +358,15 @@ def write_character(path: str, skeleton=None, name: str = CHARACTER_NAME) -> Tup
     arm, body = build_character(skeleton, name)
     os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
     tmp = path + ".tmp.blend"
-    bpy.data.libraries.write(tmp, {arm, body}, path_remap="NONE", fake_user=False, compress=False)
+    # The file's own scene holds the two objects, so whoever opens it sees the character (written
+    # alone, the objects would be in no scene: an empty-looking file, and bakes no one sees).
+    scene = bpy.data.scenes.new(name)
+    try:
+        scene.collection.objects.link(arm)
+        scene.collection.objects.link(body)
+        bpy.data.libraries.write(tmp, {scene, arm, body}, path_remap="NONE", fake_user=False, compress=False)
+    finally:
+        bpy.data.scenes.remove(scene)
     os.replace(tmp, path)
     return arm, body
 

@@ -19,6 +19,10 @@ class NotAnArmatureError(MicroCapBlenderError):
     """The object given is not an armature (a mesh, an empty, None...)."""
 
 
+class NotInSceneError(MicroCapBlenderError):
+    """The armature is in no scene, so nothing would show the motion put on it."""
+
+
 class LinkedDataError(MicroCapBlenderError):
     """The armature object is linked from a library and cannot be animated in this file."""
 

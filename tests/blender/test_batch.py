@@ -38,17 +38,19 @@ def inputs(tmp_path_factory):
     return d, takes, bad
 
 
-def run_batch(args, timeout=900):
+def run_batch(args, timeout=900, cwd=None):
     cmd = [bpy.app.binary_path, "-b", "--factory-startup", "--python",
            os.path.join(ROOT, "scripts", "batch_convert.py"), "--", *args, "--build", BUILD]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 
 @pytest.fixture(scope="module")
 def converted(inputs):
     d, takes, bad = inputs
     out = d / "out"
-    run = run_batch([takes[0], bad, takes[1], "--out", str(out), "--formats", "blend,bvh,mdd", "--jobs", "2"])
+    # --out relative, as a user types it: every process must name the outputs alike.
+    run = run_batch([takes[0], bad, takes[1], "--out", "out", "--formats", "blend,bvh,mdd", "--jobs", "2"],
+                    cwd=str(d))
     return run, out
 
 
@@ -63,6 +65,9 @@ def test_two_outputs_one_clear_error_and_a_failing_exit_code(converted, inputs):
     failed = [line for line in text.splitlines() if line.strip().startswith("FAILED")]
     assert len(failed) == 1 and "broken.mctake" in failed[0] and "not a readable take" in failed[0]
     assert "[job 1/2]" in text and "[job 2/2]" in text     # two Blender processes
+    converted = [line for line in text.splitlines() if line.strip().startswith("converted")]
+    outputs = [p for line in converted for p in line.split(" -> ")[1].split(", ")]
+    assert len(outputs) == 6 and all(p.startswith(os.path.join("out", "walk")) for p in outputs), converted
 
 
 def test_outputs_newer_than_the_input_are_skipped(converted, inputs):

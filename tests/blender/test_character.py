@@ -44,6 +44,12 @@ def test_make_character_script_writes_a_loadable_cache(tmp_path):
     with bpy.data.libraries.load(str(out)) as (src, dst):
         names = list(src.objects)
     assert set(names) == {character.CHARACTER_NAME, character.CHARACTER_NAME + " Body"}
+    # Opened, the file shows the character: its scene holds both objects.
+    opened = subprocess.run(
+        [bpy.app.binary_path, "-b", "--factory-startup", str(out), "--python-expr",
+         "import bpy; print('SCENE', sorted(o.name for o in bpy.context.scene.objects))"],
+        capture_output=True, text=True, timeout=300)
+    assert f"SCENE {sorted(names)}" in opened.stdout, opened.stdout[-2000:] + opened.stderr[-2000:]
     assert character.blend_file_version(str(out)) == tuple(bpy.app.version[:2])
     # The same cache as a newer Blender would have written it (build/ is shared by 3.4, 4.3 and
     # 5.x): the script rebuilds it, since an older Blender cannot read a newer one's file.
@@ -110,6 +116,20 @@ def test_a_baked_pose_deforms_it(scene):
     assert posed[hand][:, 0].mean() > 0.6
     assert abs(posed[hand][:, 2].mean() - 1.44) < 0.1
     assert result.frame_count == 121
+
+
+def test_a_bake_onto_an_armature_in_no_scene_refuses_with_the_reason(scene):
+    from microcap import performance
+    from microcap_blender.errors import NotInSceneError
+
+    arm, body = character.build_character()
+    for collection in list(arm.users_collection):
+        collection.objects.unlink(arm)
+    assert not arm.users_scene
+    motion = performance.performance_motion(rate_hz=30, duration_s=1.0)
+    with pytest.raises(NotInSceneError, match=f"armature '{arm.name}' is in no scene, so nothing would show"):
+        bake.bake_motion(arm, motion, "hanim", fps=30, frame_start=1)
+    assert arm.animation_data is None or not arm.animation_data.nla_tracks, "nothing baked"
 
 
 def test_a_cache_written_by_a_newer_blender_is_not_fresh(tmp_path):
