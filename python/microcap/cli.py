@@ -414,7 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "?protocol=NAME) into a take file, committed every 100 ms.")
     r.add_argument("source")
     r.add_argument("--out", required=True, metavar="TAKE", help="the take file to create")
-    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: Ctrl-C or SIGTERM)")
     r.add_argument("--assign", action="append", metavar="ID=SEGMENT",
                    help="the H-Anim segment the sensor with this protocol id is on (repeatable; "
                         "change it later with microcap assign)")
