@@ -9,7 +9,8 @@ Per motion (the CMU walk 131_01 from ../shared/data, and the built-in performanc
 turned by its own angle in +-180 deg and drifting at its own rate up to 2 deg/min
 (--heading-spread 180 --drift 2 --drift-per-sensor), with --imu, with --imu but its gyros
 dropped (accelerations only, as SlimeVR's accel packets and BNO08x-RVC frames: the rates come from
-the orientations), and without --imu:
+the orientations), without --imu, and without --imu with the guided step after the T-pose
+(--prelude tpose:2+nsquat, convert --guided-step nsquat; offline only, so no causal row):
 
 - per-sensor: what `convert --worlds per-sensor` does (worlds.estimate_worlds, Worlds.apply, the
   solve), unrestricted (--no-limits) and restricted;
@@ -42,9 +43,10 @@ parser.add_argument("--minutes", type=float, default=10.0)
 parser.add_argument("--seed", type=int, default=3, help="the simulator's (not one the method was developed on)")
 parser.add_argument("--motions", default="walk,performance")
 parser.add_argument("--no-causal", dest="causal", action="store_false")
-parser.add_argument("--cases", default="imu,no-gyros,orientations",
+parser.add_argument("--cases", default="imu,no-gyros,orientations,guided",
                     help="imu (accelerometers and gyros), no-gyros (accelerations only, as SlimeVR's "
-                         "accel packets and BNO08x-RVC: the rates from the orientations), orientations")
+                         "accel packets and BNO08x-RVC: the rates from the orientations), orientations, "
+                         "guided (orientations, with the guided step nsquat after the T-pose)")
 parser.add_argument("--json")
 args = parser.parse_args()
 sys.path.insert(0, os.path.join(ROOT, "build", "python"))
@@ -71,9 +73,10 @@ def last_minute(skeleton, frames, cal, truth, restrict):
     return {"mean": s["mean"], "worst": s["worst"]}
 
 
-def simulate(motion, duration_s, workdir, name, **extra):
+def simulate(motion, duration_s, workdir, name, step=None, **extra):
     loops = max(1, int(math.ceil(args.minutes * 60.0 / duration_s)))
-    options = dict(rate_hz=100, prelude="tpose:2", prelude_rig="hanim/loa1", mount_deg=20,
+    options = dict(rate_hz=100, prelude="tpose:2" + (f"+{step}" if step else ""),
+                   prelude_rig="hanim/loa1", mount_deg=20,
                    noise_deg=0.5, seed=args.seed, loop=loops)
     options.update(extra)
     path = os.path.join(workdir, f"{name}.mctake")
@@ -81,17 +84,17 @@ def simulate(motion, duration_s, workdir, name, **extra):
     return frames_from_take(read_take(path)), truth
 
 
-def run_case(skeleton, motion, duration_s, imu, workdir, name, gyros=True):
+def run_case(skeleton, motion, duration_s, imu, workdir, name, gyros=True, step=None):
     row = {}
     t0 = time.perf_counter()
-    frames, truth = simulate(motion, duration_s, workdir, name, imu=imu, heading_spread_deg=180,
+    frames, truth = simulate(motion, duration_s, workdir, name, step, imu=imu, heading_spread_deg=180,
                              drift_deg_per_min=2.0, drift_per_sensor=True)
     if imu and not gyros:
         frames.angular_rates = np.full_like(frames.angular_rates, np.nan)
     row["minutes"] = len(frames.times) * frames.frame_time / 60.0
     row["sensors"] = len([s for s in frames.segments if s])
     t1 = time.perf_counter()
-    worlds = worlds_module.estimate_worlds(skeleton, frames, "tpose")
+    worlds = worlds_module.estimate_worlds(skeleton, frames, "tpose", step=step)
     row["estimate_s"] = time.perf_counter() - t1
     turned = worlds.apply(frames)
     row["per-sensor"] = last_minute(skeleton, turned, worlds.calibration, truth, restrict=False)
@@ -99,10 +102,10 @@ def run_case(skeleton, motion, duration_s, imu, workdir, name, gyros=True):
     shared_cal = calibrate(skeleton, frames, "tpose")
     row["shared"] = last_minute(skeleton, frames, shared_cal, truth, restrict=False)
     row["shared restricted"] = last_minute(skeleton, frames, shared_cal, truth, restrict=True)
-    one, one_truth = simulate(motion, duration_s, workdir, name + "-one", imu=imu)
+    one, one_truth = simulate(motion, duration_s, workdir, name + "-one", step, imu=imu)
     row["one world restricted"] = last_minute(skeleton, one, calibrate(skeleton, one, "tpose"),
                                               one_truth, restrict=True)
-    if args.causal:
+    if args.causal and not step:
         assigned = frames.assigned(skeleton)
         t2 = time.perf_counter()
         live = CausalWorlds(skeleton, assigned.segments, "tpose", rate_hz=1.0 / assigned.frame_time,
@@ -134,15 +137,17 @@ def main():
         for label, motion, duration in motions:
             cases = {"imu": (True, True, "with --imu"),
                      "no-gyros": (True, False, "with --imu, accelerations only (no gyros)"),
-                     "orientations": (False, False, "without --imu")}
+                     "orientations": (False, False, "without --imu"),
+                     "guided": (False, False, "without --imu, guided step nsquat")}
             for case in args.cases.split(","):
                 imu, gyros, words = cases[case]
                 key = f"{label}, {words}"
-                row = run_case(skeleton, motion, duration, imu, workdir, f"m{len(results)}", gyros)
+                row = run_case(skeleton, motion, duration, imu, workdir, f"m{len(results)}", gyros,
+                               "nsquat" if case == "guided" else None)
                 results[key] = row
                 print(f"\n{key}: {row['minutes']:.1f} min, {row['sensors']} sensors, estimate "
                       f"{row['estimate_s']:.0f} s"
-                      + (f", causal {row['causal_ms_per_frame']:.2f} ms per frame" if args.causal else ""),
+                      + (f", causal {row['causal_ms_per_frame']:.2f} ms per frame" if "causal" in row else ""),
                       flush=True)
                 for name in ("per-sensor", "per-sensor restricted", "causal", "shared",
                              "shared restricted", "one world restricted"):

@@ -57,6 +57,8 @@ class SensorCalibration:
     world_heading_deg: float = float("nan")
     world_sigma_deg: float = float("nan")
     drift_deg_per_min: float = float("nan")
+    # With a guided step (guided_step.py): 1 sigma of the heading from the step alone.
+    step_sigma_deg: float = float("nan")
 
 
 @dataclass
@@ -107,6 +109,7 @@ class Calibration:
                          "world_heading_deg": num(s.world_heading_deg),
                          "world_sigma_deg": num(s.world_sigma_deg),
                          "drift_deg_per_min": num(s.drift_deg_per_min),
+                         "step_sigma_deg": num(s.step_sigma_deg),
                          "warnings": s.warnings}
                         for s in self.sensors]}, indent=1)
 
@@ -119,7 +122,7 @@ class Calibration:
                                       _nan(s["stillness_deg"]), s["samples"], _nan(s["deviation_deg"]),
                                       s["warnings"], _nan(s.get("twist_deg", 0.0)),
                                       _nan(s.get("world_heading_deg")), _nan(s.get("world_sigma_deg")),
-                                      _nan(s.get("drift_deg_per_min")))
+                                      _nan(s.get("drift_deg_per_min")), _nan(s.get("step_sigma_deg")))
                     for s in d["sensors"]], d["warnings"], d.get("worlds", "shared"))
 
 

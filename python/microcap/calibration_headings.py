@@ -31,6 +31,7 @@ import numpy as np
 
 from . import qmath
 from .frames import Frames
+from .guided_step import step_residuals, step_sigma, step_turns
 from .heading import ENU_TO_HANIM
 from .joint_accel import EdgeAccel, accel_edges, centre_terms, heading_profile
 from .joint_constraints import (CORR_S, EdgeScales, Edge, about_axis, bone_axes, edge_components,
@@ -51,6 +52,10 @@ NEAR = math.radians(10.0)
 # bones level in the pose (within asin(LEVEL)) are used: an upright one shows no heading.
 BONE_SIGMA_M = 0.02
 LEVEL = 0.5
+# A joint whose model puts two step-pinned sensors this many of the step's sigmas from what the
+# step says is overruled by the step (overrule_edges).
+OVERRULE_SIGMAS = 3.0
+STEP_PINNED = math.radians(8.0)     # both sensors' step sigmas together, at most
 
 
 def hanim_readings(readings: np.ndarray) -> np.ndarray:
@@ -84,13 +89,23 @@ class CalibrationHeadings:
     scales: List[EdgeScales]
     levers: List[Optional[np.ndarray]]   # per edge: the joint-centre lever arms (6,), or None
     warnings: List[str] = field(default_factory=list)
+    # With a guided step: per sensor the 1 sigma (radians) of its heading from the step alone
+    # (inf: the step did not turn it); None without one.
+    step_sigma: Optional[np.ndarray] = None
 
 
 class _Model:
     """The calibration-stage model (module docstring) over a sample of frames after the pose."""
 
-    def __init__(self, skeleton, frames: Frames, pose: str, window: tuple, rows, seconds):
+    def __init__(self, skeleton, frames: Frames, pose: str, window: tuple, rows, seconds, step=None):
         self.reference, self.edges = sensor_tree(skeleton, frames.segments)
+        # The guided step's turns per sensor (guided_step.py): what it says of each heading.
+        self.step = None if step is None else step_turns(
+            skeleton, frames, step, pose, window, hanim_readings, mean_rotation,
+            sensor_joints(skeleton, frames.segments))
+        # Edges whose joint model (ranges, locked axes) the guided step overrules (overrule_edges).
+        self.overruled = [False] * len(self.edges)
+        self.step_alone = self.step_pinned = None
         pose_world = np.asarray(skeleton.pose_world_rotations(pose), np.float64)
         p0 = mean_rotation(hanim_readings(frames.readings[window[0]:window[1]]))
         sample = hanim_readings(frames.readings[rows])
@@ -194,7 +209,8 @@ class _Model:
         components = edge_components(e, self.segment(e.parent, a_p, t_p), self.segment(e.child, a_c, t_c))
         pose = edge_components(e, self.pose_segment(e.parent, np.asarray(t_p, np.float64)),
                                self.pose_segment(e.child, np.asarray(t_c, np.float64)))
-        return edge_residuals(e, self.scales[k], components, pose, self.seconds)
+        out = edge_residuals(e, self.scales[k], components, pose, self.seconds)
+        return 0.0 * out if self.overruled[k] else out
 
     def cost(self, k, a_p, a_c, t_p=0.0, t_c=0.0) -> np.ndarray:
         return 0.5 * np.sum(self.residuals(k, a_p, t_p, a_c, t_c) ** 2, axis=-1)
@@ -205,6 +221,8 @@ class _Model:
         frame) against where the mounting q_SB = P_i°* Y(a) B_i T(tau) puts it."""
         a, tau = np.asarray(a, np.float64), np.asarray(tau, np.float64)
         out = [(tau / TWIST_SIGMA)[..., None]]
+        if self.step is not None and self.step.turns[i]:
+            out.append(step_residuals(self.step.turns[i], a))
         if self.bones[i]:
             mounting = qmath.mul(qmath.mul(qmath.conj(self.held[i]), yaw(a)), self.pose_segment(i, tau))
             for segment_vector, measured, whiten in self.bones[i]:
@@ -326,7 +344,8 @@ def _initial(model: _Model, a: Optional[np.ndarray] = None,
         moved = False
         for i in order:
             for members, edges in (([i], single[i]), (subtrees[i], touching[i])):
-                if not edges and not model.bones[members[0]]:
+                if not edges and not model.bones[members[0]] and not (
+                        model.step and model.step.turns[members[0]]):
                     continue
                 costs = np.zeros(len(grid))
                 for k in edges:
@@ -418,6 +437,36 @@ def _valley(model: _Model, a: np.ndarray, tau: np.ndarray, reach_deg: float = 20
     return a + g, tau - model.upright * g
 
 
+def overrule_edges(model: _Model, a: Optional[np.ndarray] = None) -> List[int]:
+    """Where the guided step decides alone (model.overruled), over edges without accelerations
+    whose two sensors the step pins (to STEP_PINNED): a joint's ranges and locked axes are the
+    rig's model of a person, which this performer's joint (a neck beyond the rig's range, a wrist
+    that twists) may not follow, while the step is measured. With a None (before the solve): every
+    such 3-DOF joint (its ranges bias far more than they add). With the solved headings a: each
+    such hinge whose relative heading lies more than OVERRULE_SIGMAS of the step's sigma from what
+    the step alone says. Returns the edges newly marked."""
+    if model.step_alone is None:
+        grid = np.radians(np.arange(-180.0, 180.0, 0.25))
+        model.step_alone = np.array([grid[int(np.argmin(np.sum(step_residuals(t, grid) ** 2, axis=-1)))]
+                                     if t else math.nan for t in model.step.turns])
+        model.step_pinned = np.array([step_sigma(t, float(x)) if t else math.inf
+                                      for t, x in zip(model.step.turns, model.step_alone)])
+    alone, sigma = model.step_alone, model.step_pinned
+    out = []
+    for k, e in enumerate(model.edges):
+        spread = math.hypot(sigma[e.parent], sigma[e.child])
+        if (model.overruled[k] or not e.constrained or model.accel_cost[k] is not None
+                or not spread <= STEP_PINNED or e.hinge != (a is not None)):
+            continue
+        if a is not None:
+            gap = abs(float(wrap((a[e.child] - a[e.parent]) - (alone[e.child] - alone[e.parent]))))
+            if not gap > OVERRULE_SIGMAS * spread:
+                continue
+        model.overruled[k] = True
+        out.append(k)
+    return out
+
+
 def motion_after(frames: Frames, window: tuple, seconds: float, max_frames: int):
     """(rows (F,) of frames after the pose where every sensor reads, thinned; seconds spanned)."""
     end = min(len(frames.times), window[1] + int(round(seconds / frames.frame_time)))
@@ -427,14 +476,18 @@ def motion_after(frames: Frames, window: tuple, seconds: float, max_frames: int)
 
 
 def calibration_headings(skeleton, frames: Frames, pose: str, window: tuple,
-                         seconds: float = CAL_SECONDS) -> Optional[CalibrationHeadings]:
+                         seconds: float = CAL_SECONDS, step=None) -> Optional[CalibrationHeadings]:
     """Each sensor's heading at calibration against the performer's facing, and its segment's
-    twist (module docstring), from the `seconds` of motion after the pose's `window`. frames:
-    assigned sensors only. None when fewer than 10 frames follow the pose."""
+    twist (module docstring), from the `seconds` of motion after the pose's `window` and, with
+    a guided step (guided_step.GuidedStep, done right after the pose), what its turns say.
+    frames: assigned sensors only. None when fewer than 10 frames follow the pose; ValueError
+    when the step's held poses are not found."""
     rows, span = motion_after(frames, window, seconds, CAL_FRAMES)
     if len(rows) < 10:
         return None
-    model = _Model(skeleton, frames, pose, window, rows, span)
+    model = _Model(skeleton, frames, pose, window, rows, span, step)
+    if model.step is not None:
+        overrule_edges(model)
     a = _initial(model)
     tau = np.zeros(model.count)
     if any(accel is not None for accel in model.accel):
@@ -450,6 +503,9 @@ def calibration_headings(skeleton, frames: Frames, pose: str, window: tuple,
             if e.hinge:
                 model.scales[k].locked_sigma = model.locked_scatter(k, a[e.parent], a[e.child],
                                                                     tau[e.parent], tau[e.child])
+    if model.step is not None and overrule_edges(model, a):
+        a = _initial(model, a, tau)
+        a, tau, information = _refine(model, *_valley(model, a, tau))
     a, tau, information = _refine(model, a, tau)
     # Only differences of headings matter: the reference's is held (its row and column out), so
     # the performer's facing, which only the weak priors see, does not swamp the differences
@@ -470,5 +526,7 @@ def calibration_headings(skeleton, frames: Frames, pose: str, window: tuple,
         fit = model.lever_fits[k]
         levers.append(None if fit is None or not math.isfinite(fit.fit(float(wrap(a[e.child] - a[e.parent]))))
                       else fit.lever.copy())
+    pinned = None if model.step is None else np.array(
+        [step_sigma(model.step.turns[i], float(a[i])) for i in range(model.count)])
     return CalibrationHeadings(a, tau, np.sqrt(np.maximum(variance, 0.0)), model.reference,
-                               model.edges, window, span, model.scales, levers)
+                               model.edges, window, span, model.scales, levers, step_sigma=pinned)

@@ -223,7 +223,7 @@ def cmd_convert(args) -> int:
                              height=args.height, assignment=parse_assignments(args.assign or []),
                              segment_lengths=lengths, nudges=nudges,
                              save_calibration=args.save_calibration, calibration_window_s=window,
-                             worlds=args.worlds)
+                             worlds=args.worlds, guided_step=args.guided_step)
     interactive = sys.stderr.isatty()
     try:
         result = convert(args.input, args.out, options,
@@ -494,6 +494,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "Xsens); per-sensor: each has its own heading, found at calibration and "
                         "followed through the take (SlimeVR, BNO08x); auto (default): per-sensor "
                         "where the protocol or the sensor says it has no magnetometer")
+    c.add_argument("--guided-step", default="none", choices=["none", "nsquat"],
+                   help="with per-sensor worlds: the guided step the performer did right after "
+                        "the calibration pose (nsquat: arms down, a squat leaning forward with the "
+                        "chin to the chest, up onto the toes, heels down, each held half a second; "
+                        "docs/calibration.md); it pins every sensor's heading without relying on "
+                        "the take's motion (for orientations-only suits)")
     c.add_argument("--height", type=float, metavar="M", help="the subject's height: scale the rig to it")
     c.add_argument("--segment-length", action="append", metavar="SEGMENT=METRES",
                    help="a measured segment length (l_thigh=0.43; repeatable), after --height")
@@ -569,9 +575,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--jitter", type=float, default=0.0, metavar="MS",
                    help="each frame leaves up to MS milliseconds late, overtaken by later ones "
                         "that are due first (default 0)")
-    s.add_argument("--prelude", metavar="tpose:S|npose:S",
+    s.add_argument("--prelude", metavar="tpose:S|npose:S|tpose:S+nsquat",
                    help="hold a calibration pose for S seconds first: tpose or npose as the "
-                        "--prelude-rig defines them, or rest (the BVH's rest pose)")
+                        "--prelude-rig defines them, or rest (the BVH's rest pose); +nsquat: "
+                        "then the guided step (convert --guided-step nsquat; without --imu)")
     s.add_argument("--prelude-rig", default="hanim/loa1", metavar="RIG",
                    help="the rig whose tpose/npose the performer holds, segment by segment "
                         "(default hanim/loa1, what microcap convert calibrates against); 'none' "

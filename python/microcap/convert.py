@@ -32,6 +32,7 @@ from .rig import load_skeleton
 from .root_motion import foot_contact_root_motion
 from .solver import SolveFlags, solve
 from .take import TakeError, read_take
+from .guided_step import GUIDED_STEPS
 from .worlds import WORLDS, Worlds, estimate_worlds, resolve_worlds, shared_world_warning
 
 CALIBRATIONS = ("tpose", "npose", "none")
@@ -62,6 +63,7 @@ class ConvertOptions:
     save_calibration: bool = False    # a take as input: store the calibration in it
     calibration_window_s: Optional[tuple] = None  # (start, end) seconds of the held pose
     worlds: str = "auto"              # auto, shared or per-sensor (worlds.py)
+    guided_step: str = "none"         # the step done after the pose (guided_step.py): nsquat
 
 
 @dataclass
@@ -152,6 +154,8 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
         raise ConvertError(f"filter '{options.filter_mode}': expected {', '.join(FILTERS)}")
     if options.worlds not in WORLDS:
         raise ConvertError(f"worlds '{options.worlds}': expected {', '.join(WORLDS)}")
+    if options.guided_step not in GUIDED_STEPS:
+        raise ConvertError(f"guided step '{options.guided_step}': expected {', '.join(GUIDED_STEPS)}")
     if output_path is not None and not output_path.lower().endswith((".bvh", ".csv")):
         raise ConvertError(f"{output_path}: the output must end in .bvh or .csv")
     kind = _input_kind(input_path)
@@ -178,6 +182,9 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
                 mode = "shared"
             if mode == "shared":
                 warnings += shared_world_warning(frames)
+                if options.guided_step != "none":
+                    warnings.append(f"guided step {options.guided_step}: not used, the sensors "
+                                    f"share one world (it pins per-sensor headings)")
             if options.calibrate == "none":
                 calibration = _uncalibrated(skeleton, frames.assigned(skeleton), options.heading_deg or 0.0)
                 warnings += frames.warnings
@@ -191,13 +198,16 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
                     say(f"{input_path}: each sensor's own heading, from the {options.calibrate} "
                         f"pose and the motion after it")
                     worlds = estimate_worlds(skeleton, frames, options.calibrate, window=window,
-                                             heading_deg=options.heading_deg)
+                                             heading_deg=options.heading_deg,
+                                             step=options.guided_step)
                     frames = worlds.apply(frames)
                     calibration = worlds.calibration
                     for w in worlds.sensors:
                         say(f"  {w.name} ({w.segment}): heading {w.heading_deg:+.1f} deg against "
                             f"{worlds.segments[worlds.reference]}, 1 sigma {w.sigma_deg:.1f} deg, "
-                            f"drift {w.drift_deg_per_min:+.2f} deg/min")
+                            f"drift {w.drift_deg_per_min:+.2f} deg/min"
+                            + (f", from the guided step alone {w.step_sigma_deg:.1f} deg"
+                               if w.step_sigma_deg == w.step_sigma_deg else ""))
                 else:
                     calibration = calibrate(skeleton, frames, options.calibrate,
                                             heading_deg=options.heading_deg, window=window)

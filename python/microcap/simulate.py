@@ -96,6 +96,9 @@ Calibration preludes (SimulationOptions.prelude = "KIND:SECONDS", SECONDS > 0, d
            down and legs spread, not in a T-pose, so there npose is the rest pose.
     The upper-arm joints are those `sensors` maps to l_upperarm and r_upperarm, else "LeftArm"
     and "RightArm" where the BVH has them, else "LeftShoulder" and "RightShoulder" (CMU naming).
+  tpose:S+STEP (with prelude_rig, without imu): the guided step STEP (guided_step.py, "nsquat")
+    follows the held T-pose: each key pose reached in a second and held 0.6 s; the prelude's
+    samples (truth["prelude_samples"]) then cover the step too.
   With prelude_rig (the command line's default: the rig microcap convert uses), tpose and npose
     are that rig's own poses (rig file "poses", docs/calibration.md) held by this performer:
     each sensed segment gets the smallest world rotation that turns its BVH bone direction
@@ -159,7 +162,8 @@ from . import _core
 from . import encoders
 from . import wire_units
 from ._core import quat
-from . import imu_model
+from . import imu_model, qmath
+from .guided_step import guided_orientations, guided_step, key_turn, step_seconds
 from .bvh import Bvh, BvhError, read_bvh
 from .imu_model import ImuNoise
 from .sinks import open_sink, udp_address
@@ -254,8 +258,8 @@ def parse_prelude(text: Optional[str]) -> Tuple[str, float]:
     """("none", 0.0) for no prelude, else (kind, seconds) from "KIND[:SECONDS]"."""
     if not text:
         return "none", 0.0
-    kind, _, seconds = text.partition(":")
-    usage = f"prelude '{text}': expected tpose:SECONDS, npose:SECONDS or rest:SECONDS"
+    kind, _, seconds = text.partition("+")[0].partition(":")
+    usage = f"prelude '{text}': expected tpose:SECONDS, npose:SECONDS or rest:SECONDS (tpose may add +STEP)"
     if kind not in PRELUDE_KINDS:
         raise SimulationError(f"{usage} (unknown pose '{kind}')")
     try:
@@ -265,6 +269,22 @@ def parse_prelude(text: Optional[str]) -> Tuple[str, float]:
     if not (math.isfinite(value) and 0 < value <= 3600):
         raise SimulationError(f"{usage} (the seconds must be more than 0 and at most 3600)")
     return kind, value
+
+
+def prelude_step(options: SimulationOptions):
+    """The guided step after the prelude's pose ("tpose:2+nsquat", guided_step.py), or None."""
+    name = (options.prelude or "").partition("+")[2]
+    if not name:
+        return None
+    try:
+        step = guided_step(name)
+    except ValueError as e:
+        raise SimulationError(f"prelude '{options.prelude}': {e}") from None
+    if parse_prelude(options.prelude)[0] != "tpose" or not options.prelude_rig or options.imu:
+        raise SimulationError(f"prelude '{options.prelude}': a guided step follows a tpose held "
+                              f"as a rig's pose (--prelude-rig), without --imu (its accelerations "
+                              f"are not simulated)")
+    return step
 
 
 def check_options(options: SimulationOptions, sink: Optional[str] = None) -> None:
@@ -457,7 +477,9 @@ def simulate(motion_path, options: SimulationOptions):
         forward = np.arange(motion_q.shape[0])
         passes = [forward] + [(forward[::-1] if k % 2 else forward)[1:] for k in range(1, options.loop)]
         motion_q = motion_q[np.concatenate(passes)]
-    kind, prelude_s = parse_prelude(options.prelude)
+    kind, pose_s = parse_prelude(options.prelude)
+    step = prelude_step(options)  # the guided step follows the held pose, before the motion
+    prelude_s = pose_s + (step_seconds(step) if step else 0.0)
 
     # Sample k at k / rate, from the prelude's start to the motion's last frame.
     duration = prelude_s + (motion_q.shape[0] - 1) * bvh.frame_time
@@ -485,6 +507,12 @@ def simulate(motion_path, options: SimulationOptions):
         truth_q[~in_prelude] = _resample(motion_q, (times[~in_prelude] - prelude_s) / bvh.frame_time)
         if pose is not None:
             truth_q[in_prelude] = pose
+        if step:
+            segments = list(options.sensors.values())
+            keys = [pose] + [[qmath.mul(key_turn(key, s), q) for s, q in zip(segments, rig_prelude_pose(
+                bvh, key.base, options.sensors, options.prelude_rig).astype(np.float64))] for key in step.keys]
+            moving = in_prelude & (times >= pose_s - 1e-9)
+            truth_q[moving] = guided_orientations(np.array(keys), times[moving] - pose_s)
 
     n_sensors = len(cols)
     mount = _random_rotation(rng, options.mount_deg, n_sensors)  # q_SB per sensor
@@ -565,7 +593,7 @@ def simulate(motion_path, options: SimulationOptions):
         "drift_rates_deg_per_min": drift_rates,
         "world_heading_deg": world_heading, "heading_spread_deg": options.heading_spread_deg,
         "world_heading_offset_deg": heading0, "own_heading": own_heading(options),
-        "prelude_kind": kind, "prelude_seconds": prelude_s,
+        "prelude_kind": kind, "prelude_seconds": prelude_s, "guided_step": step.name if step else "",
         "prelude_samples": int(np.count_nonzero(in_prelude)),
         "prelude_definition": PRELUDE_DEFINITIONS[kind] + (
             f" (held as rig {options.prelude_rig}'s pose: each sensed segment's bone turned onto "

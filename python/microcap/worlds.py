@@ -32,6 +32,7 @@ from .calibration_headings import CAL_FRAMES, CAL_SECONDS, calibration_headings,
 from .drift import SUB_HZ, smooth_drift, subsample_step, twist_centres_at
 from .joint_accel import EdgeAccel, centre_terms
 from .frames import NO_SHARED_HEADING, Frames
+from .guided_step import guided_step
 from .joint_constraints import CORR_S, edge_components, turn_about_z, wrap
 
 WORLDS = ("auto", "shared", "per-sensor")
@@ -71,6 +72,7 @@ class SensorWorld:
     sigma_deg: float                # 1 sigma of it against the sensor above it (its own joint)
     drift_deg_per_min: float = 0.0  # relative to the reference, over the take
     drift_sigma_deg: float = 0.0    # the worst 1 sigma of the heading through the take
+    step_sigma_deg: float = math.nan  # 1 sigma from the guided step alone (inf: not turned by it)
     warnings: List[str] = field(default_factory=list)
 
 
@@ -194,12 +196,16 @@ def _still_joints(frames: Frames, stage) -> List[int]:
 
 
 def headings_at_calibration(skeleton, frames: Frames, pose: str, window: Optional[tuple] = None,
-                            heading_deg: Optional[float] = None) -> HeadingsAtCalibration:
+                            heading_deg: Optional[float] = None, step=None) -> HeadingsAtCalibration:
     """Stage one of estimate_worlds on assigned frames (its arguments); ValueError with the reason
-    and what to do when the motion after the pose pins too few sensors."""
+    and what to do when the motion after the pose pins too few sensors, or the guided step is
+    not found."""
     if window is None:
         window = find_still_window(frames)
-    stage = calibration_headings(skeleton, frames, pose, window)
+    try:
+        stage = calibration_headings(skeleton, frames, pose, window, step=step)
+    except ValueError as e:
+        raise ValueError(f"worlds per-sensor: {e}") from None
     if stage is None:
         raise ValueError("worlds per-sensor: too little motion after the calibration pose (the "
                          "take ends with it), so no sensor's heading can be found; after the pose, "
@@ -208,6 +214,10 @@ def headings_at_calibration(skeleton, frames: Frames, pose: str, window: Optiona
     sigma = np.degrees(stage.sigma)
     others = [i for i in range(len(sigma)) if i != r]
     still = _still_joints(frames, stage)
+    # A sensor the guided step pinned is pinned however little its joint moved otherwise.
+    by_step = [] if stage.step_sigma is None else [
+        i for i in others if np.degrees(stage.step_sigma[i]) <= UNPINNED_DEG]
+    still = [i for i in still if i not in by_step]
     unpinned = [i for i in others if not sigma[i] <= UNPINNED_DEG or i in still]
     # Too little motion: too short a stretch after the pose, or most joints held still in it. A
     # sensor merely pinned loosely (a 3-DOF joint without accelerations, which only its range of
@@ -242,6 +252,12 @@ def sensor_reports(skeleton, frames: Frames, found: HeadingsAtCalibration, drift
         world = SensorWorld(n, g, math.degrees(found.relative[i]), float(sigma[i]),
                             math.degrees(drift_rates[i]) * 60.0,
                             math.hypot(float(sigma[i]), math.degrees(drift_sigma[i])))
+        if stage.step_sigma is not None:
+            world.step_sigma_deg = math.degrees(stage.step_sigma[i])
+            if not world.step_sigma_deg <= UNPINNED_DEG:
+                world.warnings.append(f"sensor '{n}' ({g}): the guided step did not turn it about a "
+                                      f"horizontal axis (or only a little), so the step does not "
+                                      f"pin its heading; do each of the step's moves fully")
         if i in found.unpinned:
             how = ("it hardly moved against the sensor above it" if i in found.still
                    else f"its own heading is pinned only to {sigma[i]:.0f} deg" if sigma[i] < 90
@@ -253,6 +269,7 @@ def sensor_reports(skeleton, frames: Frames, found: HeadingsAtCalibration, drift
         if report is not None:
             report.world_heading_deg, report.world_sigma_deg = world.heading_deg, world.sigma_deg
             report.drift_deg_per_min = world.drift_deg_per_min
+            report.step_sigma_deg = world.step_sigma_deg
             report.warnings += world.warnings
     cal.worlds = "per-sensor"
     cal.warnings += [w for s in sensors for w in s.warnings]
@@ -260,16 +277,18 @@ def sensor_reports(skeleton, frames: Frames, found: HeadingsAtCalibration, drift
 
 
 def estimate_worlds(skeleton, frames: Frames, pose: str, window: Optional[tuple] = None,
-                    heading_deg: Optional[float] = None, drift: bool = True) -> Worlds:
+                    heading_deg: Optional[float] = None, drift: bool = True,
+                    step: Optional[str] = None) -> Worlds:
     """Each assigned sensor's heading over the take (module docstring), relative to the
     reference sensor, and the calibration that goes with it (Worlds.calibration: mountings
     from the pose with every sensor's reading turned into the reference's world, each sensor's
     heading, sigma and drift in its report). window: (first, end) frames of the calibration pose
     (default: the stillest second of the first 10 s); heading_deg: the performer's heading in the
     reference sensor's world, if known. A sensor pinned worse than UNPINNED_DEG is named with what
-    to do; ValueError when the motion after the pose pins too few to solve."""
+    to do; ValueError when the motion after the pose pins too few to solve. step: the guided
+    step the performer did right after the pose (guided_step.GUIDED_STEPS), or None."""
     frames = frames.assigned(skeleton)
-    found = headings_at_calibration(skeleton, frames, pose, window, heading_deg)
+    found = headings_at_calibration(skeleton, frames, pose, window, heading_deg, guided_step(step))
     stage, cal, window = found.stage, found.calibration, found.window
     count, frame_count = len(found.relative), len(frames.times)
     offsets = np.broadcast_to(found.relative, (frame_count, count)).astype(np.float64)
