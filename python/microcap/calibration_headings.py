@@ -92,6 +92,8 @@ class CalibrationHeadings:
     # With a guided step: per sensor the 1 sigma (radians) of its heading from the step alone
     # (inf: the step did not turn it); None without one.
     step_sigma: Optional[np.ndarray] = None
+    # The frame where the take's own motion starts: the pose's window's end, or after the step.
+    motion_start: int = 0
 
 
 class _Model:
@@ -529,4 +531,5 @@ def calibration_headings(skeleton, frames: Frames, pose: str, window: tuple,
     pinned = None if model.step is None else np.array(
         [step_sigma(model.step.turns[i], float(a[i])) for i in range(model.count)])
     return CalibrationHeadings(a, tau, np.sqrt(np.maximum(variance, 0.0)), model.reference,
-                               model.edges, window, span, model.scales, levers, step_sigma=pinned)
+                               model.edges, window, span, model.scales, levers, step_sigma=pinned,
+                               motion_start=window[1] if model.step is None else model.step.holds[-1][1])

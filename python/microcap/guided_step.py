@@ -122,13 +122,11 @@ def guided_orientations(keys: np.ndarray, t: np.ndarray) -> np.ndarray:
     return qmath.slerp(keys[k], keys[k + 1], eased[:, None])
 
 
-def find_holds(frames: Frames, window: tuple, count: int) -> List[tuple]:
-    """The first `count` (first, end) frame ranges after the calibration pose's window where
-    every sensor holds still (the stretch still running at the window's end is the pose's own);
-    ValueError saying how many were found."""
+def _still_runs(frames: Frames, first: int, end: int) -> List[tuple]:
+    """(first, end) frame ranges in [first, end) where every sensor turns slower than
+    STILL_DEG_PER_S, gaps under MERGE_S closed."""
     lag = max(1, int(round(STILL_LAG_S / frames.frame_time)))
-    end = min(len(frames.times), window[1] + int(round(SEARCH_S / frames.frame_time)))
-    q = frames.readings[window[0]:end].astype(np.float64)
+    q = frames.readings[first:end].astype(np.float64)
     speed = np.degrees(qmath.angle(q[lag:], q[:-lag])) / (lag * frames.frame_time)
     moving = np.any(~(speed < STILL_DEG_PER_S), axis=1)          # NaN (a gap) counts as moving
     still = np.concatenate([~moving, np.zeros(lag, bool)])       # frame f: still from f to f + lag
@@ -137,15 +135,35 @@ def find_holds(frames: Frames, window: tuple, count: int) -> List[tuple]:
         if s and start is None:
             start = f
         elif not s and start is not None:
-            runs.append((window[0] + start, window[0] + f + lag))
+            runs.append((first + start, first + f + lag))
             start = None
-    # A noisy frame or two does not end a hold.
-    merged = []
+    merged = []  # a noisy frame or two does not end a hold
     for r in runs:
         if merged and r[0] - merged[-1][1] < MERGE_S / frames.frame_time:
             merged[-1] = (merged[-1][0], r[1])
         else:
             merged.append(r)
+    return merged
+
+
+def pose_window(frames: Frames, seconds: float = 1.0) -> tuple:
+    """The calibration pose's window before a guided step: the last `seconds` of the first
+    stretch held that long (the stillest second of the first 10 s, calibration's default, could
+    be a pose of the take's own after the step); ValueError when there is none in SEARCH_S."""
+    need = int(round(seconds / frames.frame_time))
+    for a, b in _still_runs(frames, 0, min(len(frames.times), int(round(SEARCH_S / frames.frame_time)))):
+        if b - a >= need:
+            return (b - need, b)
+    raise ValueError(f"guided step: no pose held still for {seconds:g} s in the first {SEARCH_S:g} s; "
+                     f"hold the calibration pose before the step")
+
+
+def find_holds(frames: Frames, window: tuple, count: int) -> List[tuple]:
+    """The first `count` (first, end) frame ranges after the calibration pose's window where
+    every sensor holds still (the stretch still running at the window's end is the pose's own);
+    ValueError saying how many were found."""
+    end = min(len(frames.times), window[1] + int(round(SEARCH_S / frames.frame_time)))
+    merged = _still_runs(frames, window[0], end)
     shortest = MIN_HOLD_S / frames.frame_time
     holds = [r for r in merged if r[0] > window[1] - 1 and r[1] - r[0] >= shortest]
     if len(holds) < count:

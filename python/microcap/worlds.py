@@ -32,7 +32,7 @@ from .calibration_headings import CAL_FRAMES, CAL_SECONDS, calibration_headings,
 from .drift import SUB_HZ, smooth_drift, subsample_step, twist_centres_at
 from .joint_accel import EdgeAccel, centre_terms
 from .frames import NO_SHARED_HEADING, Frames
-from .guided_step import guided_step
+from .guided_step import guided_step, pose_window
 from .joint_constraints import CORR_S, edge_components, turn_about_z, wrap
 
 WORLDS = ("auto", "shared", "per-sensor")
@@ -200,9 +200,9 @@ def headings_at_calibration(skeleton, frames: Frames, pose: str, window: Optiona
     """Stage one of estimate_worlds on assigned frames (its arguments); ValueError with the reason
     and what to do when the motion after the pose pins too few sensors, or the guided step is
     not found."""
-    if window is None:
-        window = find_still_window(frames)
     try:
+        if window is None:  # before a guided step: the first pose held, not the stillest second
+            window = find_still_window(frames) if step is None else pose_window(frames)
         stage = calibration_headings(skeleton, frames, pose, window, step=step)
     except ValueError as e:
         raise ValueError(f"worlds per-sensor: {e}") from None
@@ -296,7 +296,8 @@ def estimate_worlds(skeleton, frames: Frames, pose: str, window: Optional[tuple]
     if drift:
         orientations = calibrated_orientations(cal, found.turned)
         start = float(frames.times[(window[0] + window[1]) // 2])
-        rows, _ = motion_after(frames, window, CAL_SECONDS, CAL_FRAMES)
+        # The performer's habits from the take's own motion: a guided step's squat is no habit.
+        rows, _ = motion_after(frames, (window[0], stage.motion_start), CAL_SECONDS, CAL_FRAMES)
         result = smooth_drift(stage.edges, stage.scales, orientations,
                               pose_components(stage.edges, orientations, window), frames.times,
                               start, accel=_drift_accel(stage, found.turned, cal),

@@ -9,10 +9,9 @@ import time
 import numpy as np
 import pytest
 
-from microcap.calibration import find_still_window
 from microcap.calibration_headings import calibration_headings
 from microcap.frames import frames_from_take
-from microcap.guided_step import STEPS, guided_orientations, step_seconds
+from microcap.guided_step import STEPS, guided_orientations, pose_window, step_seconds
 from microcap.joint_constraints import wrap
 from microcap.simulate import SimulationError, SimulationOptions, simulate_to_take
 from microcap.take import read_take
@@ -47,7 +46,7 @@ def test_the_step_pins_every_heading_the_walk_alone_does_not(tmp_path, loa1):
     frames, truth = _walk(tmp_path, "tpose:2+nsquat")
     frames = frames.assigned(loa1)
     assert truth["prelude_samples"] == int(round((2 + step_seconds(STEPS["nsquat"])) * 100))
-    window = find_still_window(frames)
+    window = pose_window(frames)
     start = time.perf_counter()
     guided = calibration_headings(loa1, frames, "tpose", window, step=STEPS["nsquat"])
     plain = calibration_headings(loa1, frames, "tpose", window)
