@@ -134,8 +134,8 @@ def _still_runs(frames: Frames, first: int, end: int) -> List[tuple]:
     for f, s in enumerate(np.append(still, False)):
         if s and start is None:
             start = f
-        elif not s and start is not None:
-            runs.append((first + start, first + f + lag))
+        elif not s and start is not None:  # frames start..f-1 each begin a still 0.2 s
+            runs.append((first + start, first + f))
             start = None
     merged = []  # a noisy frame or two does not end a hold
     for r in runs:
