@@ -3,7 +3,7 @@
 
     blender -b [CHARACTER.blend] --python scripts/batch_convert.py -- INPUT... --out DIR
         [--armature NAME] [--mapping PRESET|auto] [--calibrate tpose|npose|none]
-        [--worlds auto|shared|per-sensor]
+        [--worlds auto|shared|per-sensor] [--assign take|auto]
         [--formats blend,bvh,fbx,mdd,pc2,png] [--jobs N] [--force] [--slurm]
 
 INPUT: takes (.mctake), raw captures (file://PATH?protocol=NAME), MVNX, Xsens DOT CSV or
@@ -52,6 +52,10 @@ def parse(argv):
     p.add_argument("--worlds", default="auto", choices=["auto", "shared", "per-sensor"],
                    help="as microcap convert --worlds: each sensor's own heading (per-sensor) for "
                         "suits without a magnetometer; auto: where the recording says so")
+    p.add_argument("--assign", default="take", choices=["take", "auto"],
+                   help="take: each input's own sensor assignment; auto: find every sensor's "
+                        "segment from the pose and the motion after it (microcap assign --auto; "
+                        "an input whose sensors cannot be told apart fails, naming them)")
     p.add_argument("--root-motion", default="foot-contact", choices=["foot-contact", "none"])
     p.add_argument("--formats", default="blend,bvh", help="comma-separated: blend, bvh, fbx, mdd, pc2 (point caches of the "
                    "deformed mesh), png (a contact sheet)")
@@ -177,7 +181,7 @@ def run_here(args, pairs, claims=None, label=None, report=None):
         try:
             r = batch.convert_file(item, args.out, arm, mapping=args.mapping, calibrate=args.calibrate,
                                    formats=args.formats, force=args.force, root_motion=args.root_motion,
-                                   worlds=args.worlds, stem=stem, progress=lambda m, head=head: print(f"{head}: {m}", flush=True),
+                                   worlds=args.worlds, assign=args.assign, stem=stem, progress=lambda m, head=head: print(f"{head}: {m}", flush=True),
                                    skins=skins)
             entry = {"input": item, "stem": stem, "status": r.status, "outputs": r.outputs, "message": r.message,
                      "skipped_formats": r.skipped_formats, "seconds": round(r.seconds, 2),
@@ -224,7 +228,7 @@ def worker_command(args, blend, share, report, label, claims=None):
     cmd = [bpy.app.binary_path, "-b", "--factory-startup", blend, "--python",
            os.path.abspath(__file__), "--", "--share", share, "--report", report,
            "--label", label, "--out", os.path.abspath(args.out), "--mapping", args.mapping,
-           "--calibrate", args.calibrate, "--root-motion", args.root_motion, "--worlds", args.worlds,
+           "--calibrate", args.calibrate, "--root-motion", args.root_motion, "--worlds", args.worlds, "--assign", args.assign,
            "--formats", ",".join(args.formats), "--build", os.path.abspath(args.build)]
     if args.armature:
         cmd += ["--armature", args.armature]

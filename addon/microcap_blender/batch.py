@@ -49,6 +49,7 @@ from .errors import MicroCapBlenderError
 FORMATS = ("blend", "bvh", "fbx", "mdd", "pc2", "png")
 POINT_CACHES = ("mdd", "pc2")
 TAKE_SUFFIXES = (".mctake", ".mvnx")
+ASSIGNS = ("take", "auto")  # where each sensor's segment comes from (convert_file)
 
 
 class ConvertFileError(MicroCapBlenderError):
@@ -178,13 +179,17 @@ def write_point_cache(mesh_obj, armature_obj, motion, baked, path: str, fmt: str
 
 
 def solve(item: str, calibrate: str = "tpose", root_motion: str = "foot-contact", progress=None,
-          worlds: str = "auto"):
-    """microcap.convert on one input without an output file (worlds: convert --worlds): the
+          worlds: str = "auto", assign: str = "take"):
+    """microcap.convert on one input without an output file (worlds: convert --worlds; assign:
+    "take" keeps the input's sensor assignment, "auto" finds it as convert --assign auto): the
     ConvertResult."""
     convert_mod = require().convert
     if not item.startswith("file://") and not os.path.exists(item):
         raise ConvertFileError(f"{item}: no such file or folder")
-    options = convert_mod.ConvertOptions(calibrate=calibrate, root_motion=root_motion, worlds=worlds)
+    if assign not in ASSIGNS:
+        raise ConvertFileError(f"assign '{assign}': expected {' or '.join(ASSIGNS)}")
+    options = convert_mod.ConvertOptions(calibrate=calibrate, root_motion=root_motion, worlds=worlds,
+                                         auto_assign=assign == "auto")
     try:
         return convert_mod.convert(item, None, options, progress=progress)
     except (convert_mod.ConvertError, ValueError, OSError) as exc:
@@ -196,12 +201,13 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
                  formats: Sequence[str] = ("blend", "bvh"), force: bool = False,
                  root_motion: str = "foot-contact", stem: Optional[str] = None,
                  progress: Optional[Callable[[str], None]] = None,
-                 skins: Optional[dict] = None, worlds: str = "auto") -> FileResult:
+                 skins: Optional[dict] = None, worlds: str = "auto", assign: str = "take") -> FileResult:
     """Converts one input onto `armature_obj` and writes `formats` into `out_dir` (module
     docstring). Returns a FileResult; raises ConvertFileError when the input cannot be solved,
     baked or written (nothing is left in the scene). skins: a dict to keep the meshes bound
     for the point caches across calls (write_point_cache). worlds: convert --worlds (auto,
-    shared, per-sensor)."""
+    shared, per-sensor). assign: "take" (the input's own assignment) or "auto" (every sensor's
+    segment found from the pose and the motion, convert --assign auto; the input is not changed)."""
     import bpy
 
     say = progress or (lambda message: None)
@@ -223,7 +229,7 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
         result.message = "outputs are newer than the input (use --force to convert again)"
         return result
     say("solving")
-    solved = solve(item, calibrate, root_motion, progress=None, worlds=worlds)
+    solved = solve(item, calibrate, root_motion, progress=None, worlds=worlds, assign=assign)
     motion = solved.motion
     result.frames = motion.frame_count
     result.warnings = list(solved.warnings)

@@ -39,6 +39,11 @@ class TakeNotFoundError(MicroCapBlenderError, FileNotFoundError):
     """The take file does not exist."""
 
 
+class AssignmentError(MicroCapBlenderError):
+    """A take's sensors cannot be assigned to segments automatically (too little motion, two
+    sensors the data cannot tell apart: named)."""
+
+
 class BakeError(MicroCapBlenderError):
     """The motion cannot be baked (bad motion, the solve failed, nothing mapped...)."""
 

@@ -204,6 +204,25 @@ class MICROCAP_OT_bake(_MicroCapOperator, bpy.types.Operator):
                 f"{result.keys} keys")
 
 
+class MICROCAP_OT_assign_sensors(_MicroCapOperator, bpy.types.Operator):
+    """Find which segment each sensor of the take is on from the calibration pose and the motion
+    after it, and write it into the take (microcap assign --auto)"""
+    bl_idname = "microcap.assign_sensors"
+    bl_label = "Assign Sensors"
+
+    filepath: StringProperty(name="Take", subtype="FILE_PATH", default="", description="Empty: the panel's")
+    pose: EnumProperty(name="Pose", items=POSES + (("PANEL", "Panel's", ""),), default="PANEL")
+
+    def run(self, context):
+        from .sensor_assignment import assign_take_sensors
+        st = _settings(context)
+        path = bpy.path.abspath(self.filepath or st.take_path)
+        pose = st.bake_calibration if self.pose == "PANEL" else self.pose
+        lines = assign_take_sensors(path, pose="tpose" if pose == "none" else pose)
+        st.assign_report = "\n".join(lines)
+        return f"{len(lines)} sensors assigned; least sure: {lines[0]}" if lines else "no sensors"
+
+
 def _fill_table(st, resolved_bones) -> None:
     st.joint_bones.clear()
     for joint, bone in resolved_bones.items():
@@ -420,6 +439,7 @@ class MICROCAP_OT_add_hanim_armature(_MicroCapOperator, bpy.types.Operator):
 classes = (MICROCAP_OT_live_start, MICROCAP_OT_live_stop, MICROCAP_OT_calibrate,
            MICROCAP_OT_calibrate_cancel, MICROCAP_OT_heading_reset, MICROCAP_OT_reset_headings, MICROCAP_OT_nudge,
            MICROCAP_OT_record_start, MICROCAP_OT_record_stop, MICROCAP_OT_bake,
+           MICROCAP_OT_assign_sensors,
            MICROCAP_OT_mapping_detect, MICROCAP_OT_mapping_load, MICROCAP_OT_mapping_save,
            MICROCAP_OT_split_polygon_groups, MICROCAP_OT_export_mesh_cache, MICROCAP_OT_add_hanim_armature)
 

@@ -75,6 +75,8 @@ class MicroCapSettings(bpy.types.PropertyGroup):
     take_path: StringProperty(name="Take", subtype="FILE_PATH", default="",
                               description="The take to bake (set when a recording stops)")
     bake_calibration: EnumProperty(name="Calibrate", items=BAKE_CALIBRATION, default="tpose")
+    assign_report: StringProperty(name="Assignment report", default="",
+                                  description="Assign Sensors' last result: segment and confidence per sensor")
     reduce_error_deg: FloatProperty(name="Key reduction", default=0.0, min=0.0, max=10.0,
                                     description="Keep the fewest keys within this many degrees (0: every frame)")
     # The mapping table (Detect / Load fill it, the user edits it, Save Preset writes it).

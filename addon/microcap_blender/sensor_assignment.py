@@ -1,13 +1,16 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Which H-Anim segment each sensor id of a live source is on: MicroCap's default suit order, or
-what the user types in the Sensors field (live.py uses it; also importable as live.parse_assignment)."""
+what the user types in the Sensors field (live.py uses it; also importable as live.parse_assignment);
+and a recorded take's sensors assigned from its pose and motion (assign_take_sensors, the Sensors
+panel's Assign button: microcap assign --auto)."""
 from __future__ import annotations
 
 import json
-from typing import Dict
+import os
+from typing import Dict, List
 
 from .core import require
-from .errors import LiveError
+from .errors import AssignmentError, LiveError, TakeNotFoundError
 
 MAX_SENSORS = 256          # microcap.Source's kMaxSensors
 
@@ -58,3 +61,21 @@ def parse_assignment(assignment) -> Dict[int, str]:
     if len(set(out.values())) != len(out):
         raise LiveError("sensor assignment: two sensors on one segment")
     return out
+
+
+def assign_take_sensors(path: str, pose: str = "tpose", rig: str = "hanim/loa1") -> List[str]:
+    """Finds every sensor's segment of the take at `path` from the held `pose` and the motion after
+    it and writes it into the take (microcap assign --auto). Returns one line per sensor (segment
+    and confidence, the least sure first). AssignmentError naming the sensors, and nothing
+    written, when two cannot be told apart."""
+    if not path or not os.path.isfile(path):
+        raise TakeNotFoundError(f"{path or 'no take given'}: no such take file")
+    core = require()
+    auto = core.auto_assign
+    try:
+        result = auto.assign_take(path, rig=rig, pose=pose)
+    except auto.AssignError as exc:
+        raise AssignmentError(f"{path}: {exc}") from None
+    except (core.TakeError, ValueError) as exc:
+        raise AssignmentError(f"{path}: {exc}") from None
+    return auto.report_lines(result)

@@ -126,7 +126,7 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
     def draw(self, context):
         status = live.live_status()
         if not status["running"]:
-            self.layout.label(text="Not live")
+            self._draw_take(context)
             return
         own = status.get("worlds") == "per-sensor"
         heads = ("Sensor", "Rate", "Missing", "Age", "Latency", "Quality") + (("Heading", "Drift") if own else ())
@@ -157,6 +157,19 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
             details.scale_y = 0.8
             for c in status["connections"]:
                 details.label(text=f"{c['name']}: {c['details']}")
+
+
+    def _draw_take(self, context):
+        """Not live: the take's sensors assigned from its pose and motion (Assign Sensors)."""
+        st = context.scene.microcap
+        layout = self.layout
+        layout.label(text="Not live")
+        layout.prop(st, "take_path")
+        layout.operator("microcap.assign_sensors")
+        column = layout.column(align=True)
+        column.scale_y = 0.8
+        for line in st.assign_report.splitlines()[:16]:
+            column.label(text=line)
 
 
 class MICROCAP_PT_record(_Panel, bpy.types.Panel):

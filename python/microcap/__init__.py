@@ -50,7 +50,7 @@ NATIVE_MODULE_PATH = _core.__file__
 
 # The package's stages and formats, imported when first used (PEP 562): `microcap.solver`,
 # `microcap.bvh`... work after a plain `import microcap`, which stays quick.
-SUBMODULES = ("bvh", "calibration", "cli", "convert", "encoders", "evaluate", "frames", "heading",
+SUBMODULES = ("auto_assign", "bvh", "calibration", "cli", "convert", "encoders", "evaluate", "frames", "heading",
               "importers", "keyframes", "live_headings", "motion", "performance", "pointcache", "qmath",
               "rig", "root_motion", "simulate", "skin", "solver", "take", "worlds")
 

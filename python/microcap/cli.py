@@ -151,6 +151,8 @@ def cmd_assign(args) -> int:
     from .rig import load_skeleton
     from .take import assign_segments, read_take
 
+    if args.auto:
+        return _assign_auto(args)
     assignment = {}
     if args.truth:
         import numpy as np
@@ -168,6 +170,28 @@ def cmd_assign(args) -> int:
     segments = list(load_skeleton(args.rig).segment_names)
     for name, old, new in assign_segments(args.take, assignment, segments):
         print(f"{name}: {old or 'not assigned'} -> {new or 'not assigned'}", file=sys.stderr)
+    return 0
+
+
+def _assign_auto(args) -> int:
+    """assign --auto: every sensor's segment from the pose and the motion after it."""
+    from .auto_assign import AssignError, assign_take, report_lines
+
+    if args.pairs or args.truth:
+        print("microcap assign: --auto finds every sensor's segment; give no SENSOR=SEGMENT or "
+              "--truth with it", file=sys.stderr)
+        return 2
+    segments = [s for s in args.segments.split(",") if s] if args.segments else None
+    try:
+        result = assign_take(args.take, rig=args.rig, pose=args.pose, segments=segments)
+    except AssignError as exc:
+        for line in report_lines(exc.result) if exc.result else []:
+            print(line)
+        print(f"microcap assign: {args.take}: {exc}", file=sys.stderr)
+        return 1
+    for line in report_lines(result):
+        print(line)
+    print(f"microcap assign: {args.take}: {len(result.assignment)} sensors assigned", file=sys.stderr)
     return 0
 
 
@@ -220,7 +244,9 @@ def cmd_convert(args) -> int:
                              amount=0.5 if args.amount is None else args.amount,
                              source=args.from_ or "auto", rate_hz=args.rate,
                              restrict=not args.no_limits, heading_deg=args.heading,
-                             height=args.height, assignment=parse_assignments(args.assign or []),
+                             height=args.height,
+                             assignment=parse_assignments([a for a in args.assign or [] if a != "auto"]),
+                             auto_assign="auto" in (args.assign or []),
                              segment_lengths=lengths, nudges=nudges,
                              save_calibration=args.save_calibration, calibration_window_s=window,
                              worlds=args.worlds)
@@ -461,6 +487,14 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("pairs", nargs="*", metavar="SENSOR=SEGMENT")
     a.add_argument("--truth", metavar="FILE.truth.npz", help="a simulator's ground truth")
     a.add_argument("--rig", default="hanim/loa1", help="the rig whose segments are allowed")
+    a.add_argument("--auto", action="store_true",
+                   help="find every sensor's segment from the calibration pose and the motion "
+                        "after it (walk and swing the arms); prints a confidence per sensor and "
+                        "writes nothing when two sensors cannot be told apart")
+    a.add_argument("--pose", default="tpose", help="with --auto: the rig pose held at the start")
+    a.add_argument("--segments", metavar="SEG,SEG,...",
+                   help="with --auto: the segments the suit's sensors are on (default the "
+                        "16-sensor suit: pelvis, l5, c4, skull, arms, hands, legs, feet)")
     a.set_defaults(run=cmd_assign)
     c = verbs.add_parser("convert", help="solve a recording into an H-Anim motion (BVH or CSV)",
                          description="Calibrates and solves INPUT (a take, a raw capture "
@@ -505,8 +539,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "second of the first ten)")
     c.add_argument("--save-calibration", action="store_true",
                    help="store the calibration in the input take (its calibrations table)")
-    c.add_argument("--assign", action="append", metavar="SENSOR=SEGMENT",
-                   help="override the take's sensor-to-segment assignment (repeatable)")
+    c.add_argument("--assign", action="append", metavar="SENSOR=SEGMENT|auto",
+                   help="override the take's sensor-to-segment assignment (repeatable); auto: "
+                        "find every sensor's segment from the pose and the motion after it, as "
+                        "microcap assign --auto, without changing the input")
     c.add_argument("--no-limits", action="store_true",
                    help="do not restrict joints to the dynamics model's degrees of freedom")
     c.add_argument("--verbose", action="store_true", help="progress messages even when not on a terminal")

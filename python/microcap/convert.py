@@ -57,6 +57,9 @@ class ConvertOptions:
     height: Optional[float] = None    # subject height, metres (rig scaled to it)
     segment_lengths: Dict[str, float] = field(default_factory=dict)
     assignment: Dict[str, str] = field(default_factory=dict)  # sensor name or id -> segment
+    # Find every sensor's segment from the pose and the motion after it (auto_assign.py), over
+    # what the take says; refused when two sensors cannot be told apart.
+    auto_assign: bool = False
     # Hand corrections of single mountings: (sensor name or segment, axis (3,), degrees).
     nudges: List[tuple] = field(default_factory=list)
     save_calibration: bool = False    # a take as input: store the calibration in it
@@ -127,9 +130,28 @@ def load_frames(path: str, options: ConvertOptions, workdir: str) -> Frames:
         raise ConvertError(f"{path}: no such file")
     take = read_take(take_path)
     frames = frames_from_take(take, rate_hz=options.rate_hz, assignment=options.assignment)
+    if options.auto_assign:
+        frames = _auto_assigned(path, frames, options)
     if not any(frames.segments):
         raise ConvertError(f"{path}: no sensor is assigned to a segment (sensors: "
                            f"{', '.join(frames.names)}); assign them with --assign NAME=SEGMENT")
+    return frames
+
+
+def _auto_assigned(path: str, frames: Frames, options: ConvertOptions) -> Frames:
+    """The frames with every sensor's segment found by auto_assign (ConvertOptions.auto_assign)."""
+    from .auto_assign import AssignError, auto_assign, describe_ambiguity
+
+    if options.calibrate == "none":
+        raise ConvertError(f"{path}: --assign auto finds the sensors from the calibration pose; "
+                           f"give one (--calibrate tpose or npose)")
+    try:
+        found = auto_assign(load_skeleton(options.rig), frames, pose=options.calibrate)
+    except AssignError as exc:
+        raise ConvertError(f"{path}: --assign auto: {exc}") from None
+    if found.ambiguous:
+        raise ConvertError(f"{path}: --assign auto: {describe_ambiguity(found)}")
+    frames.segments = [found.assignment[name] for name in frames.names]
     return frames
 
 

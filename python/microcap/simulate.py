@@ -173,6 +173,16 @@ DEFAULT_SENSORS: Dict[str, str] = {
     "RightHip": "r_thigh", "RightKnee": "r_calf", "RightAnkle": "r_talus",
 }
 
+
+
+def shuffled_sensors(seed: int) -> Dict[str, str]:
+    """DEFAULT_SENSORS in an order drawn from `seed`: the suit's sensor ids in random order, as a
+    suit put on without looking at the labels (microcap assign --auto finds them)."""
+    items = list(DEFAULT_SENSORS.items())
+    order = np.random.default_rng([seed, 4]).permutation(len(items))
+    return dict(items[k] for k in order)
+
+
 PROTOCOLS: Dict[str, str] = {
     "microcap": "MicroCap frames, all sensors per frame (any sink)",
     "xbus": "Xsens Xbus MTData2, one sensor: choose it with --sensor (file, serial or udp)",
