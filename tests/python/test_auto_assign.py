@@ -48,9 +48,9 @@ def test_cmu_walk_in_random_order_is_assigned_right(loa1, cmu_motion, spread):
 
 
 def test_a_suit_standing_still_is_refused_naming_the_sensors(loa1):
-    # Ten seconds of the held T-pose and nothing else: gravity tells the arms from the rest,
+    # Twenty seconds of the held T-pose and nothing else: gravity tells the arms from the rest,
     # nothing tells the legs or the trunk apart.
-    frames, _ = _frames(None, 42, prelude="tpose:12", seconds=10.0)
+    frames, _ = _frames(None, 42, prelude="tpose:25", seconds=22.0)
     found = auto_assign.auto_assign(loa1, frames)
     assert found.ambiguous
     named = {n for pair in found.ambiguous for n in pair}
@@ -76,12 +76,12 @@ def _unassigned_take(tmp_path, motion, seed, spread=0.0):
 
 
 def test_assign_auto_writes_the_take_and_convert_then_works(tmp_path, cmu_motion, capsys):
-    take, expected = _unassigned_take(tmp_path, cmu_motion, 40, spread=180.0)
+    take, expected = _unassigned_take(tmp_path, cmu_motion, 40)
     out = str(tmp_path / "walk.bvh")
-    assert cli.main(["convert", take, out]) == 1
+    assert cli.main(["convert", take, "--out", out]) == 1
     assert "no sensor is assigned" in capsys.readouterr().err
     # convert --assign auto finds them without changing the take
-    assert cli.main(["convert", take, out, "--assign", "auto"]) == 0
+    assert cli.main(["convert", take, "--out", out, "--assign", "auto"]) == 0
     assert os.path.getsize(out) > 0
     assert not any(s["segment"] for s in read_take(take)["sensors"].values())
     capsys.readouterr()
@@ -90,17 +90,17 @@ def test_assign_auto_writes_the_take_and_convert_then_works(tmp_path, cmu_motion
     assert len(printed) == 16 and all("confidence" in line for line in printed)
     stored = {s["name"]: s["segment"] for s in read_take(take)["sensors"].values()}
     assert stored == expected
-    assert cli.main(["convert", take, out]) == 0
+    assert cli.main(["convert", take, "--out", out]) == 0
 
 
 def test_assign_auto_refuses_and_writes_nothing_when_ambiguous(tmp_path, capsys):
     import dataclasses
 
     from microcap.performance import performance_bvh
-    bvh = performance_bvh()   # its first second holds the T-pose: played after 10 s of the pose
+    bvh = performance_bvh()   # its first second holds the T-pose: played after 20 s of the pose
     still = dataclasses.replace(bvh, motion=bvh.motion[: int(1.0 / bvh.frame_time)])
     path = str(tmp_path / "still.mctake")
-    truth = simulate.simulate_to_take(still, _options(42, prelude="tpose:10"), path)
+    truth = simulate.simulate_to_take(still, _options(42, prelude="tpose:20"), path)
     names = [f"sensor {int(i)}" for i in truth["sensor_ids"]]
     assign_segments(path, {n: "" for n in names})
     assert cli.main(["assign", path, "--auto"]) == 1
@@ -108,4 +108,4 @@ def test_assign_auto_refuses_and_writes_nothing_when_ambiguous(tmp_path, capsys)
     assert "cannot tell apart" in err and "nothing written" in err
     assert any(n in err for n in names)
     assert not any(s["segment"] for s in read_take(path)["sensors"].values())
-    assert cli.main(["assign", path, "--auto", "x=pelvis"]) == 2
+    assert cli.main(["assign", path, "x=pelvis", "--auto"]) == 2
