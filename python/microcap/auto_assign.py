@@ -10,15 +10,16 @@
 Only what no sensor's own heading changes is used, so it works with per-sensor worlds (no
 magnetometer, each sensor's heading unknown):
 - gravity in each sensor's frame while the pose is held, against the segment's in the rig's pose
-  with the strap sitting the suit's way (the sensor's axes along its segment's, within
-  STRAP_TOLERANCE_DEG): arms out in a T-pose against legs and trunk upright;
+  with the strap sitting the suit's way (the sensor's axes along its segment's, within about
+  45°): arms out in a T-pose against legs and trunk upright;
 - how fast sensors turn against each other (their world angular velocities compared at the
-  relative heading that fits them best): the segments joined by one joint move most alike, so
-  the body's tree is the assignment whose joints turn least (proximal and distal, trunk order);
-- the side from the gait's own asymmetry: the pelvis turns about the vertical with the leg that
-  swings forward, and each arm swings with the opposite leg.
+  relative heading that fits them best): segments joined by one joint turn most alike, and a
+  hinge's two segments turn against each other about one axis (knees, elbows);
+- down a leg the sensors get steadier (the planted foot stands still through the stance);
+- the legs' sides last, from the arms they swing against (each arm with the opposite leg).
 The assignment minimises one cost over permutations (pairwise exchanges from several starts);
-each sensor's confidence is how much worse the best assignment that moves it is.
+each sensor's confidence is the logistic of how much more the best assignment that moves it
+costs.
 """
 from __future__ import annotations
 
@@ -38,11 +39,10 @@ from .joint_constraints import sensor_tree
 STANDARD_SEGMENTS = ("pelvis", "l5", "c4", "skull", "l_upperarm", "l_forearm", "l_carpal",
                      "r_upperarm", "r_forearm", "r_carpal", "l_thigh", "l_calf", "l_talus",
                      "r_thigh", "r_calf", "r_talus")
-STRAP_TOLERANCE_DEG = 45.0     # how far a strap may sit from the suit's way for gravity to count
 MOTION_SECONDS = 20.0          # motion read after the pose
 MIN_MOTION_S = 5.0
 MIN_CONFIDENCE = 0.6           # below this: refused as ambiguous, naming the sensors
-GRAVITY_SIGMA_DEG = 25.0
+GRAVITY_SIGMA_DEG = 25.0       # a strap's and a pose's slack; the cost stops growing at 90°
 TREE_WEIGHT = 10.0             # the joints' relative turning, against the mean pair's
 SIDE_WEIGHT = 4.0              # an arm swinging with the leg of its own side (a correlation)
 LIMB_ROOT_WEIGHT = 0.2

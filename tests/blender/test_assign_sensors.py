@@ -7,22 +7,20 @@ and left unchanged."""
 import dataclasses
 import os
 
-import addon_utils
 import bpy
 import pytest
 
 from microcap import simulate
 from microcap.performance import performance_bvh
 from microcap.take import assign_segments, read_take
-from microcap_blender import batch, live
+from microcap_blender import batch
 from microcap_blender.errors import AssignmentError
 from microcap_blender.sensor_assignment import assign_take_sensors
 
-from bake_support import SceneGuard
+from test_operator_errors import scene  # noqa: F401  (the add-on enabled, the scene restored)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 WALK = os.path.join(os.path.dirname(ROOT), "shared", "data", "cmu_bvh", "131_01.bvh")
-MODULE = "microcap_blender"
 
 
 def _unassigned(motion, path, seed, prelude="tpose:2"):
@@ -33,16 +31,6 @@ def _unassigned(motion, path, seed, prelude="tpose:2"):
     names = [f"sensor {int(i)}" for i in truth["sensor_ids"]]
     assign_segments(path, {n: "" for n in names})
     return dict(zip(names, (str(s) for s in truth["segments"])))
-
-
-@pytest.fixture
-def scene():
-    guard = SceneGuard()
-    addon_utils.enable(MODULE, default_set=True)
-    yield guard
-    live.stop_live()
-    addon_utils.disable(MODULE, default_set=True)
-    guard.cleanup()
 
 
 @pytest.fixture(scope="module")
