@@ -16,6 +16,7 @@ CLASSES = ("MicroCapJointBone", "MicroCapSettings", "MicroCapPreferences", "MICR
            "MICROCAP_OT_calibrate", "MICROCAP_OT_calibrate_cancel", "MICROCAP_OT_heading_reset",
            "MICROCAP_OT_reset_headings",
            "MICROCAP_OT_nudge", "MICROCAP_OT_record_start", "MICROCAP_OT_record_stop", "MICROCAP_OT_bake",
+           "MICROCAP_OT_assign_sensors",
            "MICROCAP_OT_mapping_detect", "MICROCAP_OT_mapping_load", "MICROCAP_OT_mapping_save",
            "MICROCAP_OT_split_polygon_groups", "MICROCAP_OT_export_mesh_cache",
            "MICROCAP_OT_add_hanim_armature", "MICROCAP_PT_live", "MICROCAP_PT_mapping", "MICROCAP_PT_calibrate",
