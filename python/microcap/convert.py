@@ -26,7 +26,7 @@ from .bvh import write_bvh
 from .calibration import Calibration, SensorCalibration, calibrate
 from .frames import Frames, frames_from_take
 from .heading import world_to_hanim
-from .importers.mvnx import motion_from_mvnx
+from .importers.mvnx import motion_from_mvnx, mvnx_not_captured
 from .motion import Motion, write_csv
 from .rig import load_skeleton
 from .root_motion import foot_contact_root_motion
@@ -72,6 +72,7 @@ class ConvertResult:
     frames_with_missing_sensors: int
     frames_limited: int
     worlds: Optional[Worlds] = None   # per-sensor headings, when the sensors have their own
+    not_captured: List[str] = field(default_factory=list)  # joints the recording has nothing for
 
 
 def _input_kind(path: str) -> str:
@@ -158,7 +159,13 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
     warnings: List[str] = []
     calibration = None
     worlds = None
+    not_captured: List[str] = []
     try:
+        if kind == "mvnx":
+            not_captured = mvnx_not_captured(input_path)
+            if not_captured:
+                warnings.append(f"{input_path}: an UpperBody MVN recording: {', '.join(not_captured)} "
+                                f"not captured, held at rest")
         if kind == "mvnx" and options.source in ("auto", "segments"):
             say(f"{input_path}: the file's own solved segments (use --from sensors to solve its sensors)")
             motion = motion_from_mvnx(input_path, rig=options.rig)
@@ -238,4 +245,4 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
             write_bvh(motion, output_path, progress=report)
         else:
             write_csv(motion, output_path)
-    return ConvertResult(motion, calibration, warnings, missing, limited, worlds)
+    return ConvertResult(motion, calibration, warnings, missing, limited, worlds, not_captured)

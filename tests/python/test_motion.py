@@ -451,10 +451,10 @@ def test_mvnx_lengths_directions_and_places_follow_the_file(meri):
     # The hip centres' midpoint is MVN's pelvis origin (pHipOrigin, between its hip points).
     mid = (pos[:, idx["l_hip"]] + pos[:, idx["r_hip"]]) / 2
     assert np.linalg.norm(mid - z_up_to_hanim(p[:, labels.index("Pelvis")]), axis=-1).max() < 1e-3
-    # Every mapped segment points where its MVN orientation turns the file's segment points,
-    # arms included (the fixture's arm orientations disagree with its arm positions).
-    for joint, child, seg, vec in (("l_shoulder", "l_elbow", "LeftUpperArm", points["LeftUpperArm"]["jLeftElbow"]),
-                                   ("r_elbow", "r_radiocarpal", "RightForeArm", points["RightForeArm"]["jRightWrist"]),
+    # Where the file's orientations and positions agree (neck, legs), a segment points where
+    # its MVN orientation turns the file's segment points as written. (The arms' <pos_s> do not
+    # agree: they follow the positions, test_mvnx_versions.py.)
+    for joint, child, seg, vec in (("l_knee", "l_talocrural", "LeftLowerLeg", points["LeftLowerLeg"]["jLeftAnkle"]),
                                    ("vc4", "skullbase", "Neck", points["Neck"]["jC1Head"])):
         s = labels.index(seg)
         for f in range(m.frame_count):

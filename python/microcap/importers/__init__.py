@@ -5,7 +5,7 @@ module per format.
   import_xsens_dot_csv(paths, out_take)     Xsens DOT CSV exports, one sensor per file (xsens_dot.py)
   import_opensense(dir_or_mapping, out_take) Xsens MTw text exports + OpenSense myIMUMappings.xml
                                             (opensense.py)
-  import_mvnx(path, out_take)               Xsens MVN MVNX (version 3) XML (mvnx.py, whose reader
+  import_mvnx(path, out_take)               Xsens MVN MVNX (format 3 or 4) XML (mvnx.py, whose reader
                                             motion_from_mvnx shares)
   import_file(path, out_take)               any of the above, chosen by extension and content
   export_csv(take_path, out_csv)            a take's orientations as frame,time_s,sensor,qw,qx,qy,qz

@@ -1,13 +1,15 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""Xsens MVN's MVNX files (version 3 XML): one streaming parser (MvnxReader) and what is made
-from it.
+"""Xsens MVN's MVNX files (format versions 3 and 4): one streaming parser (MvnxReader) and what is
+made from it.
 
   import_mvnx(path, out_take)      the raw sensor orientations (and accelerations, rates) as a take
   motion_from_mvnx(path)           MVN's own solved segments as a Motion on the H-Anim LOA-1 skeleton
 
 The reader streams the XML, so a long recording is never held as a tree: the header (version,
 comment, frameRate, the segments with their points, the sensor labels) is read on opening, then
-frames() gives one <frame> at a time, whose values are read when asked for. Every problem
+frames() gives one <frame> at a time, whose values are read when asked for. Segment points are
+<pos_s> (version 3, MVN 4.x) or <pos_b> (version 4, MVN 2018-2019); mvnx_frames.py says what each
+means and how the first is turned into the second. Every problem
 raises the caller's error class (TakeError for import_mvnx, MotionError for motion_from_mvnx)
 with a message naming the file, and the frame where there is one.
 """
@@ -24,9 +26,12 @@ from .._core import quat as _quat
 from ..motion import Motion, MotionError
 from ..rig import load_skeleton
 from ..take import HAS_ACCEL, HAS_COUNTER, HAS_RATE, HAS_TIME, TakeError
+from .mvnx_frames import points_in_segment_frames, zero_pose_points
 from .common import QUAT_PROBLEM, SensorStream, check_new_take, file_url, normalise, write_take, xml_errors
 
-__all__ = ["MvnxReader", "MvnxFrame", "import_mvnx", "motion_from_mvnx", "MVNX_SEGMENTS", "MVNX_JOINTS"]
+__all__ = ["MvnxReader", "MvnxFrame", "import_mvnx", "motion_from_mvnx", "read_segments", "mvnx_not_captured",
+           "MVNX_SEGMENTS",
+           "MVNX_JOINTS", "UPPER_BODY_NOT_CAPTURED"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -34,15 +39,20 @@ __all__ = ["MvnxReader", "MvnxFrame", "import_mvnx", "motion_from_mvnx", "MVNX_S
 
 
 class MvnxReader:
-    """Streams an MVNX file (module docstring). On opening: version, comment, frame_rate (the
-    subject's frameRate, 0 when absent), segments [{"label", "id", "points": {point label: pos_s
-    (3,) float64}}] and sensor_labels [label or None] of <subject>; then frames(), once."""
+    """Streams an MVNX file (module docstring). On opening: version, mvn_version (<mvn version>),
+    comment, frame_rate (the subject's frameRate, 0 when absent), configuration (its
+    configuration attribute, "" when absent: "FullBody", "UpperBody", ...), segments [{"label",
+    "id", "points": {point label: (3,) float64}}], point_kind ("pos_s" or "pos_b", one per file)
+    and sensor_labels [label or None] of <subject>; then frames(), once."""
 
     def __init__(self, path, error=ValueError):
         self.path = os.fspath(path)
         self.error = error
         self.ns = ""
         self.version = ""
+        self.mvn_version = ""
+        self.configuration = ""
+        self.point_kind = ""
         self.comment = ""
         self.frame_rate = 0.0
         self.segments: List[dict] = []
@@ -71,6 +81,7 @@ class MvnxReader:
                 stack.append(tag)
                 if stack == ["mvnx", "subject"]:
                     subject = True
+                    self.configuration = el.get("configuration", "")
                     try:
                         self.frame_rate = float(el.get("frameRate", "0"))
                     except ValueError:
@@ -80,7 +91,9 @@ class MvnxReader:
                     return
                 continue
             stack.pop()
-            if tag == "comment" and stack == ["mvnx"] and not comment:
+            if tag == "mvn" and stack == ["mvnx"]:
+                self.mvn_version = el.get("version", "")
+            elif tag == "comment" and stack == ["mvnx"] and not comment:
                 self.comment, comment = (el.text or "").strip(), True
             elif tag == "segment" and stack == ["mvnx", "subject", "segments"]:
                 self.segments.append(self._segment(el))
@@ -96,11 +109,16 @@ class MvnxReader:
             raise self.error(f"{self.path}: a <segment> has no label")
         points = {}
         for point in el.iterfind(f"{ns}points/{ns}point"):
-            pos = point.find(ns + "pos_s")
-            if pos is None:
-                raise self.error(f"{self.path}: segment {label}: point {point.get('label')} has no <pos_s>")
+            kinds = [k for k in ("pos_s", "pos_b") if point.find(ns + k) is not None]
+            if not kinds:
+                raise self.error(f"{self.path}: segment {label}: point {point.get('label')} has neither "
+                                 f"<pos_s> (MVNX version 3) nor <pos_b> (version 4)")
+            if self.point_kind and kinds[0] != self.point_kind:
+                raise self.error(f"{self.path}: segment {label}: point {point.get('label')} has <{kinds[0]}> "
+                                 f"where the points before it have <{self.point_kind}>")
+            self.point_kind = kinds[0]
             where = f"segment {label} point {point.get('label')}"
-            points[point.get("label")] = self.floats(pos, "pos_s", where, 3, 1)[0]
+            points[point.get("label")] = self.floats(point.find(ns + kinds[0]), kinds[0], where, 3, 1)[0]
         return {"label": label, "id": el.get("id"), "points": points}
 
     def floats(self, el, what: str, where: str, per: int, count: int, of: str = "") -> np.ndarray:
@@ -196,7 +214,7 @@ MVNX_SEGMENTS = {
 
 
 def import_mvnx(path: str, out_take: str, max_segment_frames: int = 1000) -> dict:
-    """Imports an Xsens MVN MVNX (version 3) file into a new take.
+    """Imports an Xsens MVN MVNX file (format version 3 or 4, any configuration) into a new take.
 
     - One sensor per <sensors><sensor label>, sensor_key its position in that list (0..16),
       named by its label; segment from MVNX_SEGMENTS (Pelvis -> pelvis, T8 -> l5, Head -> skull,
@@ -215,7 +233,8 @@ def import_mvnx(path: str, out_take: str, max_segment_frames: int = 1000) -> dic
       (MVN 4.2 writes none for the pose frames)}.
     - The take schema has no table for solved segments, so MVN's segment model goes into one
       event of kind "mvnx_segments" at arrival_ns 0: {"frame_rate", "segments": [{"label", "id",
-      "points": {point label: pos_s [x,y,z]}}], "frames": [{"index", "type", "time_s",
+      "points": {point label: [x,y,z] as in the file}}], "point_kind" ("pos_s" or "pos_b"),
+      "configuration", "frames": [{"index", "type", "time_s",
       "orientation_xyzw", "position"}], "frames_total", "frames_stored"}. It holds at most
       max_segment_frames frames (the MVNX test fixture has 6), so a long recording does not
       become one huge JSON value; the sensor samples are always complete.
@@ -307,9 +326,11 @@ def import_mvnx(path: str, out_take: str, max_segment_frames: int = 1000) -> dic
         sensors.append(s)
         summary_sensors.append({"name": label, "segment": s.segment, "samples": len(s)})
     events.append(("mvnx_segments", {"frame_rate": frame_rate, "segments": segments, "frames": seg_frames,
+                                     "point_kind": mvnx.point_kind, "configuration": mvnx.configuration,
                                      "frames_total": frames_total, "frames_stored": len(seg_frames)}, 0))
     meta = {"source": "import:mvnx", "importer": "microcap.importers.import_mvnx", "imported_from": path,
-            "mvnx_version": mvnx.version, "frame_rate": str(frame_rate), "comment": mvnx.comment}
+            "mvnx_version": mvnx.version, "mvn_version": mvnx.mvn_version,
+            "configuration": mvnx.configuration, "frame_rate": str(frame_rate), "comment": mvnx.comment}
     written = write_take(out_take, meta, [(file_url(path), "mvnx", sensors)], events)
     return {"take": out_take, "samples": written, "sensors": summary_sensors, "frames": type_counts,
             "segments": n_segments, "skipped": skipped}
@@ -350,40 +371,21 @@ _XSENS_TO_HANIM = _quat.from_matrix(_XSENS_TO_HANIM_MATRIX)
 _CERVICAL_BELOW_C4 = 3.0 / 7.0  # C7 -> C4 is 3 of the 7 cervical vertebrae
 
 
-def _zero_pose_points(points: Dict[str, Dict[str, np.ndarray]]) -> Dict[str, np.ndarray]:
-    """Every point in MVN's zero pose, where all segment orientations are the identity: segments
-    are chained through their shared joint points ("j..." labels), the Pelvis origin at 0."""
-    labels = list(points)
-    first = "Pelvis" if "Pelvis" in points else labels[0]
-    origin = {first: np.zeros(3)}
-    todo = [first]
-    while todo:
-        seg = todo.pop(0)
-        for other in labels:
-            if other in origin:
-                continue
-            shared = [p for p in points[seg] if p.startswith("j") and p in points[other]]
-            if shared:
-                origin[other] = origin[seg] + points[seg][shared[0]] - points[other][shared[0]]
-                todo.append(other)
-    out: Dict[str, np.ndarray] = {}
-    for seg in origin:
-        for p, v in points[seg].items():
-            out.setdefault(p, origin[seg] + v)
-    return out
-
-
-def _segment_frames(path: str) -> dict:
-    """The solved-segment part of an MVNX file: {"frame_rate", "labels" [S], "points"
-    {segment: {point: (3,) pos_s}}, "index" (F,), "orientation" (F, S, 4) x y z w (as in the file,
-    normalised), "position" (F, S, 3)} over the frames of type "normal"."""
+def read_segments(path) -> dict:
+    """The solved-segment part of an MVNX file: {"frame_rate", "configuration", "labels" [S],
+    "points" {segment: {point: (3,)}} in each segment's own frame (mvnx_frames.py), "turned" [the
+    segments whose <pos_s> points were turned to agree with the file's positions], "index" (F,),
+    "orientation" (F, S, 4) x y z w (as in the file, normalised), "position" (F, S, 3)} over the
+    frames of type "normal"."""
     mvnx = MvnxReader(path, MotionError)
     labels = [s["label"] for s in mvnx.segments]
     if not labels:
         raise MotionError(f"{path}: no <segments><segment label=...> entries")
-    index, orient, pos = [], [], []
+    index, orient, pos, poses = [], [], [], []
     for frame in mvnx.frames():
         if frame.kind != "normal":
+            pose = (frame.orientation(), frame.position())
+            poses.insert(0, pose) if frame.kind == "npose" else poses.append(pose)
             continue
         o, p = frame.orientation(), frame.position()
         if o is None or p is None:
@@ -399,10 +401,27 @@ def _segment_frames(path: str) -> dict:
     if status.any():
         f, s = (int(v) for v in np.argwhere(status != 0)[0])
         raise MotionError(f"{path}: frame index {index[f]}: segment {labels[s]}: orientation is zero or not finite")
-    return {"frame_rate": mvnx.frame_rate, "labels": labels,
-            "points": {s["label"]: s["points"] for s in mvnx.segments},
-            "index": np.array(index, np.int64), "orientation": unit,
-            "position": np.array(pos, np.float64)}
+    position = np.array(pos, np.float64)
+    points, turned = points_in_segment_frames(labels, {s["label"]: s["points"] for s in mvnx.segments},
+                                              mvnx.point_kind, poses, unit.astype(np.float64),
+                                              position)
+    return {"frame_rate": mvnx.frame_rate, "configuration": mvnx.configuration, "labels": labels,
+            "points": points, "turned": turned, "index": np.array(index, np.int64), "orientation": unit,
+            "position": position}
+
+
+# LOA-1 joints an upper-body MVN recording has no sensors for: its legs do not move.
+UPPER_BODY_NOT_CAPTURED = ("l_hip", "l_knee", "l_talocrural", "r_hip", "r_knee", "r_talocrural")
+
+
+def _not_captured(configuration: str) -> Tuple[str, ...]:
+    return UPPER_BODY_NOT_CAPTURED if configuration.lower().startswith("upperbody") else ()
+
+
+def mvnx_not_captured(path) -> List[str]:
+    """The LOA-1 joints the MVNX file did not capture (its header only): the legs of a
+    configuration="UpperBody" recording, nothing for a full body."""
+    return list(_not_captured(MvnxReader(os.fspath(path), MotionError).configuration))
 
 
 def motion_from_mvnx(path, rig: str = "hanim/loa1", scale_to_subject: bool = True) -> Motion:
@@ -433,10 +452,11 @@ def motion_from_mvnx(path, rig: str = "hanim/loa1", scale_to_subject: bool = Tru
     p_X: a proper rotation c (a cyclic permutation of the axes, -120 degrees about (1, 1, 1)),
     orientations q_H = c q_X c*. Heading and horizontal place are kept as recorded (no reset).
 
-    Rest alignment: an MVN orientation q_X maps the segment's own points (pos_s) to the world,
-    and with all orientations the identity MVN's model stands in its zero pose (legs and trunk
-    upright, arms straight out sideways, the segment frames aligned with the world). LOA-1's rest
-    pose has the arms hanging and slightly tilted segments. So each joint gets a fixed rest
+    Rest alignment: an MVN orientation q_X maps the segment's own points to the world (<pos_b>,
+    or <pos_s> turned into the frames the orientations describe where the file's own segment
+    positions say so: mvnx_frames.py; MVN 4.2 arms), and with all orientations the identity MVN's
+    model stands in the pose those frames are aligned in. LOA-1's rest pose has its own,
+    slightly tilted segments. So each joint gets a fixed rest
     alignment a_j, the smallest rotation taking its LOA-1 rest segment direction (the joint
     frame's X, toward its child joint or end site) onto c times the MVN direction between the
     points of MVNX_JOINTS in the zero pose; the joint's world rotation is
@@ -462,16 +482,19 @@ def motion_from_mvnx(path, rig: str = "hanim/loa1", scale_to_subject: bool = Tru
     Times: frame index / frameRate (MVN's "time" attribute is whole milliseconds). Positions of
     the Motion are LOA-1's forward kinematics, not MVN's: they differ where the two models'
     proportions differ (hip width, the trunk's joints), and wherever the file's own positions
-    disagree with its orientations (the arms of the Meri-020 test fixture).
+    disagree with its orientations.
+
+    Upper body (configuration="UpperBody"): the legs were not captured (mvnx_not_captured); their
+    joints hold LOA-1's rest (local identity) under the captured pelvis.
     """
     path = os.fspath(path)
-    data = _segment_frames(path)
+    data = read_segments(path)
     labels, pts = data["labels"], data["points"]
     needed = sorted({seg for _, seg, _ in MVNX_JOINTS} - set(labels))
     if needed:
         raise MotionError(f"{path}: the MVNX has no segment {', '.join(needed)} (it has {', '.join(labels)}): "
                           f"a full-body MVN model is needed for LOA-1")
-    zero = _zero_pose_points(pts)
+    zero = zero_pose_points(pts)
 
     def vec(a, b):
         if a in zero and b in zero:
@@ -531,7 +554,11 @@ def motion_from_mvnx(path, rig: str = "hanim/loa1", scale_to_subject: bool = Tru
     world = _quat.make_continuous(world)
     local = np.empty_like(world)
     local[:, 0] = world[:, 0]
+    held = _not_captured(data["configuration"])
     for j in range(1, J):
+        if names[j] in held:
+            local[:, j] = (0, 0, 0, 1)
+            continue
         local[:, j] = _quat.multiply(_quat.conjugate(world[:, parents[j]]), world[:, j])
 
     # Root: the LOA-1 hip midpoint onto MVN's hip midpoint.
