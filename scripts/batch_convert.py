@@ -181,13 +181,14 @@ def run_here(args, pairs, claims=None, label=None, report=None):
                                    skins=skins)
             entry = {"input": item, "stem": stem, "status": r.status, "outputs": r.outputs, "message": r.message,
                      "skipped_formats": r.skipped_formats, "seconds": round(r.seconds, 2),
-                     "frames": r.frames, "warnings": r.warnings}
+                     "frames": r.frames, "warnings": r.warnings, "checks": r.checks}
             for fmt, why in r.skipped_formats.items():
                 print(f"{head}: {fmt}: {why}", flush=True)
             if r.status == "skipped":
                 print(f"{head}: up to date, skipped ({r.message})", flush=True)
             else:
                 print(f"{head}: done in {r.seconds:.1f} s: {', '.join(r.outputs.values())}", flush=True)
+                print(f"{head}: checked {'; '.join(r.checks.values())}", flush=True)
         except Exception as exc:  # one bad input must not stop the others
             failed += 1
             message = str(exc) if isinstance(exc, ValueError) else f"{type(exc).__name__}: {exc}"

@@ -22,6 +22,10 @@ write the chosen formats into the output folder, named after the input:
     png    a contact sheet: 8 frames of the character in the most different poses of the
            take, rendered with Workbench and tiled into one image (render_contact_sheet)
 
+Every file written is checked before the input counts as converted (output_checks.check_output:
+it exists, is not trivially small, and passes a cheap structural check of its format); a file
+that fails its check fails the input. FileResult.checks says what each check found.
+
 Outputs newer than their input are kept (the input is skipped) unless force. After the
 outputs are written the Action and its NLA track are removed again, so the next input starts
 from the same scene and each .blend holds only its own take.
@@ -41,10 +45,11 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from . import action_compat, bake, blender_frames
+from . import action_compat, bake, blender_compat, blender_frames
 from .armature import require_armature
 from .core import require
 from .errors import MicroCapBlenderError
+from .output_checks import OutputCheckError, check_output
 
 FORMATS = ("blend", "bvh", "fbx", "mdd", "pc2", "png")
 POINT_CACHES = ("mdd", "pc2")
@@ -65,6 +70,7 @@ class FileResult:
     seconds: float = 0.0
     frames: int = 0
     warnings: List[str] = field(default_factory=list)
+    checks: Dict[str, str] = field(default_factory=dict)  # format -> what its check found (output_checks)
 
 
 def input_path(item: str) -> str:
@@ -248,7 +254,7 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
                 scene.frame_set(baked.frame_start)
                 bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(path), copy=True, check_existing=False)
             elif fmt == "fbx":
-                _export_fbx(path, armature_obj)
+                exported = _export_fbx(path, armature_obj)
             elif fmt in cache_meshes:
                 mesh = cache_meshes[fmt]
                 try:
@@ -257,9 +263,16 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
                     raise ConvertFileError(f"{item}: writing {fmt} of mesh '{mesh.name}' failed: {exc}") from None
             elif fmt == "png":
                 render_contact_sheet(armature_obj, baked, motion, path)
+            result.checks[fmt] = check_output(
+                fmt, path, frames=motion.frame_count if fmt == "bvh" else
+                baked.frame_count if fmt in cache_meshes else None,
+                mesh=fmt == "fbx" and bool(exported),
+                points=len(cache_meshes[fmt].data.vertices) if fmt in cache_meshes else None)
             result.outputs[fmt] = path
     except ConvertFileError:
         raise
+    except OutputCheckError as exc:
+        raise ConvertFileError(f"{item}: writing {fmt} failed: {exc}") from None
     except Exception as exc:
         raise ConvertFileError(f"{item}: writing {fmt} failed: {type(exc).__name__}: {exc}") from exc
     finally:
@@ -272,20 +285,15 @@ def convert_file(item: str, out_dir: str, armature_obj, mapping="auto", calibrat
 
 
 def _export_fbx(path, armature_obj):
-    import addon_utils
-    import bpy
-
-    if not hasattr(bpy.ops.export_scene, "fbx") or "io_scene_fbx" not in {m.__name__ for m in addon_utils.modules()}:
-        raise ConvertFileError("the FBX exporter (io_scene_fbx) is not available in this Blender")
-    addon_utils.enable("io_scene_fbx", default_set=False)
-    objs = [armature_obj] + [o for o in armature_obj.children if o.type == "MESH"]
-    view_layer = bpy.context.view_layer
-    for o in view_layer.objects:
-        o.select_set(o in objs)
-    view_layer.objects.active = armature_obj
-    bpy.ops.export_scene.fbx(filepath=os.path.abspath(path), use_selection=True, bake_anim=True,
-                             add_leaf_bones=False, bake_anim_use_nla_strips=False,
-                             bake_anim_use_all_actions=False, object_types={"ARMATURE", "MESH"})
+    """The armature, the meshes it deforms (skinned_meshes) and the baked animation (sampled
+    from the scene's frame range, every frame keyed: the exporter's default simplification
+    moved bones by up to 5 mm) through blender_compat.export_fbx; returns the meshes."""
+    meshes = skinned_meshes(armature_obj)
+    blender_compat.export_fbx(path, [armature_obj] + meshes, bake_anim=True, add_leaf_bones=False,
+                              bake_anim_use_nla_strips=False, bake_anim_use_all_actions=False,
+                              bake_anim_simplify_factor=0.0,
+                              object_types={"ARMATURE", "MESH"})
+    return meshes
 
 
 # ----------------------------------------------------------------------------------------------

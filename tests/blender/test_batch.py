@@ -3,7 +3,8 @@
 them corrupt, run through `blender -b` as a user would: two outputs, one clear error, a
 non-zero exit code; the .blend files open and hold an Action whose bone directions match the
 solver's output within 1 degree; the .mdd beside them is the mannequin's mesh as Blender's
-Armature modifier deforms it on the baked Action."""
+Armature modifier deforms it on the baked Action; the .fbx read back with Blender's own FBX
+importer holds the armature, its skinned mesh and the baked motion."""
 import os
 import subprocess
 
@@ -48,7 +49,7 @@ def run_batch(args, timeout=900):
 def converted(inputs):
     d, takes, bad = inputs
     out = d / "out"
-    run = run_batch([takes[0], bad, takes[1], "--out", str(out), "--formats", "blend,bvh,mdd", "--jobs", "2"])
+    run = run_batch([takes[0], bad, takes[1], "--out", str(out), "--formats", "blend,bvh,mdd,fbx", "--jobs", "2"])
     return run, out
 
 
@@ -57,8 +58,12 @@ def test_two_outputs_one_clear_error_and_a_failing_exit_code(converted, inputs):
     d, takes, bad = inputs
     assert run.returncode == 1, run.stdout[-3000:] + run.stderr[-2000:]
     text = run.stdout
-    assert sorted(os.listdir(out)) == ["walk1.blend", "walk1.bvh", "walk1.mdd",
-                                       "walk2.blend", "walk2.bvh", "walk2.mdd"]
+    assert sorted(os.listdir(out)) == ["walk1.blend", "walk1.bvh", "walk1.fbx", "walk1.mdd",
+                                       "walk2.blend", "walk2.bvh", "walk2.fbx", "walk2.mdd"]
+    # Every file was checked before the input counted as converted (output_checks).
+    checked = [line for line in text.splitlines() if ": checked " in line]
+    assert len(checked) == 2 and all("fbx: " in line and "skinned mesh" in line and "bvh: " in line
+                                     for line in checked), checked
     assert "batch_convert summary: 2 converted, 0 up to date, 1 failed (3 inputs" in text
     failed = [line for line in text.splitlines() if line.strip().startswith("FAILED")]
     assert len(failed) == 1 and "broken.mctake" in failed[0] and "not a readable take" in failed[0]
@@ -187,3 +192,50 @@ def test_pc2_in_process_matches_the_native_skin(inputs, scene, tmp_path):
     again = batch.convert_file(takes[1], str(tmp_path), arm, formats=("pc2",), skins=skins)
     assert len(skins) == 1 and next(iter(skins.values())) is skin
     assert os.path.isfile(again.outputs["pc2"])
+
+
+def bone_heads(arm, frames):
+    """{bone: (len(frames), 3)} world positions of every bone's head, frame by frame."""
+    out = {b.name: np.empty((len(frames), 3)) for b in arm.pose.bones}
+    for k, f in enumerate(frames):
+        bpy.context.scene.frame_set(int(f))
+        ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        for b in ev.pose.bones:
+            out[b.name][k] = tuple(ev.matrix_world @ b.head)
+    return out
+
+
+def test_the_fbx_read_back_holds_the_character_and_its_motion(converted, scene):
+    """The batch's .fbx, read back with Blender's own FBX importer once the scene holds nothing
+    of the character: one armature and its skinned mesh (every vertex, an Armature modifier on
+    the imported armature, a vertex group per bone), and every bone's world position on every
+    frame of the take within 1 mm of the .blend's."""
+    run, out = converted
+    arm, body = load_character(str(out / "walk1.blend"))
+    strip = [s for t in arm.animation_data.nla_tracks for s in t.strips][0]
+    frames = np.arange(int(strip.frame_start), int(round(strip.frame_end)) + 1)
+    want = bone_heads(arm, frames)
+    vertices = len(body.data.vertices)
+    weighted = {body.vertex_groups[e.group].name for v in body.data.vertices for e in v.groups if e.weight > 0}
+    for o in (body, arm):
+        bpy.data.objects.remove(o)
+    assert not [o for o in bpy.context.scene.objects if o.type in ("ARMATURE", "MESH") and "Mannequin" in o.name]
+    import addon_utils
+    addon_utils.enable("io_scene_fbx", default_set=False)
+    before = set(bpy.data.objects)
+    bpy.ops.import_scene.fbx(filepath=str(out / "walk1.fbx"), anim_offset=0)
+    new = [o for o in bpy.data.objects if o not in before]
+    arms = [o for o in new if o.type == "ARMATURE"]
+    meshes = [o for o in new if o.type == "MESH"]
+    assert len(arms) == 1 and len(meshes) == 1, [(o.name, o.type) for o in new]
+    mesh = meshes[0]
+    assert len(mesh.data.vertices) == vertices
+    assert any(m.type == "ARMATURE" and m.object == arms[0] for m in mesh.modifiers)
+    assert {g.name for g in mesh.vertex_groups} >= weighted  # FBX keeps the groups that have weights
+    got = bone_heads(arms[0], frames)
+    assert set(got) == set(want)
+    err = max(float(np.linalg.norm(got[n] - want[n], axis=-1).max()) for n in want)
+    moved = max(float(np.abs(want[n] - want[n][0]).max()) for n in want)
+    print(f"walk1.fbx: {len(frames)} frames, {len(want)} bones, worst bone position against the .blend "
+          f"{err * 1000:.3f} mm; bones move up to {moved:.2f} m")
+    assert moved > 0.2 and err < 1e-3
