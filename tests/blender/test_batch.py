@@ -239,3 +239,28 @@ def test_the_fbx_read_back_holds_the_character_and_its_motion(converted, scene):
     print(f"walk1.fbx: {len(frames)} frames, {len(want)} bones, worst bone position against the .blend "
           f"{err * 1000:.3f} mm; bones move up to {moved:.2f} m")
     assert moved > 0.2 and err < 1e-3
+
+
+def test_a_file_that_holds_nothing_is_not_reported_as_converted(converted, tmp_path):
+    """output_checks on what batch wrote, and on files that only look like outputs: an FBX with
+    a signature and nothing of a character in it (what an empty selection gives), a BVH whose
+    frame count is not the motion's, a truncated point cache."""
+    from microcap_blender.output_checks import OutputCheckError, check_output
+
+    run, out = converted
+    assert "skinned mesh" in check_output("fbx", str(out / "walk1.fbx"), mesh=True)
+    empty = tmp_path / "empty.fbx"
+    empty.write_bytes(b"Kaydara FBX Binary  \x00\x1a\x00" + b"\x00" * 9000)
+    with pytest.raises(OutputCheckError, match="empty.fbx: the FBX holds no bones"):
+        check_output("fbx", str(empty), mesh=True)
+    bvh = (out / "walk1.bvh").read_bytes()
+    frames = int(bvh.split(b"Frames:")[1].split()[0])
+    assert check_output("bvh", str(out / "walk1.bvh"), frames=frames).startswith(f"bvh: {frames} frames")
+    with pytest.raises(OutputCheckError, match=f"holds {frames} frames, the motion has {frames + 1}"):
+        check_output("bvh", str(out / "walk1.bvh"), frames=frames + 1)
+    cut = tmp_path / "cut.mdd"
+    cut.write_bytes((out / "walk1.mdd").read_bytes()[:-12])
+    with pytest.raises(OutputCheckError, match="cut.mdd: .* its header"):
+        check_output("mdd", str(cut))
+    with pytest.raises(OutputCheckError, match="was not written"):
+        check_output("blend", str(tmp_path / "none.blend"))

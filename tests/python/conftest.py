@@ -22,6 +22,15 @@ def cmu_motion(shared_data):
     return os.path.join(shared_data, "cmu_bvh", "131_01.bvh")
 
 
+@pytest.fixture
+def meri(shared_data):
+    """The shared MVNX fixture (Meri-020.mvnx: MVN 4.2, format 3, full body), read in place."""
+    path = os.path.join(shared_data, "mvnx_parser_fixture", "Meri-020.mvnx")
+    if not os.path.isfile(path):
+        pytest.skip(f"real test data not present: {path} is missing")
+    return path
+
+
 @pytest.fixture(scope="session")
 def loa1():
     import microcap

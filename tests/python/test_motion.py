@@ -1,7 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """microcap.motion: the Motion container, BVH and CSV output, and MVNX's own solved segments."""
 import csv
-import os
 import re
 import xml.etree.ElementTree as ET
 
@@ -391,14 +390,6 @@ def wxyz_matrix(q):
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-@pytest.fixture
-def meri(shared_data):
-    path = os.path.join(shared_data, "mvnx_parser_fixture", "Meri-020.mvnx")
-    if not os.path.isfile(path):
-        pytest.skip(f"real test data not present: {path} is missing")
-    return path
 
 
 def test_mvnx_motion_is_plausible(meri, tmp_path):

@@ -7,7 +7,6 @@ import os
 import xml.etree.ElementTree as ET
 
 import numpy as np
-import pytest
 
 from microcap.convert import ConvertOptions, convert
 from microcap.importers import import_mvnx
@@ -17,14 +16,6 @@ NS = "http://www.xsens.com/mvn/mvnx"
 Q = "{" + NS + "}"
 LEGS = ("RightUpperLeg", "RightLowerLeg", "RightFoot", "RightToe", "LeftUpperLeg", "LeftLowerLeg",
         "LeftFoot", "LeftToe")
-
-
-@pytest.fixture
-def meri(shared_data):
-    path = os.path.join(shared_data, "mvnx_parser_fixture", "Meri-020.mvnx")
-    if not os.path.isfile(path):
-        pytest.skip(f"real test data not present: {path} is missing")
-    return path
 
 
 def values(el):
