@@ -1,7 +1,6 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """microcap.motion: the Motion container, BVH and CSV output, and MVNX's own solved segments."""
 import csv
-import os
 import re
 import xml.etree.ElementTree as ET
 
@@ -393,14 +392,6 @@ def wxyz_matrix(q):
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-@pytest.fixture
-def meri(shared_data):
-    path = os.path.join(shared_data, "mvnx_parser_fixture", "Meri-020.mvnx")
-    if not os.path.isfile(path):
-        pytest.skip(f"real test data not present: {path} is missing")
-    return path
-
-
 def test_mvnx_motion_is_plausible(meri, tmp_path):
     m = motion_from_mvnx(meri)
     assert m.joint_names == list(microcap.load_skeleton().joint_names)
@@ -451,10 +442,10 @@ def test_mvnx_lengths_directions_and_places_follow_the_file(meri):
     # The hip centres' midpoint is MVN's pelvis origin (pHipOrigin, between its hip points).
     mid = (pos[:, idx["l_hip"]] + pos[:, idx["r_hip"]]) / 2
     assert np.linalg.norm(mid - z_up_to_hanim(p[:, labels.index("Pelvis")]), axis=-1).max() < 1e-3
-    # Every mapped segment points where its MVN orientation turns the file's segment points,
-    # arms included (the fixture's arm orientations disagree with its arm positions).
-    for joint, child, seg, vec in (("l_shoulder", "l_elbow", "LeftUpperArm", points["LeftUpperArm"]["jLeftElbow"]),
-                                   ("r_elbow", "r_radiocarpal", "RightForeArm", points["RightForeArm"]["jRightWrist"]),
+    # Where the file's orientations and positions agree (neck, legs), a segment points where
+    # its MVN orientation turns the file's segment points as written. (The arms' <pos_s> do not
+    # agree: they follow the positions, test_mvnx_versions.py.)
+    for joint, child, seg, vec in (("l_knee", "l_talocrural", "LeftLowerLeg", points["LeftLowerLeg"]["jLeftAnkle"]),
                                    ("vc4", "skullbase", "Neck", points["Neck"]["jC1Head"])):
         s = labels.index(seg)
         for f in range(m.frame_count):
