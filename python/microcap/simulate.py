@@ -180,11 +180,9 @@ DEFAULT_SENSORS: Dict[str, str] = {
 
 
 def shuffled_sensors(seed: int) -> Dict[str, str]:
-    """DEFAULT_SENSORS in an order drawn from `seed`: the suit's sensor ids in random order, as a
-    suit put on without looking at the labels (microcap assign --auto finds them)."""
+    """DEFAULT_SENSORS in an order drawn from `seed`, as a suit put on without looking at the labels."""
     items = list(DEFAULT_SENSORS.items())
-    order = np.random.default_rng([seed, 4]).permutation(len(items))
-    return dict(items[k] for k in order)
+    return dict(items[k] for k in np.random.default_rng([seed, 4]).permutation(len(items)))
 
 
 PROTOCOLS: Dict[str, str] = {
