@@ -72,7 +72,7 @@ def test_two_outputs_one_clear_error_and_a_failing_exit_code(converted, inputs):
     assert "[job 1/2]" in text and "[job 2/2]" in text     # two Blender processes
     converted = [line for line in text.splitlines() if line.strip().startswith("converted")]
     outputs = [p for line in converted for p in line.split(" -> ")[1].split(", ")]
-    assert len(outputs) == 6 and all(p.startswith(os.path.join("out", "walk")) for p in outputs), converted
+    assert len(outputs) == 8 and all(p.startswith(os.path.join("out", "walk")) for p in outputs), converted
 
 
 def test_outputs_newer_than_the_input_are_skipped(converted, inputs):
