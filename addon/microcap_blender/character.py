@@ -360,7 +360,15 @@ def write_character(path: str, skeleton=None, name: str = CHARACTER_NAME) -> Tup
     tmp = path + ".tmp.blend"
     # The file's own scene holds the two objects, so whoever opens it sees the character (written
     # alone, the objects would be in no scene: an empty-looking file, and bakes no one sees).
-    scene = bpy.data.scenes.new(name)
+    # A copy of the session's scene, emptied: Blender 5.2 crashes writing a scene made with
+    # bpy.data.scenes.new (libraries.write, segfault), and writes a copied one.
+    scene = bpy.context.scene.copy()
+    scene.name = name
+    scene.camera = None  # (the session's camera is no part of the character)
+    for child in list(scene.collection.children):
+        scene.collection.children.unlink(child)
+    for obj in list(scene.collection.objects):
+        scene.collection.objects.unlink(obj)
     try:
         scene.collection.objects.link(arm)
         scene.collection.objects.link(body)
