@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import os
 import re
-import struct
 from typing import Optional
+
+from .core import require
 
 __all__ = ["OutputCheckError", "check_output"]
 
@@ -100,14 +101,10 @@ def _check_fbx(path, head, mesh) -> str:
 
 
 def _check_point_cache(path, fmt, head, size, frames, points) -> str:
-    if fmt == "pc2":
-        if len(head) < 32 or not head.startswith(b"POINTCACHE2\x00"):
-            raise OutputCheckError(f"{path}: not a PC2 file")
-        _, _, V, _, _, K = struct.unpack("<12siiffi", head[:32])
-        expected = 32 + 12 * K * V
-    else:
-        K, V = struct.unpack(">2i", head[:8])
-        expected = 8 + 4 * K + 12 * K * V
+    header = require().pointcache.read_header(head, fmt)
+    if header is None:
+        raise OutputCheckError(f"{path}: not a {fmt.upper()} file")
+    K, V, expected, _ = header
     if K < 0 or V < 0 or size != expected:
         raise OutputCheckError(f"{path}: {size} bytes, its header ({K} frames x {V} points) says {expected}")
     if frames is not None and K != frames:

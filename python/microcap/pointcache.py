@@ -153,6 +153,22 @@ def write_point_cache(path, skin, world_rotations, world_positions, format: str 
     return K
 
 
+def read_header(head: bytes, fmt: str) -> Tuple[int, int, int, dict]:
+    """(frames K, points V, the size the whole file must have, the header's other fields) of a
+    `fmt` ("pc2" or "mdd") file from its first bytes; None for a PC2 without its signature or
+    an MDD shorter than its header. For read_point_cache and for the batch's output check,
+    which reads only the head of what it wrote."""
+    if fmt == "pc2":
+        if len(head) < 32 or not head.startswith(PC2_SIGNATURE):
+            return None
+        _, version, V, start, rate, K = struct.unpack("<12siiffi", head[:32])
+        return K, V, 32 + 12 * K * V, {"version": version, "start": start, "sample_rate": rate}
+    if len(head) < 8:
+        return None
+    K, V = struct.unpack(">2i", head[:8])
+    return K, V, 8 + 4 * K + 12 * K * V, {}
+
+
 def read_point_cache(path) -> Tuple[np.ndarray, dict]:
     """(frames (K, V, 3) float32, header) of a PC2 or MDD file (by its signature): for checks
     and scripts; Blender itself reads them with the MeshCache modifier."""
@@ -160,14 +176,16 @@ def read_point_cache(path) -> Tuple[np.ndarray, dict]:
     with open(path, "rb") as f:
         data = f.read()
     if data[:12] == PC2_SIGNATURE:
-        _, version, V, start, rate, K = struct.unpack("<12siiffi", data[:32])
+        K, V, _, fields = read_header(data, "pc2")
         frames = np.frombuffer(data, "<f4", K * V * 3, 32).reshape(K, V, 3)
-        return frames.astype(np.float32), {"format": "pc2", "version": version, "points": V,
-                                           "start": start, "sample_rate": rate, "samples": K}
-    if len(data) < 8:
+        return frames.astype(np.float32), {"format": "pc2", "version": fields["version"], "points": V,
+                                           "start": fields["start"], "sample_rate": fields["sample_rate"],
+                                           "samples": K}
+    header = read_header(data, "mdd")
+    if header is None:
         raise PointCacheError(f"'{path}' is neither a PC2 nor an MDD file")
-    K, V = struct.unpack(">2i", data[:8])
-    if K < 0 or V < 0 or len(data) != 8 + 4 * K + 12 * K * V:
+    K, V, expected, _ = header
+    if K < 0 or V < 0 or len(data) != expected:
         raise PointCacheError(f"'{path}' is neither a PC2 nor an MDD file (size {len(data)})")
     times = np.frombuffer(data, ">f4", K, 8).astype(np.float64)
     frames = np.frombuffer(data, ">f4", K * V * 3, 8 + 4 * K).reshape(K, V, 3)
