@@ -182,13 +182,6 @@ class StepTurns:
     holds: List[tuple]
 
 
-def _rotvec(q: np.ndarray) -> np.ndarray:
-    q = np.where(q[..., 3:] < 0, -q, q)
-    s = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
-    angle = 2 * np.arctan2(s, q[..., 3:])
-    return np.where(s > 1e-12, q[..., :3] / np.maximum(s, 1e-12) * angle, 0.0)
-
-
 def step_turns(skeleton, frames: Frames, step: GuidedStep, pose: str, window: tuple,
                hanim_readings, mean_rotation, sensor_joints: Sequence[int]) -> StepTurns:
     """What the step shows of each sensor (the module docstring's equation): the turns between
@@ -200,8 +193,8 @@ def step_turns(skeleton, frames: Frames, step: GuidedStep, pose: str, window: tu
     poses += [key_pose_world(skeleton, key) for key in step.keys]
     out = [[] for _ in frames.segments]
     for k in range(1, len(held)):
-        measured = _rotvec(qmath.mul(held[k], qmath.conj(held[k - 1])))
-        expected = _rotvec(qmath.mul(poses[k], qmath.conj(poses[k - 1])))
+        measured = qmath.to_rotvec(qmath.mul(held[k], qmath.conj(held[k - 1])))
+        expected = qmath.to_rotvec(qmath.mul(poses[k], qmath.conj(poses[k - 1])))
         for i, j in enumerate(sensor_joints):
             horizontal = expected[j] * np.array([1.0, 0.0, 1.0])
             size = float(np.linalg.norm(horizontal))

@@ -60,13 +60,7 @@ def rates_from_orientations(orientations: np.ndarray, dt: float) -> np.ndarray:
     out = np.full(q.shape[:-1] + (3,), np.nan)
     if len(q) < 3:
         return out
-    turn = qmath.mul(qmath.conj(q[:-2]), q[2:])
-    turn = turn * np.where(turn[..., 3:] < 0, -1.0, 1.0)      # the short way round
-    sine = np.linalg.norm(turn[..., :3], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(sine, turn[..., 3:])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        axis = np.where(sine > 1e-12, turn[..., :3] / sine, 0.0)
-    out[1:-1] = axis * angle / (2.0 * dt)
+    out[1:-1] = qmath.to_rotvec(qmath.mul(qmath.conj(q[:-2]), q[2:])) / (2.0 * dt)
     return out
 
 

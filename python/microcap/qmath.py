@@ -69,6 +69,17 @@ def from_rotvec(v) -> np.ndarray:
     return np.concatenate([v / safe * np.sin(angle / 2), np.cos(angle / 2)], -1)
 
 
+def to_rotvec(q) -> np.ndarray:
+    """Rotation vectors (..., 3) of rotations (..., 4), the short way round (angle in [0, pi]):
+    from_rotvec's inverse. NaN where q has NaN."""
+    q = asq(q)
+    q = np.where(q[..., 3:] < 0, -q, q)
+    sine = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
+    angle = 2.0 * np.arctan2(sine, q[..., 3:])
+    axis = np.where(sine > 1e-12, q[..., :3] / np.maximum(sine, 1e-12), 0.0)
+    return axis * angle
+
+
 def normalize(q) -> np.ndarray:
     q = asq(q)
     return q / np.linalg.norm(q, axis=-1, keepdims=True)

@@ -111,3 +111,17 @@ def test_misaligned_arrays_are_refused_not_read():
     raw = np.zeros(4 * 4 * 3 + 1, np.uint8)[1:].view(np.float32).reshape(3, 4)
     with pytest.raises(ValueError, match="not aligned to 4 bytes"):
         quat.normalize(raw)
+
+
+def test_float64_rotation_vectors_round_trip_the_short_way():
+    """qmath.to_rotvec is from_rotvec's inverse with the angle in [0, pi] (q and -q alike), zero
+    for the identity, NaN where the rotation is NaN (a missing reading stays missing)."""
+    from microcap import qmath
+
+    v = np.random.default_rng(7).normal(size=(200, 3))
+    v *= (np.linspace(0.0, 0.999 * np.pi, 200) / np.linalg.norm(v, axis=-1))[:, None]
+    q = qmath.from_rotvec(v)
+    np.testing.assert_allclose(qmath.to_rotvec(q), v, atol=1e-9)
+    np.testing.assert_allclose(qmath.to_rotvec(-q), v, atol=1e-9)
+    assert np.all(qmath.to_rotvec([0.0, 0.0, 0.0, 1.0]) == 0.0)
+    assert np.isnan(qmath.to_rotvec([np.nan] * 4)).all()
