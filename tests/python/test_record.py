@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import microcap
+from microcap.record import HOLD_NS
 from microcap.take import packet_bytes
 from test_take import free_udp_port
 
@@ -81,17 +82,29 @@ def test_recording_keeps_every_delivered_sample_in_counter_order(faulty_recordin
     assert len(arrived) == 16, sorted(arrived)
     # Read with SQLite itself, not the take reader: the table's own row order.
     db = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-    rows = db.execute("SELECT sensors.sensor_key, samples.counter FROM samples JOIN sensors ON "
-                      "sensors.id = samples.sensor_id ORDER BY samples.rowid").fetchall()
+    rows = db.execute("SELECT sensors.sensor_key, samples.counter, samples.arrival_ns FROM samples "
+                      "JOIN sensors ON sensors.id = samples.sensor_id ORDER BY samples.rowid").fetchall()
     db.close()
-    stored = {}
-    for key, counter in rows:
+    stored, stamps = {}, {}
+    for key, counter, arrival_ns in rows:
         stored.setdefault(key, []).append(counter)
-    reordered = 0
+        stamps.setdefault(key, []).append(arrival_ns)
+    reordered = written_late = 0
     for key, counters in arrived.items():
         reordered += sum(1 for i in range(1, len(counters)) if counters[i] < max(counters[:i]))
-        assert stored[key] == sorted(set(counters)), f"sensor {key}: every unique sample, in counter order"
+        assert sorted(stored[key]) == sorted(set(counters)), f"sensor {key}: every unique sample, once"
+        # In counter order, except a sample that came more than HOLD_NS after a successor already
+        # written (a machine under load can delay one that long): it follows the ones written.
+        for i in range(1, len(stored[key])):
+            successors = [stamps[key][j] for j in range(i) if stored[key][j] > stored[key][i]]
+            if successors:
+                written_late += 1
+                waited = stamps[key][i] - max(successors)
+                assert waited > HOLD_NS - 1_000_000, (
+                    f"sensor {key}: counter {stored[key][i]} written after a successor that came only "
+                    f"{waited / 1e6:.1f} ms before it (the recorder holds {HOLD_NS / 1e6:.0f} ms)")
     assert reordered > 50, "the stream was reordered (else this test shows nothing)"
+    assert written_late < reordered / 10, f"{written_late} of {reordered} late samples out of order"
 
 
 def test_the_summary_gives_missing_duplicate_and_late_per_sensor(faulty_recording):
