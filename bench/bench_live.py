@@ -34,16 +34,23 @@ parser.add_argument("--motion", default=os.path.normpath(os.path.join(PROJECT, "
 parser.add_argument("--sessions", default="shared:shared,own:per-sensor",
                     help="the sessions to run, in order, each SUIT:WORLDS[:SECONDS]: SUIT shared (one "
                          "world) or own (each sensor its own heading and drift, with accelerometers), "
-                         "WORLDS the live session's choice (auto, shared, per-sensor)")
+                         "WORLDS the live session's choice (auto, shared, per-sensor; "
+                         "per-sensor-reference: per-sensor with the estimator's reference path, "
+                         "LiveWorlds(reference=True), the baseline in the same run)")
 parser.add_argument("--no-truth", dest="truth", action="store_false",
                     help="do not trace the own-heading sessions' poses to compare with the truth "
                          "(the trace itself costs work per tick)")
+parser.add_argument("--parts", action="store_true",
+                    help="also time the parts of each tick (perf_counter_ns around the functions a "
+                         "tick calls: drain, the heading estimator's grid, updates and steps, the "
+                         "solve, setting the bones): median / p99 / mean per part")
 parser.add_argument("--json")
 args = parser.parse_args(argv)
 
 sys.path.insert(0, os.path.abspath(args.build))
 sys.path.insert(0, os.path.join(PROJECT, "addon"))
 sys.path.insert(0, os.path.join(PROJECT, "tests", "blender"))
+sys.path.insert(0, HERE)
 
 import bpy  # noqa: E402
 import microcap  # noqa: E402
@@ -52,6 +59,7 @@ import numpy as np  # noqa: E402
 from microcap.simulate import DEFAULT_SENSORS  # noqa: E402
 from microcap_blender import armature, live  # noqa: E402
 from live_support import drive, python_for_microcap, start_sender, trace_errors  # noqa: E402
+from tick_parts import TickParts, print_summary  # noqa: E402
 
 if not os.path.isfile(args.motion):
     print(f"bench_live: SKIPPED: {args.motion} is missing (real test data beside the project)")
@@ -72,6 +80,8 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
     heading in ±180° and drift, with accelerometers (suit "own"; solved per sensor, the
     estimator calibrates FIND_S after the pose, then follows the drift every tick; its pose is
     compared with the truth over the last minute, unrestricted)."""
+    reference = worlds == "per-sensor-reference"
+    worlds = "per-sensor" if reference else worlds
     arm = armature.create_hanim_armature()
     own = suit == "own"
     traced = own and args.truth
@@ -84,10 +94,16 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
     sender = start_sender(args.motion, status["local_port"], truth_path, rate_hz=100,
                           prelude="tpose:2", prelude_rig="hanim/loa1", seed=7, loop=loops,
                           sensors=SENSORS, noise_deg=0.3, **extra)
+    parts = TickParts(patch=args.parts)   # process CPU per tick (and with --parts, its parts)
+    timed_tick = parts.tick(live.tick)
     try:
-        drive(live.tick, 10.0, args.fps, until=lambda: any(s["samples"] for s in live.live_status()["sensors"]))
+        drive(live.tick, 60.0, args.fps, until=lambda: any(s["samples"] for s in live.live_status()["sensors"]))
         drive(live.tick, 1.2, args.fps)
         live.calibrate_now("tpose", 0.9, find_headings_s=FIND_S)
+        if reference and live._session.solver.tracker is not None:
+            # the estimator as before the lean grid: numpy's grid, a step every tick, the
+            # pure-Python reference steps (LiveWorlds(reference=True))
+            live._session.solver.tracker.reference = live._session.solver.tracker.estimator.reference = True
         st = live.live_status()
         if not st["calibrated"]:
             raise SystemExit(f"bench_live: calibration failed: {st['message']}")
@@ -110,32 +126,35 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
             if trace and len(trace) > 2 * 60 * args.fps:
                 del trace[:len(trace) - 60 * args.fps]
 
+        parts.clear()
         t0 = time.monotonic()
-        ticks = drive(live.tick, seconds, args.fps, after_tick=keep_last_minute if traced else None)
+        ticks = drive(timed_tick, seconds, args.fps, after_tick=keep_last_minute if traced else None)
         elapsed = time.monotonic() - t0
         final = live.live_status()
         if traced:
             end_ns = live._session.trace[-1]["set_ns"]
             last_minute = [t for t in live._session.trace if t["set_ns"] >= end_ns - 60e9]
     finally:
+        parts.restore()
         sender.kill()
         sender.wait()
         live.stop_live()
     lat, work = final["latency_ms"], final["work_ms"]
     rates = [s["rate_hz"] for s in final["sensors"]]
     result = {
-        "suit": suit, "worlds": worlds, "sensors": len(final["sensors"]), "rate_hz_min": min(rates),
+        "suit": suit, "worlds": worlds + ("-reference" if reference else ""), "sensors": len(final["sensors"]), "rate_hz_min": min(rates),
         "seconds": round(elapsed, 1), "fps": args.fps, "ticks": ticks, "blender": bpy.app.version_string,
         "python": sys.version.split()[0],
         "latency_ms": {k: lat[k] for k in ("median", "p99", "max", "count")},
         "work_per_tick_ms": {k: work[k] for k in ("median", "p99", "max", "count")},
+        "cpu_per_tick_ms": parts.summary()["cpu"], "thread_cpu_per_tick_ms": parts.summary()["thread"],
         "calibration_tick_ms": calibration_tick_ms,
         "missing": sum(s["missing"] for s in final["sensors"]),
     }
     if traced:
         s, compared = trace_errors(last_minute, truth_path, microcap.load_skeleton())
         result["last_minute_deg"] = {"mean": s["mean"], "worst": s["worst"], "ticks": compared}
-    print(f"bench_live, {'own-heading' if own else 'shared-world'} suit, worlds {worlds}: {result['sensors']} sensors at {min(rates):.0f}+ Hz for "
+    print(f"bench_live, {'own-heading' if own else 'shared-world'} suit, worlds {result['worlds']}: {result['sensors']} sensors at {min(rates):.0f}+ Hz for "
           f"{elapsed:.0f} s, {ticks} ticks at {args.fps} fps (Blender {result['blender']}, Python "
           f"{result['python']})")
     print(f"  latency arrival -> bone set: median {lat['median']:.2f} ms, p99 {lat['p99']:.2f} ms, "
@@ -143,6 +162,14 @@ def run(suit: str, worlds: str, seconds: float) -> dict:
     print(f"  work per tick: median {work['median']:.3f} ms, p99 {work['p99']:.3f} ms, max "
           f"{work['max']:.2f} ms (goal p99 < 2 ms: {'met' if work['p99'] < 2 else 'NOT met'}); "
           f"calibrating tick {calibration_tick_ms:.1f} ms")
+    c = result["cpu_per_tick_ms"]
+    h = result["thread_cpu_per_tick_ms"]
+    print(f"  process CPU per tick: median {c['median']:.3f} ms, p99 {c['p99']:.3f} ms, mean {c['mean']:.3f} ms; "
+          f"the tick's thread alone: median {h['median']:.3f} ms, p99 {h['p99']:.3f} ms")
+    if args.parts:
+        result["parts_ms"] = parts.summary()
+        print("  the tick's parts (wall clock, inclusive; grid, offsets, bones, rest exclusive):")
+        print_summary(result["parts_ms"], "    ")
     if traced:
         e = result["last_minute_deg"]
         print(f"  unrestricted, against the truth over the last minute ({e['ticks']} ticks): limb "
@@ -161,6 +188,11 @@ if len(results) >= 2:
         b = r["work_per_tick_ms"]
         print(f"  {r['suit']}:{r['worlds']} against {results[0]['suit']}:{results[0]['worlds']} in the "
               f"same run: work per tick median {b['median'] / a['median']:.2f}x, p99 {b['p99'] / a['p99']:.2f}x")
+        a_cpu, b_cpu = results[0]["cpu_per_tick_ms"], r["cpu_per_tick_ms"]
+        a_th, b_th = results[0]["thread_cpu_per_tick_ms"], r["thread_cpu_per_tick_ms"]
+        print(f"  {'':{len(r['suit'] + r['worlds']) + 1}s} process CPU per tick median "
+              f"{b_cpu['median'] / a_cpu['median']:.2f}x, p99 {b_cpu['p99'] / a_cpu['p99']:.2f}x; thread CPU "
+              f"median {b_th['median'] / a_th['median']:.2f}x, p99 {b_th['p99'] / a_th['p99']:.2f}x")
 result = results[0] if len(results) == 1 else {"runs": results}
 if args.json:
     with open(args.json, "w") as f:

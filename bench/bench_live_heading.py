@@ -71,7 +71,8 @@ class Session:
             since = int((frames.start_s + frames.times[first]) * 1e9)
             head = {k: v[:self.done] for k, v in samples.items()}
             self.solver.track_headings(head, since, self.pose_end_ns, "tpose", FIND_S)
-            self.solver.tracker.estimator.reference = reference   # the pure-Python reference steps
+            # the reference path: numpy's grid, a step every tick, the pure-Python reference steps
+            self.solver.tracker.reference = self.solver.tracker.estimator.reference = reference
         self.clock = frames.start_s + frames.times
         self.fresh = np.ones(len(self.ids), bool)
         self.calibrating_ms = 0.0

@@ -51,6 +51,7 @@ API
 """
 from __future__ import annotations
 
+import statistics
 from dataclasses import dataclass
 from typing import List, Optional, Sequence
 
@@ -71,7 +72,7 @@ CORRELATED = max(CORR_S * drift.SUB_HZ, 1.0)   # joint-centre frames correlated 
 
 
 
-TERMS_STEPS = 6        # the steps a bin's per-frame joint-centre terms are made in
+TERMS_STEPS = 10       # the steps a bin's per-frame joint-centre terms are made in
 
 
 @dataclass
@@ -91,6 +92,8 @@ class _BinTerms:
     made: int = 0                          # frames of frame_a, frame_b made
     a: Optional[np.ndarray] = None         # (R, S, 3, 3) centre_terms' A at the rows
     b: Optional[np.ndarray] = None         # (R, S, 3)
+    valid: Optional[np.ndarray] = None     # (R, S) every term of a sensor's row finite
+    weight: float = 1.0                    # each row's weight: its spacing against CORR_S
 
     def step(self, dt: float) -> None:
         """The next step of the terms: the world orientations, a share of the frames, or the
@@ -111,8 +114,24 @@ class _BinTerms:
         if self.b is None:   # the low-pass in two steps, b's (the lighter) first
             self.b = lowpass_at(self.frame_b, self.rows)
             return
-        self.a = lowpass_at(self.frame_a, self.rows)
+        a = lowpass_at(self.frame_a, self.rows)
+        self.valid = np.isfinite(a).all(axis=(2, 3)) & np.isfinite(self.b).all(axis=2)
+        self.a = a
         self.frame_a = self.frame_b = self.world = self.readings = None
+
+
+def _segment_matrices(calibration, segments: Sequence[str], relative: np.ndarray):
+    """(columns, (S, 4, 4)): calibrated_orientations of readings turned by Z(-relative) as one
+    matrix per calibrated sensor, q_HW Z(-δ_i) R q_SB,i = R @ M_i for row quaternions R of the
+    reading column columns[i] (the product chain of _queue's reference, made once)."""
+    index = {seg: i for i, seg in enumerate(segments)}
+    columns = [index[s.segment] for s in calibration.sensors]
+    turns = turn_about_z(-np.asarray(relative, np.float64))[columns]
+    left = qmath.mul(np.asarray(calibration.world_to_hanim, np.float64), turns)
+    mountings = np.asarray(calibration.mountings, np.float64)
+    matrices = np.stack([qmath.left_matrix(left[i]) @ qmath.right_matrix(mountings[i])
+                         for i in range(len(columns))])
+    return columns, matrices
 
 
 class CausalWorlds:
@@ -143,6 +162,7 @@ class CausalWorlds:
         self._relative = np.zeros(len(self.segments))
         self._edges: list = []
         self._state = None
+        self._drift_of = None   # the state drift_deg_per_min was made from (and _drift it)
         self._recent: Optional[list] = None   # times, readings, acc, rates of the bin being filled
         self._recent_n = 0                     # (+ the frames before it its low-pass reaches)
         self._pending: List[tuple] = []    # (edge index, measurement inputs) still to measure
@@ -156,10 +176,19 @@ class CausalWorlds:
         return np.degrees(self._offsets(self._last_t if self.calibrated else 0.0))
 
     @property
+    def offsets_rad(self) -> np.ndarray:
+        """offsets_deg in radians (what a live tick reads)."""
+        return self._offsets(self._last_t if self.calibrated else 0.0)
+
+    @property
     def drift_deg_per_min(self) -> np.ndarray:
         if not self.calibrated:
             return np.zeros(len(self.segments))
-        return np.degrees(drift.sensor_drift(self._edges, self._state[0][:, 1], len(self.segments), self._paths)) * 60.0
+        if self._drift_of is not self._state:    # it changes only with a measurement
+            self._drift_of = self._state
+            self._drift = np.degrees(drift.sensor_drift(self._edges, self._state[0][:, 1], len(self.segments),
+                                                        self._paths)) * 60.0
+        return self._drift.copy()
 
     @property
     def sigma_deg(self) -> np.ndarray:
@@ -167,6 +196,11 @@ class CausalWorlds:
             return np.full(len(self.segments), np.inf)
         variance = drift.sensor_drift(self._edges, self._state[1][:, 0, 0], len(self.segments), self._paths)
         return np.degrees(np.sqrt(np.maximum(variance, 0.0)))
+
+    @property
+    def steps_due(self) -> bool:
+        """A bin's measurement has steps left (measure())."""
+        return bool(self._pending) or self._due_bin is not None
 
     @property
     def ready_to_calibrate(self) -> bool:
@@ -268,6 +302,9 @@ class CausalWorlds:
         self._relative, self._edges, self._scales = found.relative, stage.edges, stage.scales
         self._paths = drift.path_matrix(self._edges, len(self.segments))
         self.calibration = found.calibration
+        self._to_segments = _segment_matrices(self.calibration, self.segments, self._relative)
+        self._turn = turn_about_z(-self._relative)     # constant from here on: made once
+        self._to_hanim = qmath.mul(np.asarray(self.calibration.world_to_hanim, np.float64)[None], self._turn)
         orientations = calibrated_orientations(self.calibration, found.turned)
         self._pose = pose_components(self._edges, orientations, window)
         rows, _ = motion_after(frames, window, CAL_SECONDS, CAL_FRAMES)
@@ -307,11 +344,13 @@ class CausalWorlds:
         return len(self._pending)
 
     def _edge_terms(self, k, terms: _BinTerms):
-        """Edge k's joint-centre terms at the bin's rows, for its two sensors (A, b per side)."""
+        """Edge k's joint-centre terms at the bin's rows, for its two sensors (A, b per side), and
+        the rows where both have every term."""
         while terms.a is None:
             terms.step(1.0 / self.rate_hz)
         e = self._edges[k]
-        return (terms.a[:, e.parent], terms.b[:, e.parent], terms.a[:, e.child], terms.b[:, e.child])
+        return (terms.a[:, e.parent], terms.b[:, e.parent], terms.a[:, e.child], terms.b[:, e.child],
+                terms.valid[:, e.parent] & terms.valid[:, e.child])
 
     def _track(self, t, readings, acc, rate) -> None:
         if self._pending or self._due_bin is not None:
@@ -319,6 +358,10 @@ class CausalWorlds:
         self._push(t, readings, acc, rate)
         if t - self._bin_start < drift.BIN_S:
             return
+        if self._pending or self._due_bin is not None:
+            # the last bin still has steps (a caller pacing too few a bin): all of them now,
+            # rather than lose its measurements
+            self.measure(len(self._edges) + 1)
         history = 2 * LOWPASS_FRAMES + 2
         n = self._recent_n
         times = self._recent[0][:n].copy()
@@ -351,16 +394,23 @@ class CausalWorlds:
         """The bin's inputs from its frames: calibrated orientations (and joint-centre terms'
         inputs) at `rows`."""
         readings, acc, rate = columns
-        turn = turn_about_z(-self._relative)
-        turned = qmath.mul(turn[None], readings[rows].astype(np.float64))
-        view = Frames(times[rows], turned.astype(np.float32), list(self.names), list(self.segments))
-        orientations = calibrated_orientations(self.calibration, view)
+        turn = self._turn
+        if self.reference:   # each sensor's turn, then calibrated_orientations
+            turned = qmath.mul(turn[None], readings[rows].astype(np.float64))
+            view = Frames(times[rows], turned.astype(np.float32), list(self.names), list(self.segments))
+            orientations = calibrated_orientations(self.calibration, view)
+        else:                # the same product chain, one 4x4 matrix a sensor (_segment_matrices)
+            columns, matrices = self._to_segments
+            orientations = np.einsum("fsj,sji->fsi", readings[rows][:, columns].astype(np.float64), matrices)
         terms = None
         if any(lever is not None for lever in self._levers) and np.isfinite(acc).any():
             # The joint-centre terms are made in a step of their own (measure()), for every
             # sensor at once: the work is spread over the ticks with the measurements.
-            to_hanim = qmath.mul(np.asarray(self.calibration.world_to_hanim, np.float64)[None], turn)
-            terms = _BinTerms(readings, to_hanim, acc, rate, rows)
+            # every edge's rows alike: their spacing once a bin, not an edge (statistics.median:
+            # numpy's costs more on a few dozen)
+            spacing = np.diff(times[rows]).tolist()
+            terms = _BinTerms(readings, self._to_hanim, acc, rate, rows,
+                              weight=min(statistics.median(spacing) / CORR_S, 1.0) if spacing else 1.0)
         centre = float(times[rows].mean())
         self._pending = [(k, orientations, terms, times[rows], centre)
                          for k in range(len(self._edges)) if self._edges[k].constrained]
@@ -376,9 +426,12 @@ class CausalWorlds:
                 accel = [EdgeAccel(a_p, b_p, a_c, b_c, self._levers[k], correlated=CORRELATED)]
             else:
                 both = np.isfinite(orientations[:, e.parent, 0]) & np.isfinite(orientations[:, e.child, 0])
-                weight = min(float(np.median(np.diff(times))) / CORR_S, 1.0) if len(times) > 1 else 1.0
-                measured = (0.0, 0.0) if not both.any() else \
-                    edge_measurement(*self._edge_terms(k, terms), self._levers[k], predicted, weight, CORRELATED)
+                if not both.any():
+                    measured = (0.0, 0.0)
+                else:
+                    *sides, valid = self._edge_terms(k, terms)
+                    measured = edge_measurement(*sides, self._levers[k], predicted, terms.weight, CORRELATED,
+                                                valid=valid)
         if measured is None:   # the reference, and the edges measured by their orientations
             bins = drift.bin_measurements([e], [self._scales[k]], orientations, [self._pose[k]], times,
                                           np.full((len(times), 1), predicted), bin_s=2 * drift.BIN_S + 1,

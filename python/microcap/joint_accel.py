@@ -19,7 +19,7 @@ float64 (..., 3); orientations (..., 4) x, y, z, w.
 from __future__ import annotations
 
 import math
-from typing import List
+from typing import List, Optional
 
 import numpy as np
 
@@ -255,20 +255,26 @@ def horizontal_residual(u_parent: np.ndarray, u_child: np.ndarray, x, sigma: flo
 
 
 def edge_measurement(ap, bp, ac, bc, prior, x: float, weight: float, correlated: float = 1.0,
-                     prior_sigma: float = LEVER_SIGMA_M):
+                     prior_sigma: float = LEVER_SIGMA_M, valid: Optional[np.ndarray] = None):
     """One measurement of an edge's relative heading from its joint-centre terms over a bin
     (centre_terms' A, b of the parent and the child at the bin's frames), linearised about the
     heading x: the lever arms fitted at x (EdgeAccel.fit), then the horizontal residuals'
     Gauss-Newton step, (z, information), as drift.bin_measurements makes it for one bin of an
     edge with a joint-centre constraint; None where too few frames have every term (the
     caller then measures the edge by its orientations). Written out for a live tick: the
-    frames missing a term dropped instead of zeroed, Y(-x) one matrix, no EdgeAccel."""
-    valid = (np.isfinite(ap).all(axis=(1, 2)) & np.isfinite(bp).all(axis=1)
-             & np.isfinite(ac).all(axis=(1, 2)) & np.isfinite(bc).all(axis=1))
-    if 3 * int(valid.sum()) < 12:
+    frames missing a term dropped instead of zeroed, Y(-x) one matrix, no EdgeAccel. `valid`
+    (F,) the frames with every term, when the caller knows them (a live bin's, made once for
+    every sensor)."""
+    if valid is None:
+        valid = (np.isfinite(ap).all(axis=(1, 2)) & np.isfinite(bp).all(axis=1)
+                 & np.isfinite(ac).all(axis=(1, 2)) & np.isfinite(bc).all(axis=1))
+    kept = int(valid.sum())
+    if 3 * kept < 12:
         return None
-    ap, bp, ac, bc = ap[valid], bp[valid], ac[valid], bc[valid]
-    y = _yaw_matrices(float(x))
+    if kept < len(valid):
+        ap, bp, ac, bc = ap[valid], bp[valid], ac[valid], bc[valid]
+    c, s = math.cos(float(x)), math.sin(float(x))
+    y = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])     # _yaw_matrices(x), one matrix
     a = np.concatenate([ap, -(y @ ac)], axis=2).reshape(-1, 6)
     b = (bc @ y.T - bp).reshape(-1)
     prior = np.asarray(prior, np.float64)

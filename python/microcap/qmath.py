@@ -22,9 +22,9 @@ def mul(a, b) -> np.ndarray:
     constant (4,) operand against a batch goes through one 4x4 matrix product (fast path)."""
     a, b = asq(a), asq(b)
     if b.ndim == 1 and a.ndim > 1:
-        return a @ _right_matrix(b)
+        return a @ right_matrix(b)
     if a.ndim == 1 and b.ndim > 1:
-        return b @ _left_matrix(a)
+        return b @ left_matrix(a)
     shape = np.broadcast_shapes(a.shape, b.shape)
     out = np.empty(shape)
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
@@ -36,7 +36,7 @@ def mul(a, b) -> np.ndarray:
     return out
 
 
-def _right_matrix(b) -> np.ndarray:
+def right_matrix(b) -> np.ndarray:
     """M with (a * b) = a @ M for row quaternions a (x y z w)."""
     bx, by, bz, bw = b
     return np.array([[bw, -bz, by, -bx],
@@ -45,7 +45,7 @@ def _right_matrix(b) -> np.ndarray:
                      [bx, by, bz, bw]])
 
 
-def _left_matrix(a) -> np.ndarray:
+def left_matrix(a) -> np.ndarray:
     """M with (a * b) = b @ M for row quaternions b (x y z w)."""
     ax, ay, az, aw = a
     return np.array([[aw, az, -ay, -ax],

@@ -213,6 +213,7 @@ class LiveSolver:
                                   motion_s, rate_hz)
         self._tracker_segments = list(cal.segments)
         self._reset_bias = np.zeros(len(cal.segments))
+        self._tracker_changes = None
         self.feed_headings(samples)
 
     def feed_headings(self, samples: dict) -> str:
@@ -228,8 +229,9 @@ class LiveSolver:
         if tracker.error:
             self.tracker = None
             return tracker.error
-        if not tracker.calibrated:
-            return ""
+        if not tracker.calibrated or (was and tracker.changes == self._tracker_changes):
+            return ""     # a step's feed: the offsets follow at the next grid's (LiveWorlds.changes)
+        self._tracker_changes = tracker.changes
         if not was:
             ids = dict(zip(self._tracker_segments, self.sensor_ids))
             cal = tracker.calibration

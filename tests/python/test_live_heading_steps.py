@@ -64,3 +64,40 @@ def test_an_edge_measured_from_its_joint_centre_terms_as_the_reference_measures_
         assert information > 0
         np.testing.assert_allclose([z, information], [bins.z[0, 0], bins.information[0, 0]], rtol=1e-9)
     assert edge_measurement(a_p[:4], b_p[:4], a_c[:4], b_c[:4], prior, 0.0, weight, 7.0) is None
+
+
+def test_the_live_grid_made_sample_by_sample_is_the_numpy_grid(loa1):
+    """live_headings.LiveWorlds._take and grid (loops over a tick's few samples) against
+    _take_reference and grid_reference (numpy, all at once): the same instants and values
+    from the same drained chunks, with an
+    unknown sensor, samples without acceleration or rate, two at one instant, a drain out of
+    order, a sensor silent for a while and one that sends nothing until late."""
+    from microcap.live_headings import LiveWorlds
+    from microcap.take import HAS_ACCEL, HAS_RATE
+    rng = np.random.default_rng(4)
+    ids, count = [3, 7, 9, 12], 900
+    sensor = rng.choice(ids + [200], count)
+    arrival = 10**9 + np.cumsum(rng.integers(0, 4_000_000, count))
+    arrival[100] = arrival[99]                                   # two at one instant
+    arrival[[300, 301]] = arrival[[301, 300]]                    # out of order within a drain
+    sensor[(arrival > arrival[400]) & (arrival < arrival[520]) & (sensor == 7)] = 3  # silent a while
+    sensor[(np.arange(count) < 250) & (sensor == 12)] = 9        # nothing until late
+    samples = {"sensor_id": sensor.astype(np.uint16), "arrival_ns": arrival,
+               "fields": rng.choice([0, HAS_ACCEL, HAS_RATE, HAS_ACCEL | HAS_RATE], count).astype(np.uint32),
+               "orientation": rng.normal(size=(count, 4)).astype(np.float32),
+               "acceleration": rng.normal(size=(count, 3)).astype(np.float32),
+               "angular_rate": rng.normal(size=(count, 3)).astype(np.float32)}
+    made = [LiveWorlds(loa1, ids, ["pelvis", "l_thigh", "r_thigh", "l_calf"], list("abcd"), "tpose",
+                       10**9, 2 * 10**9, 20.0, reference=ref) for ref in (False, True)]
+    cuts = np.concatenate([[0], np.sort(rng.choice(np.arange(1, count), 60, replace=False)), [count]])
+    instants = 0
+    for lo, hi in zip(cuts[:-1], cuts[1:]):
+        chunk = {k: v[lo:hi] for k, v in samples.items()}
+        (due, grid), (due_ref, grid_ref) = [((w._take_reference if w.reference else w._take)(chunk), w.grid())[1]
+                                            for w in made]
+        assert due == due_ref
+        instants += len(due)
+        for got, want in zip(grid or [], grid_ref or []):
+            assert got.dtype == want.dtype == np.float32
+            np.testing.assert_array_equal(got, want)
+    assert instants > 150 and made[0].next_ns == made[1].next_ns
