@@ -183,8 +183,9 @@ def main(argv=None) -> dict:
             a, b = result["shared"][key], r[key]
             print(f"  {'':10s} against shared, {key}: median {b['median'] / a['median']:.2f}x, p99 "
                   f"{b['p99'] / a['p99']:.2f}x")
-    met = result["per_sensor"]["work_per_tick_ms"]["p99"] < 2.0
-    print(f"  goal per-sensor p99 < 2 ms: {'met' if met else 'NOT met'}")
+    work, cpu = result["per_sensor"]["work_per_tick_ms"]["p99"], result["per_sensor"]["cpu_per_tick_ms"]["p99"]
+    print(f"  goal per-sensor p99 < 2 ms: CPU time {'met' if cpu < 2.0 else 'NOT met'} ({cpu:.2f} ms), wall clock "
+          f"{'met' if work < 2.0 else 'NOT met'} ({work:.2f} ms: on a loaded machine, the scheduler's)")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result, f, indent=1)

@@ -32,10 +32,12 @@ API
   measure(count, steps=True), one step a call: the bin's inputs, then every sensor's joint-centre
   terms at once (the world orientations, TERMS_STEPS shares of the frames in closed form, the
   low-pass at the measured rows alone: joint_accel.frame_terms, lowpass_at), then one edge a
-  step (joint_accel.edge_measurement), about 26 steps a bin of 120 ticks at 60 ticks a second.
-  Measured by bench/bench_live_heading.py (17 sensors, 100 Hz, 60 ticks a second, CPU time per
-  tick, the machine loaded): p99 1.4 ms against 2.5 ms with the reference steps in the same run
-  (median 0.25 ms both); the calibration fit 2-8 s.
+  step (joint_accel.edge_measurement), about 30 steps a bin of 120 ticks at 60 ticks a second
+  (steps_due: a bin has steps left). Measured by bench/bench_live_heading.py through
+  live_headings.LiveWorlds (17 sensors, 100 Hz, 60 ticks a second, CPU time per tick, the
+  machine loaded): p99 0.59 ms against 2.25 ms on the reference path in the same run (median
+  0.18 / 0.33 ms); the calibration fit 2-8 s. A bin whose steps are not all done when the next
+  is due is finished then.
 - reference=True: the pure-Python steps this replaced (each edge's joint-centre terms for its two
   sensors over the whole bin, drift.bin_measurements with a joint_accel.EdgeAccel), which the
   tests and the bench compare against.
@@ -44,7 +46,7 @@ API
   sensor's current heading correction against the reference, drift_deg_per_min (S,) its
   filtered drift rate, sigma_deg (S,) the filter's 1 sigma, sensors (List[worlds.SensorWorld]:
   the calibration's report per sensor, its heading and sigma; the live drift is
-  drift_deg_per_min), ready_to_calibrate (bool: enough is buffered for calibrate_now(), with
+  drift_deg_per_min), offsets_rad (offsets_deg in radians), ready_to_calibrate (bool: enough is buffered for calibrate_now(), with
   auto_calibrate=False), reset(): start again (buffer, calibration and filter).
 - run(frames) -> (F, S, 4): update over a whole Frames, frame by frame (the tests and the bench
   run the live path this way).

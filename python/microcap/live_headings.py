@@ -89,7 +89,7 @@ class SensorHeadings:
 
 
 MAX_SENSOR_IDS = 256  # sensor ids a source reports: 0..255 (microcap.Source's kMaxSensors)
-GRID_WAIT_NS = 25_000_000   # the grid waits at most one feed for a measurement step, and this long
+GRID_WAIT_NS = 25_000_000   # feeds closer than this alternate the grid and a measurement step
 _arrival = operator.itemgetter(0)
 
 
@@ -126,7 +126,7 @@ class LiveWorlds:
         self._last = [[[nan] * w for _ in range(count)] for w in (4, 3, 3)]  # per sensor its latest
         self._waiting: list = []        # samples not yet on the grid: (arrival, column, o, a, r)
         self._latest_ns = int(since_ns)   # the latest arrival taken
-        self._waited_ns: Optional[int] = None   # the grid was done at this arrival, a step waits
+        self._step_waits = False         # the last feed did the grid alone: the next does a step
         self._drained: List[dict] = []   # drained columns a step's feed kept for the grid's
         self._newest_ns = int(since_ns)  # the newest arrival fed
         self._column_list = self._column_of.tolist()
@@ -167,9 +167,10 @@ class LiveWorlds:
         """Drained columns (Source.drain(), one or several concatenated, in arrival order; numpy
         arrays). Returns the grid instants updated. Samples newer than the last instant taken
         wait for the next feed. A feed does the grid's instants or one step of a bin's
-        measurement, not both, while a step is due and the grid has waited less than
-        GRID_WAIT_NS: at 60 ticks a second the two alternate (a step's feed only keeps the
-        samples for the next), at 30 or fewer each feed does both. A tick stays light."""
+        measurement, not both, while a step is due and feeds come less than GRID_WAIT_NS
+        apart (on the arrival clock): at 60 ticks a second the two alternate (a step's feed only
+        keeps the samples for the next), at 30 or fewer each feed does both. A tick stays
+        light."""
         estimator = self.estimator
         if self.reference:      # as before: the grid and a step in every feed
             self._take_reference(samples)
@@ -179,12 +180,13 @@ class LiveWorlds:
             estimator.measure(1, steps=True)
             return len(due)
         arrival = samples["arrival_ns"]
+        before = self._newest_ns
         if len(arrival):
             self._drained.append(samples)
             self._newest_ns = max(self._newest_ns, int(arrival[-1]))
-        if self._waited_ns is not None and estimator.steps_due and \
-                self._newest_ns - self._waited_ns < GRID_WAIT_NS:
-            self._waited_ns = None      # the last feed did the grid: this one a step, no grid
+        often = self._newest_ns - before < GRID_WAIT_NS     # feeds come close enough to alternate
+        if self._step_waits and often and estimator.steps_due:
+            self._step_waits = False    # the last feed did the grid alone: this one a step alone
             estimator.measure(1, steps=True)
             return 0
         for drained in self._drained:
@@ -193,11 +195,9 @@ class LiveWorlds:
         due, grid = self.grid()
         for g, t in enumerate(due):
             estimator.update((t - self.since_ns) * 1e-9, grid[0][g], grid[1][g], grid[2][g], turned=False)
-        if not estimator.steps_due or self._waited_ns is not None:
-            estimator.measure(1, steps=True)   # (the grid had waited: both in this feed)
-            self._waited_ns = None
-        else:
-            self._waited_ns = self._newest_ns
+        self._step_waits = often and estimator.steps_due
+        if not self._step_waits:
+            estimator.measure(1, steps=True)
         return len(due)
 
     def _take(self, samples: dict) -> None:

@@ -101,3 +101,55 @@ def test_the_live_grid_made_sample_by_sample_is_the_numpy_grid(loa1):
             assert got.dtype == want.dtype == np.float32
             np.testing.assert_array_equal(got, want)
     assert instants > 150 and made[0].next_ns == made[1].next_ns
+
+
+class _Estimator:
+    """Stands in for CausalWorlds behind LiveWorlds.feed: counts updates and steps; `due` steps
+    are left of a bin."""
+
+    def __init__(self):
+        self.times, self.steps, self.due = [], 0, 0
+
+    @property
+    def steps_due(self):
+        return self.due > 0
+
+    def update(self, time_s, *_columns, turned=True):
+        self.times.append(time_s)
+
+    def measure(self, count, steps=False):
+        if self.due:
+            self.steps, self.due = self.steps + 1, self.due - 1
+
+
+def test_a_feed_does_the_grid_or_a_step_while_ticks_come_often_and_both_when_they_do_not(loa1):
+    """At 60 feeds a second a measurement step gets a feed of its own (the grid's instants wait
+    for the next, none lost); at 30 a second (more than GRID_WAIT_NS apart) each feed does both."""
+    from microcap.live_headings import LiveWorlds
+    from microcap.take import HAS_ACCEL, HAS_RATE
+    for per_second, alternate in ((60, True), (30, False)):
+        worlds = LiveWorlds(loa1, [1, 2], ["pelvis", "l_thigh"], ["a", "b"], "tpose", 0, 10**9, 20.0)
+        worlds.estimator = stub = _Estimator()
+        instants, kinds = 0, []
+        for k in range(120):
+            arrival = np.arange(k * 10**9 // per_second, (k + 1) * 10**9 // per_second, 5_000_000)
+            n = len(arrival)
+            chunk = {"sensor_id": np.tile([1, 2], n)[:n].astype(np.uint16), "arrival_ns": arrival,
+                     "fields": np.full(n, HAS_ACCEL | HAS_RATE, np.uint32),
+                     "orientation": np.ones((n, 4), np.float32), "acceleration": np.zeros((n, 3), np.float32),
+                     "angular_rate": np.zeros((n, 3), np.float32)}
+            if k == 20:
+                stub.due = 30          # a bin's steps come due
+            steps = stub.steps
+            got = worlds.feed(chunk)
+            instants += got
+            kinds.append((got > 0, stub.steps > steps))
+        assert stub.steps == 30 and stub.due == 0
+        # every instant up to the last sample less the lag, once each, in order
+        assert instants == len(stub.times) and np.all(np.diff(stub.times) > 0)
+        assert stub.times[-1] * 1e9 >= 120 * 10**9 // per_second - 5_000_000 - worlds.lag_ns - worlds.step_ns
+        during = kinds[20:20 + (60 if alternate else 30)]     # the feeds the 30 steps took
+        if alternate:
+            assert all(grid != step for grid, step in during)    # one or the other, in turn
+        else:
+            assert all(grid and step for grid, step in during)
