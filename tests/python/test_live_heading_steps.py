@@ -153,3 +153,29 @@ def test_a_feed_does_the_grid_or_a_step_while_ticks_come_often_and_both_when_the
             assert all(grid != step for grid, step in during)    # one or the other, in turn
         else:
             assert all(grid and step for grid, step in during)
+
+
+def test_the_bin_orientations_in_one_matrix_a_sensor_are_the_reference_chain():
+    """causal_worlds._segment_matrices (q_HW Z(-δ_i) R q_SB,i as R @ M_i, made once) against the
+    chain _queue's reference makes per bin: each reading turned, then calibrated_orientations,
+    with the calibration's sensors in another order than the readings' columns, and a gap."""
+    from types import SimpleNamespace
+    from microcap.causal_worlds import _segment_matrices
+    from microcap.frames import Frames
+    from microcap.joint_constraints import turn_about_z
+    from microcap.worlds import calibrated_orientations
+    rng = np.random.default_rng(9)
+    segments = ["pelvis", "l_thigh", "r_thigh", "l_calf"]
+    readings = qmath.normalize(rng.normal(size=(40, 4, 4))).astype(np.float32)
+    readings[7, 2] = np.nan
+    relative = rng.uniform(-math.pi, math.pi, 4)
+    calibration = SimpleNamespace(world_to_hanim=qmath.normalize(rng.normal(size=4)),
+                                  sensors=[SimpleNamespace(segment=s) for s in ("l_calf", "pelvis", "r_thigh", "l_thigh")],
+                                  mountings=qmath.normalize(rng.normal(size=(4, 4))).astype(np.float32))
+    turned = qmath.mul(turn_about_z(-relative)[None], readings.astype(np.float64))
+    want = calibrated_orientations(calibration, Frames(np.arange(40) * 0.05, turned.astype(np.float32),
+                                                       list("abcd"), segments))
+    columns, matrices = _segment_matrices(calibration, segments, relative)
+    got = np.einsum("fsj,sji->fsi", readings[:, columns].astype(np.float64), matrices)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(np.nan_to_num(got), np.nan_to_num(want), rtol=0, atol=1e-6)
