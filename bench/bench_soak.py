@@ -2,11 +2,13 @@
 """Soak: 32 sensors x 1000 Hz over UDP into `microcap record` for minutes on end:
 
     /usr/bin/python3 bench/bench_soak.py [--build build/python] [--minutes 10] [--sensors 32] [--rate 1000]
+                                         [--writers native,python]
 
 A sender process sends every sensor's sample per tick (--rate ticks a second, paced by the
 clock, a burst every 10 ms; one MicroCap frame per 16 sensors) to 127.0.0.1; first for --baseline-s seconds to a bare
 receiver (a Python socket reading and discarding each datagram: the baseline, in the same run),
-then for --minutes to `microcap record`. Reported: samples sent and lost (sent but not in the
+then for --minutes to `microcap record`, once per --writers loop (native: the default; python: the
+reference, `record --writer python`). Reported: samples sent and lost (sent but not in the
 take; goal 0), the recorder's CPU in % of a core (goal < 10 %) and against the bare receiver's,
 and its resident memory at minute 1 against the last minute (goal flat, within 5 %).
 """
@@ -83,6 +85,9 @@ def main():
     p.add_argument("--sensors", type=int, default=32)
     p.add_argument("--rate", type=float, default=1000.0, help="frames (of every sensor) a second")
     p.add_argument("--baseline-s", type=float, default=20.0, help="seconds into the bare receiver")
+    p.add_argument("--writers", default="native",
+                   help="record's loops to soak, one after the other: native, python (the reference) "
+                        "or both, comma-separated")
     args = p.parse_args()
     build = os.path.abspath(args.build)
     env = dict(os.environ, PYTHONPATH=build)
@@ -99,12 +104,19 @@ def main():
     bare_pct = 100 * bare_cpu / args.baseline_s
     print(f"bare receiver: {bare_pct:.2f} % of a core over {args.baseline_s:.0f} s", flush=True)
 
+    for writer in args.writers.split(","):
+        soak(build, env, args, writer, bare_pct)
+    return 0
+
+
+def soak(build, env, args, writer, bare_pct):
+    """One recording of the stream through `record --writer WRITER`, and its figures."""
     with tempfile.TemporaryDirectory(prefix="microcap-soak-") as tmp:
         take = os.path.join(tmp, "soak.mctake")
         port = free_port()
         recorder = subprocess.Popen(
             [sys.executable, "-m", "microcap", "record", f"udp://127.0.0.1:{port}?protocol=microcap",
-             "--out", take], env=env, stderr=subprocess.PIPE, text=True)
+             "--out", take, "--writer", writer], env=env, stderr=subprocess.PIPE, text=True)
         while not os.path.exists(take):
             time.sleep(0.05)
         seconds = args.minutes * 60
@@ -129,14 +141,14 @@ def main():
     rss_first = next(r for t, c, r in samples if t >= minute)
     rss_last = samples[-1][2]
     pct = 100 * (end_cpu - cpu_start) / elapsed
+    print(f"--writer {writer} (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print(err.strip().splitlines()[0] if err.strip() else "(no summary)")
     print(f"soak: {args.sensors} sensors x {args.rate:.0f} Hz for {args.minutes:g} min: {sent} samples "
           f"sent, {stored} in the take, {sent - stored} lost")
     print(f"recorder CPU: {pct:.2f} % of a core ({pct / bare_pct if bare_pct else float('nan'):.1f}x the "
           f"bare receiver's {bare_pct:.2f} %); goal < 10 %")
     print(f"recorder RSS: {rss_first / 2**20:.1f} MiB at {minute:.0f} s, {rss_last / 2**20:.1f} MiB at "
-          f"the end ({100 * (rss_last - rss_first) / rss_first:+.1f} %); goal within 5 %")
-    return 0
+          f"the end ({100 * (rss_last - rss_first) / rss_first:+.1f} %); goal within 5 %", flush=True)
 
 
 if __name__ == "__main__":

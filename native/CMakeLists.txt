@@ -69,15 +69,19 @@ microcap_library(microcap_io
 target_link_libraries(microcap_io PUBLIC microcap_protocols Threads::Threads
                       PRIVATE PkgConfig::LIBUSB PkgConfig::HIDAPI)
 
-microcap_library(microcap_take src/take/take.cpp)
+microcap_library(microcap_take src/take/take.cpp src/take/take_writer.cpp)
 
 microcap_library(microcap_text src/text/table.cpp)
-target_link_libraries(microcap_take PRIVATE PkgConfig::SQLITE3)
+target_link_libraries(microcap_take PUBLIC microcap_protocols PRIVATE PkgConfig::SQLITE3)  # protocols: SensorSample
+
+# `microcap record`'s loop: a Source into a take.
+microcap_library(microcap_recorder src/take/recorder.cpp)
+target_link_libraries(microcap_recorder PUBLIC microcap_io microcap_take)
 
 # Every stage, for the Python module.
 add_library(microcap_core INTERFACE)
 target_link_libraries(microcap_core INTERFACE microcap_body microcap_solve microcap_skin
-                      microcap_protocols microcap_io microcap_take microcap_text)
+                      microcap_protocols microcap_io microcap_take microcap_recorder microcap_text)
 
 if(MICROCAP_PYTHON)
   set(PYBIND11_FINDPYTHON ON)
@@ -92,6 +96,7 @@ if(MICROCAP_PYTHON)
     bindings/bind_solve.cpp
     bindings/bind_source.cpp
     bindings/bind_take.cpp
+    bindings/bind_record.cpp
     bindings/bind_skin.cpp
     bindings/bind_text.cpp
   )

@@ -29,6 +29,7 @@ void bind_body(py::module_& m);    // bind_body.cpp: Skeleton, kinematics, restr
 void bind_solve(py::module_& m);   // bind_solve.cpp: calibrate, solve, filter_orientations
 void bind_source(py::module_& m);  // bind_source.cpp: protocols, Decoder, Source, device discovery
 void bind_take(py::module_& m);    // bind_take.cpp: read_take
+void bind_record(py::module_& m);  // bind_record.cpp: NativeTakeWriter, CounterOrder, Recorder
 void bind_skin(py::module_& m);    // bind_skin.cpp: Skin, build_skin
 void bind_text(py::module_& m);    // bind_text.cpp: format_table_into
 

@@ -17,6 +17,7 @@ PYBIND11_MODULE(_core, m) {
   bind_solve(m);
   bind_source(m);
   bind_take(m);
+  bind_record(m);
   bind_skin(m);
   bind_text(m);
 }

@@ -444,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--assign", action="append", metavar="ID=SEGMENT",
                    help="the H-Anim segment the sensor with this protocol id is on (repeatable; "
                         "change it later with microcap assign)")
+    r.add_argument("--writer", choices=("native", "python"), default="native",
+                   help="the loop that writes the take: native (default) or the Python reference "
+                        "(slower; for comparison, bench/bench_soak.py)")
     r.set_defaults(run=cmd_record)
     i = verbs.add_parser("import", help="turn a recording of another program into a take",
                          description="Imports Xsens DOT CSV, OpenSense/Xsens MTw text (a folder "

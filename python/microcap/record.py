@@ -2,7 +2,9 @@
 """`microcap record`: a source into a take. Every delivered sample is kept, in each sensor's
 counter order: the source hands over the samples that came after their successor as well
 (`keep_late`), and the recorder holds what arrived in the last HOLD_NS back so that a late one is
-written in its place. Waiting for data blocks (Source.wait), so an idle recorder costs nothing.
+written in its place. The loop runs in native code (microcap._core.Recorder, with the native take
+writer); CounterOrder and the Python TakeWriter are the reference (`record --writer python`).
+Waiting for data blocks (Source.wait), so an idle recorder costs nothing.
 SIGTERM ends a take as Ctrl-C does: the take is closed and the summary printed."""
 from __future__ import annotations
 
@@ -75,6 +77,14 @@ class CounterOrder:
         return out if len(out["sensor_id"]) else None
 
 
+def native_counter_order(hold_ns: int = HOLD_NS):
+    """The native CounterOrder (native/src/take/take_writer.cpp) that the native loop uses: push()
+    and ready(now_ns, everything) as this one's (ready gives sensor_id, sequence and arrival_ns,
+    empty rather than None). For the tests that hold the two against each other."""
+    from ._core import CounterOrder as Native
+    return Native(hold_ns)
+
+
 def describe_sensor(stats: dict, name: str) -> str:
     """One sensor's line of the summary: what the take has and what the stream lost."""
     return (f"  {name}: {stats['samples']} samples, {stats['missing']} missing, "
@@ -103,9 +113,77 @@ class _Stop:
             signal.signal(sig, handler)
 
 
+def _progress_line(take, source) -> None:
+    status = source.status()
+    rate = sum(s["rate_hz"] for s in status["sensors"])
+    missing = sum(s["missing"] for s in status["sensors"])
+    errors = sum(n for k, n in status["decode"]["dropped"].items() if k != "garbage")
+    print(f"\r{take.samples_written} samples, {len(status['sensors'])} sensors, "
+          f"{rate:.0f} samples/s, {missing} missing, {errors} errors   ",
+          end="", file=sys.stderr, flush=True)
+
+
+def _native_loop(source, take, source_id, duration, stop, progress) -> None:
+    """The loop in native code (microcap._core.Recorder: drain, hold, order and write on a thread
+    of its own, no Python object per sample); this thread only waits for the stop."""
+    from ._core import Recorder
+
+    recorder = Recorder(source, take, source_id, HOLD_NS)
+    started = time.monotonic()
+    try:
+        while not stop.requested:
+            left = None if duration is None else duration - (time.monotonic() - started)
+            if left is not None and left <= 0:
+                break
+            if recorder.wait_ended(WAIT_S if left is None else min(WAIT_S, left)):
+                break  # the source finished or failed, or a write failed (finish() says which)
+            progress()
+    except KeyboardInterrupt:  # outside the main thread, or before the handler was set
+        pass
+    recorder.finish()
+
+
+def _python_loop(source, take, source_id, duration, stop, progress) -> None:
+    """The reference loop (CounterOrder and the Python TakeWriter, a batch of Python rows at a
+    time): `record --writer python`, which bench/bench_soak.py measures beside the native one."""
+    ordered = CounterOrder()
+    started = time.monotonic()
+
+    def save(everything=False):
+        # Samples first: a sample's packet is kept before it is decoded, so it is among the
+        # packets drained after it, in the same 100 ms transaction or an earlier one.
+        ordered.push(source.drain())
+        ready = ordered.ready(everything=everything)
+        if ready is not None:
+            take.append(source_id, ready)
+        while True:
+            packets = source.drain_packets()
+            take.append_packets(source_id, packets)
+            if not everything or not len(packets["arrival_ns"]):
+                break
+
+    try:
+        while not stop.requested:
+            left = None if duration is None else duration - (time.monotonic() - started)
+            if left is not None and left <= 0:
+                break
+            # Held samples are written once their HOLD_NS is over, even if nothing follows.
+            wait_s = HOLD_NS * 1e-9 if ordered.holding else WAIT_S
+            if source.wait(wait_s if left is None else min(wait_s, left)):
+                time.sleep(BATCH_S)  # let a batch gather: one write per 10 ms while data flows
+            save()
+            if source.status()["state"] in ("finished", "failed"):
+                break
+            progress()
+    except KeyboardInterrupt:  # outside the main thread, or before the handler was set
+        pass
+    source.close()
+    save(everything=True)
+
+
 def cmd_record(args) -> int:
     from ._core import Source
-    from .take import TakeWriter
+    from .take import TakeWriter, native_writer
 
     # Checked before anything is opened or created, so a typo leaves no take behind.
     assignment = parse_assignments(args.assign or [])
@@ -121,54 +199,26 @@ def cmd_record(args) -> int:
                                  f"H-Anim LOA-1 rig ({', '.join(segments)})")
     # The take keeps the raw bytes as well, and the samples that came after their successor.
     source = Source(args.source, packets=True, keep_late=True)
+    in_python = getattr(args, "writer", "native") == "python"
+    take = (TakeWriter if in_python else native_writer)(args.out, {"source": args.source})
     interactive = sys.stderr.isatty()
-    started = time.monotonic()
-    last_line = 0.0
-    ordered = CounterOrder()
+    last_line = [0.0]
 
-    def save(take, source_id, everything=False):
-        # Samples first: a sample's packet is kept before it is decoded, so it is among the
-        # packets drained after it, in the same 100 ms transaction or an earlier one.
-        ordered.push(source.drain())
-        ready = ordered.ready(everything=everything)
-        if ready is not None:
-            take.append(source_id, ready)
-        while True:
-            packets = source.drain_packets()
-            take.append_packets(source_id, packets)
-            if not everything or not len(packets["arrival_ns"]):
-                break
+    def progress():
+        if interactive and time.monotonic() - last_line[0] > 0.5:
+            last_line[0] = time.monotonic()
+            _progress_line(take, source)
 
-    with TakeWriter(args.out, {"source": args.source}) as take, _Stop() as stop:
-        source_id = take.add_source(args.source, source.protocol)
-        for key, segment in assignment.items():
-            take.label_sensor(source_id, int(key), segment=segment)
-        try:
-            while not stop.requested:
-                left = None if args.duration is None else args.duration - (time.monotonic() - started)
-                if left is not None and left <= 0:
-                    break
-                # Held samples are written once their HOLD_NS is over, even if nothing follows.
-                wait_s = HOLD_NS * 1e-9 if ordered.holding else WAIT_S
-                if source.wait(wait_s if left is None else min(wait_s, left)):
-                    time.sleep(BATCH_S)  # let a batch gather: one write per 10 ms while data flows
-                save(take, source_id)
-                status = source.status()
-                if status["state"] in ("finished", "failed"):
-                    break
-                if interactive and time.monotonic() - last_line > 0.5:
-                    last_line = time.monotonic()
-                    rate = sum(s["rate_hz"] for s in status["sensors"])
-                    missing = sum(s["missing"] for s in status["sensors"])
-                    errors = sum(n for k, n in status["decode"]["dropped"].items() if k != "garbage")
-                    print(f"\r{take.samples_written} samples, {len(status['sensors'])} sensors, "
-                          f"{rate:.0f} samples/s, {missing} missing, {errors} errors   ",
-                          end="", file=sys.stderr, flush=True)
-        except KeyboardInterrupt:  # outside the main thread, or before the handler was set
-            pass
+    try:
+        with _Stop() as stop:
+            source_id = take.add_source(args.source, source.protocol)
+            for key, segment in assignment.items():
+                take.label_sensor(source_id, int(key), segment=segment)
+            (_python_loop if in_python else _native_loop)(source, take, source_id, args.duration, stop, progress)
+    finally:
         source.close()
-        save(take, source_id, everything=True)
-        status = source.status()
+        take.close()
+    status = source.status()
     if interactive:
         print(file=sys.stderr)
     missed = status["missed_by_consumer"]

@@ -18,25 +18,7 @@ FORMAT = "microcap-take"
 VERSION = 1
 COMMIT_INTERVAL_S = 0.1
 
-SCHEMA = """
-CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE sources (id INTEGER PRIMARY KEY, url TEXT NOT NULL, protocol TEXT NOT NULL,
-                      opened_utc TEXT NOT NULL);
-CREATE TABLE sensors (id INTEGER PRIMARY KEY, source_id INTEGER NOT NULL REFERENCES sources(id),
-                      sensor_key INTEGER NOT NULL, name TEXT, segment TEXT,
-                      UNIQUE (source_id, sensor_key));
-CREATE TABLE samples (sensor_id INTEGER NOT NULL REFERENCES sensors(id), arrival_ns INTEGER NOT NULL,
-                      device_time_s REAL, counter INTEGER,
-                      qx REAL NOT NULL, qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL,
-                      ax REAL, ay REAL, az REAL, gx REAL, gy REAL, gz REAL, status INTEGER,
-                      own_heading INTEGER);
-CREATE INDEX samples_by_sensor ON samples (sensor_id, arrival_ns);
-CREATE TABLE packets (source_id INTEGER NOT NULL REFERENCES sources(id), arrival_ns INTEGER NOT NULL,
-                      bytes BLOB NOT NULL, origin INTEGER);
-CREATE TABLE calibrations (id INTEGER PRIMARY KEY, created_utc TEXT NOT NULL, method TEXT NOT NULL,
-                           data TEXT NOT NULL);
-CREATE TABLE events (arrival_ns INTEGER NOT NULL, kind TEXT NOT NULL, data TEXT);
-"""
+SCHEMA = _core.TAKE_SCHEMA  # native/src/take/take_writer.cpp: one schema for both writers
 
 # SensorSample field bits (native/include/microcap/protocols/sample.h).
 HAS_COUNTER, HAS_TIME, HAS_ACCEL, HAS_RATE, HAS_STATUS = 1, 2, 4, 8, 16
@@ -175,6 +157,16 @@ class TakeWriter:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def native_writer(path: str, metadata: Optional[Mapping[str, str]] = None):
+    """The native take writer (native/src/take/take_writer.cpp), for `microcap record`'s native
+    loop: TakeWriter's rows, transactions and errors (add_source, label_sensor, append,
+    append_packets, flush, close, samples_written, packets_written); TakeWriter is the reference."""
+    writer, error = _core.create_take(os.fspath(path), [(str(k), str(v)) for k, v in (metadata or {}).items()])
+    if writer is None:
+        raise TakeError(error)
+    return writer
 
 
 def read_take(path: str, packets: bool = False) -> dict:

@@ -54,6 +54,8 @@ microcap_tests(microcap_io_tests LIBRARIES microcap_io SOURCES
 
 microcap_tests(microcap_take_tests LIBRARIES microcap_take PkgConfig::SQLITE3 SOURCES
   take/take_test.cpp
+  take/take_writer_test.cpp
+  allocation_counter.cpp
 )
 
 microcap_tests(microcap_text_tests LIBRARIES microcap_text SOURCES

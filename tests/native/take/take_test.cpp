@@ -1,8 +1,9 @@
 // SPDX-License-Identifier: GPL-3.0-or-later
-// The native take reader against takes made here with the schema of the Python writer (read out
-// of python/microcap/take.py, so the two cannot drift apart), and against takes that are
+// The native take reader against takes made here with the writers' schema (kTakeSchema, which the
+// Python writer uses too, so the two cannot drift apart), and against takes that are
 // damaged, truncated, half written or not takes at all.
 #include "microcap/take/take.h"
+#include "microcap/take/take_writer.h"
 
 #include <sqlite3.h>
 #include <unistd.h>
@@ -20,16 +21,7 @@
 namespace microcap {
 namespace {
 
-std::string writer_schema() {
-  std::ifstream in(testing::source_path("python/microcap/take.py"));
-  std::stringstream text;
-  text << in.rdbuf();
-  const std::string s = text.str();
-  const std::size_t begin = s.find("SCHEMA = \"\"\"");
-  const std::size_t end = s.find("\"\"\"", begin + 12);
-  if (begin == std::string::npos || end == std::string::npos) throw std::runtime_error("no SCHEMA in take.py");
-  return s.substr(begin + 12, end - begin - 12);
-}
+std::string writer_schema() { return kTakeSchema; }
 
 // A fresh directory per test, removed afterwards.
 class TempDir {
