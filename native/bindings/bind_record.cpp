@@ -99,6 +99,18 @@ void check(bool ok, const std::string& error) {
   if (!ok) throw py::value_error(error);
 }
 
+// call(&error) without the GIL; ValueError with its error when it returns false.
+template <typename Call>
+void without_gil(Call&& call) {
+  std::string error;
+  bool ok;
+  {
+    py::gil_scoped_release release;
+    ok = call(&error);
+  }
+  check(ok, error);
+}
+
 // A Recorder keeps its Source and writer alive: Python may drop its own names for them.
 struct PyRecorder {
   py::object source, writer;
@@ -126,13 +138,7 @@ void microcap::bind::bind_record(py::module_& m) {
       }, py::arg("source_id"), py::arg("key"), py::arg("name") = py::none(), py::arg("segment") = py::none())
       .def("append", [](TakeWriter& w, std::int64_t source_id, const py::dict& samples) {
         const std::vector<SensorSample> rows = samples_from(samples);
-        std::string error;
-        bool ok;
-        {
-          py::gil_scoped_release release;
-          ok = w.append(source_id, rows, &error);
-        }
-        check(ok, error);
+        without_gil([&](std::string* why) { return w.append(source_id, rows, why); });
       }, py::arg("source_id"), py::arg("samples"), "Appends the arrays of Source.drain().")
       .def("append_packets", [](TakeWriter& w, std::int64_t source_id, const py::dict& packets) {
         const auto bytes = Column<std::uint8_t>::ensure(packets["bytes"]);
@@ -146,26 +152,14 @@ void microcap::bind::bind_record(py::module_& m) {
                               {offsets.data(), std::size_t(offsets.size())},
                               {arrival.data(), std::size_t(arrival.size())},
                               {origin.data(), std::size_t(origin.size())}};
-        std::string error;
-        bool ok;
-        {
-          py::gil_scoped_release release;
-          ok = w.append_packets(source_id, p, &error);
-        }
-        check(ok, error);
+        without_gil([&](std::string* why) { return w.append_packets(source_id, p, why); });
       }, py::arg("source_id"), py::arg("packets"), "Appends the raw reads of Source.drain_packets().")
       .def("flush", [](TakeWriter& w) {
         std::string error;
         check(w.flush(&error), error);
       })
       .def("close", [](TakeWriter& w) {
-        std::string error;
-        bool ok;
-        {
-          py::gil_scoped_release release;
-          ok = w.close(&error);
-        }
-        check(ok, error);
+        without_gil([&](std::string* why) { return w.close(why); });
       }, "Commits and makes the take one self-contained file. Safe to call twice.")
       .def_property_readonly("samples_written", &TakeWriter::samples_written)
       .def_property_readonly("packets_written", &TakeWriter::packets_written)
@@ -218,13 +212,7 @@ void microcap::bind::bind_record(py::module_& m) {
          "Blocks (without the GIL) until the loop ended by itself (the source finished or failed, "
          "or a write failed) or timeout_s passed; True if it ended.")
       .def("finish", [](PyRecorder& r) {
-        std::string error;
-        bool ok;
-        {
-          py::gil_scoped_release release;
-          ok = r.recorder->finish(&error);
-        }
-        check(ok, error);
+        without_gil([&](std::string* why) { return r.recorder->finish(why); });
       }, "Stops the loop, closes the source and writes what is left. Safe to call twice.")
       .def_property_readonly("samples_written", [](const PyRecorder& r) { return r.recorder->samples_written(); })
       .def_property_readonly("packets_written", [](const PyRecorder& r) { return r.recorder->packets_written(); });

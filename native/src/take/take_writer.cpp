@@ -81,7 +81,10 @@ std::unique_ptr<TakeWriter> TakeWriter::create(const std::string& path,
     return nullptr;
   }
   sqlite3* db = nullptr;
-  if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE, nullptr) != SQLITE_OK) {
+  // NOMUTEX: SQLite's own lock on every call cost a tenth of the writer's time; the writer takes
+  // one lock per call instead (busy_), as it is used from one thread at a time.
+  const int flags = SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX;
+  if (sqlite3_open_v2(path.c_str(), &db, flags, nullptr) != SQLITE_OK) {
     *error = path + ": cannot create the take (" + (db ? sqlite3_errmsg(db) : "out of memory") + ")";
     sqlite3_close_v2(db);
     return nullptr;
@@ -139,6 +142,7 @@ bool TakeWriter::exec(const char* sql, std::string* error) {
 }
 
 std::int64_t TakeWriter::add_source(const std::string& url, const std::string& protocol, std::string* error) {
+  const std::lock_guard lock(busy_);
   std::int64_t id = -1;
   const std::string opened = utc_now();
   if (!db_ || !run(db_, "INSERT INTO sources (url, protocol, opened_utc) VALUES (?, ?, ?)",
@@ -172,6 +176,7 @@ std::int64_t TakeWriter::sensor_row(std::int64_t source_id, std::int64_t key, st
 
 bool TakeWriter::label_sensor(std::int64_t source_id, std::int64_t key, const std::optional<std::string>& name,
                               const std::optional<std::string>& segment, std::string* error) {
+  const std::lock_guard lock(busy_);
   if (!db_) return fail("the take is closed", error);
   const std::int64_t id = sensor_row(source_id, key, error);
   if (id < 0) return false;
@@ -186,9 +191,42 @@ bool TakeWriter::label_sensor(std::int64_t source_id, std::int64_t key, const st
   return true;
 }
 
+namespace {
+
+// A sample's 16 values from parameter `base` + 1 on: NULL where its field bit is off.
+void bind_sample(sqlite3_stmt* s, int base, std::int64_t row, const SensorSample& x) {
+  const auto maybe = [&](int i, bool has, double value) {
+    if (has) sqlite3_bind_double(s, base + i, value);
+    else sqlite3_bind_null(s, base + i);
+  };
+  const auto maybe_int = [&](int i, bool has, std::int64_t value) {
+    if (has) sqlite3_bind_int64(s, base + i, value);
+    else sqlite3_bind_null(s, base + i);
+  };
+  sqlite3_bind_int64(s, base + 1, row);
+  sqlite3_bind_int64(s, base + 2, x.arrival_ns);
+  maybe(3, x.has(SensorSample::kDeviceTime), x.device_time_s);
+  maybe_int(4, x.has(SensorSample::kCounter), std::int64_t(x.counter));
+  const Quat& q = x.orientation;
+  sqlite3_bind_double(s, base + 5, double(q.x));
+  sqlite3_bind_double(s, base + 6, double(q.y));
+  sqlite3_bind_double(s, base + 7, double(q.z));
+  sqlite3_bind_double(s, base + 8, double(q.w));
+  for (int k = 0; k < 3; ++k) {
+    maybe(9 + k, x.has(SensorSample::kAcceleration), double(x.acceleration[k]));
+    maybe(12 + k, x.has(SensorSample::kAngularRate), double(x.angular_rate[k]));
+  }
+  maybe_int(15, x.has(SensorSample::kStatus), std::int64_t(x.status));
+  maybe_int(16, x.has(SensorSample::kOwnHeading), 1);
+}
+
+}  // namespace
+
 bool TakeWriter::append(std::int64_t source_id, std::span<const SensorSample> samples, std::string* error) {
+  const std::lock_guard lock(busy_);
   if (!db_) return fail("the take is closed", error);
-  sqlite3_stmt* s = insert_sample_;
+  // One row a statement: a statement of 32 rows (a compound SELECT to SQLite 3.40) cost twice
+  // the time.
   std::int64_t last_key = -1, row = -1;
   for (const SensorSample& x : samples) {
     if (std::int64_t(x.sensor_id) != last_key) {
@@ -196,30 +234,9 @@ bool TakeWriter::append(std::int64_t source_id, std::span<const SensorSample> sa
       if (row < 0) return false;
       last_key = x.sensor_id;
     }
-    const auto maybe = [&](int i, bool has, double value) {
-      if (has) sqlite3_bind_double(s, i, value);
-      else sqlite3_bind_null(s, i);
-    };
-    sqlite3_bind_int64(s, 1, row);
-    sqlite3_bind_int64(s, 2, x.arrival_ns);
-    maybe(3, x.has(SensorSample::kDeviceTime), x.device_time_s);
-    if (x.has(SensorSample::kCounter)) sqlite3_bind_int64(s, 4, std::int64_t(x.counter));
-    else sqlite3_bind_null(s, 4);
-    const Quat& q = x.orientation;
-    sqlite3_bind_double(s, 5, double(q.x));
-    sqlite3_bind_double(s, 6, double(q.y));
-    sqlite3_bind_double(s, 7, double(q.z));
-    sqlite3_bind_double(s, 8, double(q.w));
-    for (int k = 0; k < 3; ++k) {
-      maybe(9 + k, x.has(SensorSample::kAcceleration), double(x.acceleration[k]));
-      maybe(12 + k, x.has(SensorSample::kAngularRate), double(x.angular_rate[k]));
-    }
-    if (x.has(SensorSample::kStatus)) sqlite3_bind_int64(s, 15, std::int64_t(x.status));
-    else sqlite3_bind_null(s, 15);
-    if (x.has(SensorSample::kOwnHeading)) sqlite3_bind_int(s, 16, 1);
-    else sqlite3_bind_null(s, 16);
-    const int rc = sqlite3_step(s);
-    sqlite3_reset(s);
+    bind_sample(insert_sample_, 0, row, x);
+    const int rc = sqlite3_step(insert_sample_);
+    sqlite3_reset(insert_sample_);
     if (rc != SQLITE_DONE) return fail("cannot write samples", error);
     ++samples_written_;
   }
@@ -227,6 +244,7 @@ bool TakeWriter::append(std::int64_t source_id, std::span<const SensorSample> sa
 }
 
 bool TakeWriter::append_packets(std::int64_t source_id, const PacketColumns& p, std::string* error) {
+  const std::lock_guard lock(busy_);
   if (!db_) return fail("the take is closed", error);
   if (p.offsets.size() != p.size() + 1 || p.origin.size() != p.size() ||
       (p.size() && p.offsets.back() > p.bytes.size())) {
@@ -252,10 +270,15 @@ bool TakeWriter::append_packets(std::int64_t source_id, const PacketColumns& p, 
 
 bool TakeWriter::commit_when_due(std::string* error) {
   if (steady_ns() - opened_ns_ < std::int64_t(kCommitIntervalS * 1e9)) return true;
-  return flush(error);
+  return commit(error);
 }
 
 bool TakeWriter::flush(std::string* error) {
+  const std::lock_guard lock(busy_);
+  return commit(error);
+}
+
+bool TakeWriter::commit(std::string* error) {
   if (!exec("COMMIT", error) || !exec("BEGIN", error)) {
     error->insert(0, path_ + ": cannot commit (");
     *error += ")";
@@ -266,6 +289,7 @@ bool TakeWriter::flush(std::string* error) {
 }
 
 bool TakeWriter::close(std::string* error) {
+  const std::lock_guard lock(busy_);
   if (!db_) return true;
   sqlite3_finalize(insert_sample_);
   sqlite3_finalize(insert_packet_);

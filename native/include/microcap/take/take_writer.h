@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <span>
 #include <string>
@@ -70,9 +71,11 @@ class TakeWriter {
   bool exec(const char* sql, std::string* error);
   bool fail(const char* what, std::string* error);
   bool commit_when_due(std::string* error);
+  bool commit(std::string* error);
   std::int64_t sensor_row(std::int64_t source_id, std::int64_t key, std::string* error);
 
   std::string path_;
+  std::mutex busy_;  // one call at a time (the database is opened without SQLite's own mutex)
   sqlite3* db_ = nullptr;
   sqlite3_stmt* insert_sample_ = nullptr;
   sqlite3_stmt* insert_packet_ = nullptr;
