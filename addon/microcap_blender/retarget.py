@@ -17,13 +17,20 @@ y_b onto d_j (identity for joints without a segment direction: the root and pelv
 orientation in every rig is "upright, facing -Y", as H-Anim's). So a_b turns the bone from the
 armature's rest pose (T-pose, A-pose, N-pose, any roll) into H-Anim's rest pose about the axis
 perpendicular to both directions, as calibration poses are defined (docs/calibration.md).
+The feet (talocrural) are the exception: every rest pose stands its feet flat on the floor, but
+rigs slope their foot bone differently (LOA-1's ankle -> toe tip 16 deg down, the metarig's
+ankle -> ball 32 deg, a BVH's ankle -> toe joint its own), so a_b aligns only the foot's heading:
+the smallest rotation taking y_b's horizontal onto d_j's, a turn about the vertical. The foot
+keeps its own pitch, and its sole lies flat wherever the performer's does (the full alignment
+stood the metarig on its heels with its toes 16 deg up whenever the performer stood flat).
 
 Bone world orientation at time t (armature space):
 
     P_b(t) = Q_j(t) a_b R_b          (mapped bones)
 
 so the bone points along Q_j(t) d_j, the solved segment's direction, whatever its rest pose
-and roll, and turns about it with the segment. Unmapped bones keep their rest relative to
+and roll, and turns about it with the segment (a foot: along Q_j(t) a_b y_b, its own rest
+direction turned to the segment's heading). Unmapped bones keep their rest relative to
 their parent: P_b = P_parent R_parent* R_b. Bones above the topmost mapped bone are taken at
 rest (not keyed). Blender composes a pose bone as P_b = P_parent R_parent* R_b q_b (with
 "inherit rotation"; P_b = R_b q_b without), so the pose-bone local rotation written to
@@ -121,6 +128,15 @@ def _leg_scale(bones_by_joint, rest_heads, motion_rest, joint_names):
 FOOT_JOINTS = ("l_talocrural", "r_talocrural")
 
 
+def _foot_heading(y, d):
+    """A foot's rest alignment aligns only its heading (module docstring): y and d with their
+    vertical (Blender z) dropped; y and d as they are when either points straight up or down."""
+    y_h, d_h = np.array([y[0], y[1], 0.0]), np.array([d[0], d[1], 0.0])
+    if min(np.linalg.norm(y_h), np.linalg.norm(d_h)) < 1e-6:
+        return y, d
+    return y_h / np.linalg.norm(y_h), d_h / np.linalg.norm(d_h)
+
+
 def _feet(bones_data, bones_by_joint, index):
     """RetargetPlan.feet (module docstring): per mapped foot, its plan index and its contact
     points at rest relative to its head; [] without feet mapped."""
@@ -194,7 +210,7 @@ def plan(armature_obj, mapping, skeleton, motion_joint_names, motion_rest_positi
                 if direction is not None:
                     d = blender_frames.vectors_to_blender(direction)
                     y = qmath.rotate(rest, [0.0, 1.0, 0.0])
-                    correction = qmath.swing(y, d)
+                    correction = qmath.swing(*_foot_heading(y, d) if name in FOOT_JOINTS else (y, d))
         parent = index[bone.parent.name] if bone.parent is not None and bone.parent.name in index else -1
         keyed = j is not None or has_mapped_ancestor(bone)
         plans.append(BonePlan(name=n, joint=j, parent=parent, rest=rest, rest_head=rest_heads[n],

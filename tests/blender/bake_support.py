@@ -84,11 +84,27 @@ def slerp_at(sample_times, rotations, times):
     return out
 
 
+FEET = ("l_talocrural", "r_talocrural")
+
+
+def foot_rest_direction(arm, bone, segment_direction):
+    """A foot bone's rest direction as the bake aligns it (H-Anim frame, unit): the bone's own
+    rest direction (its pitch: the sole stays flat) turned about the vertical to the horizontal
+    heading of `segment_direction` (H-Anim frame), with microcap.quat (not retarget.py)."""
+    y_b = np.array(arm.data.bones[bone].matrix_local.col[1][:3], np.float64)
+    y = np.array([y_b[0], y_b[2], -y_b[1]])  # Blender -> H-Anim
+    d = np.asarray(segment_direction, np.float64)
+    yaw = math.atan2(d[0], d[2]) - math.atan2(y[0], y[2])  # about H-Anim's +Y (up)
+    turn = np.array([0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2)], np.float32)
+    return quat.rotate(turn, y.astype(np.float32))
+
+
 def expected_directions(motion, skeleton, arm, bones, times):
     """(K, N, 3) unit world directions (Blender frame) the mapped bones {joint: bone} should
     have: the solver's world rotation times the H-Anim segment's rest direction (joint frame X),
-    into Blender's frame; for joints without a segment direction, the bone's own rest
-    direction turned by the joint's world rotation (in Blender's frame)."""
+    into Blender's frame (for a foot, foot_rest_direction of it); for joints without a segment
+    direction, the bone's own rest direction turned by the joint's world rotation (in Blender's
+    frame)."""
     names = list(motion.joint_names)
     frames = np.asarray(skeleton.joint_frames, np.float32)
     frameless = loa1_frameless()
@@ -104,6 +120,8 @@ def expected_directions(motion, skeleton, arm, bones, times):
             d = quat.rotate(q, np.broadcast_to(y_hanim, (len(q), 3)).copy())
         else:
             x = quat.rotate(frames[j], np.float32([1, 0, 0]))
+            if joint in FEET:
+                x = foot_rest_direction(arm, bone, x)
             d = quat.rotate(q, np.broadcast_to(x, (len(q), 3)).copy())
         d = to_blender(d)
         out[:, n] = d / np.linalg.norm(d, axis=-1, keepdims=True)
@@ -137,6 +155,8 @@ def truth_directions(truth, skeleton, arm, bones, times):
             rest_dir = np.array([y_b[0], y_b[2], -y_b[1]], np.float32)  # Blender -> H-Anim
         else:
             rest_dir = np.asarray(truth["segment_rest_direction"][s], np.float32)
+            if joint in FEET:
+                rest_dir = foot_rest_direction(arm, bone, rest_dir)
         d = quat.rotate(q, np.broadcast_to(rest_dir, (len(q), 3)).copy())
         d = to_blender(d) @ to_world.T
         out[:, n] = d / np.linalg.norm(d, axis=-1, keepdims=True)

@@ -15,6 +15,8 @@ file's floor height drifts, so heights are compared between the feet). Checked t
 lowest point of the rig's foot (the foot bone's and its children's heads and tails, and its sole:
 the point under the ankle on the rest floor, carried with the foot) in the performer's metres (rig
 units over the bake's leg-length scale), within 2 cm of the floor."""
+import math
+
 import bpy
 import numpy as np
 import pytest
@@ -37,7 +39,6 @@ OTHER_FOOT_ABOVE_M = 0.03
 PRELUDE_S = 2.0            # simulate_walk_take's T-pose before the walk
 CMU_UNIT_M = 0.056444      # the CMU BVH's length unit in metres
 RIGS = ("hanim", "bvh_importer", "a_pose_metarig", "rigify_deform", "mixamo")
-LONG_TOES = ("a_pose_metarig", "rigify_deform", "mixamo")  # the metarig's foot and toe bones
 
 
 def _planted(times, ankles, lowest):
@@ -152,15 +153,10 @@ def _foot_heights(arm, result, frames):
 
 @pytest.mark.parametrize("root_motion", ["none", "foot-contact"])
 @pytest.mark.parametrize("rig", RIGS)
-def test_the_feet_stand_on_the_floor_while_planted(scene, take, rig, root_motion, request):
+def test_the_feet_stand_on_the_floor_while_planted(scene, take, rig, root_motion):
     import addon_utils
     addon_utils.enable("rigify", default_set=True)
     kind, motions, planted, after = take
-    if kind == "performance" and rig in LONG_TOES:
-        request.applymarker(pytest.mark.xfail(strict=True, reason="known: in the performance's turn on the spot this rig's longer toes, on the lifted "
-                     "foot, reach below the planted foot's sole, and the lowest point touches the floor: "
-                     "the planted foot is 4.8 cm up for a frame (the motion's own contact choice mends "
-                     "that but lifts the CMU walk's planted foot 6 cm at toe-off)"))
     motion = motions[root_motion]
     arm = _make_rig(rig, microcap.load_skeleton())
     result = bake.bake_motion(arm, motion, "auto", action_name=f"{kind}, {root_motion}")
@@ -178,3 +174,26 @@ def test_the_feet_stand_on_the_floor_while_planted(scene, take, rig, root_motion
           f"over {len(err)} frames: median {np.median(err) * 100:.1f} cm, worst {err.max() * 100:.1f} cm "
           f"(scale {result.scale:.3f}, {result.scale_from})")
     assert err.max() < FLOOR_M, f"{kind} on {rig}: a planted foot is {err.max() * 100:.1f} cm off the floor"
+
+
+@pytest.mark.parametrize("rig", ("a_pose_metarig", "bvh_importer"))
+def test_a_foot_stands_flat_where_the_performer_stands_flat(scene, rig):
+    """At H-Anim's rest pose (every world rotation the identity: the performer's feet flat) the
+    baked foot keeps its own rest pitch: its bone's drop from head to tail is its rest drop (the
+    rigs slope their foot bone unlike LOA-1's ankle -> toe tip, 16 deg down), turned only about
+    the vertical."""
+    from microcap_blender import retarget
+    sk = microcap.load_skeleton()
+    arm = _make_rig(rig, sk)
+    resolved = mapping.auto_detect(arm).mapping
+    plan = retarget.plan(arm, resolved, sk, sk.joint_names, sk.rest_positions)
+    pose = retarget.bone_world(retarget.frame_plan(plan), np.tile([0.0, 0.0, 0.0, 1.0], (1, len(sk.joint_names), 1)))
+    for side in "lr":
+        bone = arm.data.bones[resolved.mapped[f"{side}_talocrural"]]
+        i = plan.index(bone.name)
+        rest = np.array(bone.tail_local - bone.head_local)
+        posed = quat.rotate(quat.multiply(pose[0, i].astype(np.float32), quat.conjugate(plan.bones[i].rest.astype(np.float32))),
+                            rest.astype(np.float32))
+        pitch = [math.degrees(math.atan2(v[2], math.hypot(v[0], v[1]))) for v in (rest, posed)]
+        print(f"\n{rig} {bone.name}: rest pitch {pitch[0]:.1f} deg, at the performer's rest {pitch[1]:.1f} deg")
+        assert abs(pitch[1] - pitch[0]) < 0.1, f"{rig}: {bone.name} tilted {pitch[1] - pitch[0]:.1f} deg"
