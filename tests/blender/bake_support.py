@@ -99,6 +99,17 @@ def foot_rest_direction(arm, bone, segment_direction):
     return quat.rotate(turn, y.astype(np.float32))
 
 
+def _smallest_rotation(a, b):
+    """The x y z w rotation taking unit vector a onto b about the axis perpendicular to both."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    axis = np.cross(a, b)
+    n = float(np.linalg.norm(axis))
+    if n < 1e-9:
+        return np.float32([0, 0, 0, 1])
+    half = math.atan2(n, float(a @ b)) / 2
+    return np.float32(list(axis / n * math.sin(half)) + [math.cos(half)])
+
+
 def expected_directions(motion, skeleton, arm, bones, times):
     """(K, N, 3) unit world directions (Blender frame) the mapped bones {joint: bone} should
     have: the solver's world rotation times the H-Anim segment's rest direction (joint frame X),
@@ -132,7 +143,9 @@ def truth_directions(truth, skeleton, arm, bones, times):
     """(K, N, 3) unit world directions the mapped bones {joint: bone} have in the simulated
     performance itself (the ground truth, independent of the solver): the BVH joint's world
     rotation (truth["segment_orientation"] of the sensor on the joint's H-Anim segment, slerped
-    at `times`) turning the BVH bone's rest direction (truth["segment_rest_direction"]); for
+    at `times`) turning the BVH bone's rest direction (truth["segment_rest_direction"]; a foot:
+    the rig's foot as the bake aligns it, foot_rest_direction, turned by the smallest rotation
+    taking H-Anim's segment direction onto the BVH's); for
     joints without a segment direction (humanoid_root, sacroiliac) turning the bone's own rest
     direction, as the bake does. humanoid_root's segment (sacrum) carries no sensor: H-Anim's
     root and pelvis are one rigid piece under the pelvis sensor (the BVH's Hips), so it takes
@@ -141,6 +154,7 @@ def truth_directions(truth, skeleton, arm, bones, times):
     segment_of = dict(zip(names, skeleton.segment_names))
     sensed = [str(s) for s in truth["segments"]]
     frameless = loa1_frameless()
+    frames = np.asarray(skeleton.joint_frames, np.float32)
     q_all = slerp_at(truth["time_s"], truth["segment_orientation"], times)
     to_world = np.array(arm.matrix_world.to_3x3(), np.float64)
     out = np.empty((len(times), len(bones), 3))
@@ -155,8 +169,9 @@ def truth_directions(truth, skeleton, arm, bones, times):
             rest_dir = np.array([y_b[0], y_b[2], -y_b[1]], np.float32)  # Blender -> H-Anim
         else:
             rest_dir = np.asarray(truth["segment_rest_direction"][s], np.float32)
-            if joint in FEET:
-                rest_dir = foot_rest_direction(arm, bone, rest_dir)
+            if joint in FEET:  # the rig's foot as the bake aligns it, taken into the truth's rest
+                d = quat.rotate(frames[names.index(joint)], np.float32([1, 0, 0]))
+                rest_dir = quat.rotate(_smallest_rotation(d, rest_dir), foot_rest_direction(arm, bone, d))
         d = quat.rotate(q, np.broadcast_to(rest_dir, (len(q), 3)).copy())
         d = to_blender(d) @ to_world.T
         out[:, n] = d / np.linalg.norm(d, axis=-1, keepdims=True)
