@@ -33,7 +33,10 @@ sets every offset and keeps the mountings (microcap.live_headings). Root motion
 (root_motion="foot-contact", the default): the bone taking the root moves as the bake moves it,
 from foot contact one frame at a time (root_motion.FootContact inside the LiveSolver, the same
 steps as the bake's foot_contact_root_motion), starting from where it stands at each
-calibration; root_motion="none" keeps the root bone at its location.
+calibration; its height, as the bake's, from the rig's own posed feet each tick (retarget.feet_lift:
+the lowest point of either foot on the armature's floor, z = 0; causal, this tick's pose only),
+so the feet stand on the floor whatever height the rig rests its root at; root_motion="none"
+keeps the root bone at its location.
 
 Latency figures: for every sample that is new at a tick, (time the bones were set) - (the
 sample's arrival stamp, the steady clock = time.monotonic_ns()); work per tick is the tick's own
@@ -81,6 +84,7 @@ class _Session:
     root_bone: Optional[str] = None                    # the bone taking the root motion, or None
     root_matrix: Optional[np.ndarray] = None           # (3, 3): its location = H-Anim translation @ it
     root_origin: Optional[np.ndarray] = None           # its location when live started
+    root_up: Optional[np.ndarray] = None               # (3,) unit: the armature's up in its location
     ring: collections.deque = field(default_factory=collections.deque)
     last_arrival: np.ndarray = field(default_factory=lambda: np.zeros(MAX_SENSORS, np.int64))
     latency_sensor_ns: np.ndarray = field(default_factory=lambda: np.full(MAX_SENSORS, -1, np.int64))
@@ -178,6 +182,8 @@ def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene
         # retarget.root_location is linear in the translation: its rows for the unit vectors.
         _session.root_matrix = np.asarray(retarget.root_location(plan, np.eye(3)), np.float64)
         _session.root_origin = np.array(obj.pose.bones[root_bone].location, np.float64)
+        if plan.feet:  # its height from the rig's posed feet, as the bake's (feet_lift)
+            _session.root_up = np.asarray(retarget.root_location(plan, np.zeros((1, 3)), np.ones(1))[0], np.float64)
     _last_message = ""
     for n in bones:
         obj.pose.bones[n].rotation_mode = "QUATERNION"
@@ -300,7 +306,8 @@ def _pose(s: _Session, obj) -> None:
     arrival = latest["arrival_ns"]
     fresh = time.monotonic_ns() - arrival <= int(STALE_S * 1e9)
     pose = s.solver.solve(ids, latest["orientation"], fresh)
-    wxyz = blender_frames.xyzw_to_wxyz(retarget.solve_frame(s.frame_plan, pose.world_rotations)).tolist()
+    local, bone_pose = retarget.solve_frame_pose(s.frame_plan, pose.world_rotations)
+    wxyz = blender_frames.xyzw_to_wxyz(local).tolist()
     bones = obj.pose.bones
     for n, q in zip(s.bones, wxyz):
         pb = bones.get(n)
@@ -309,7 +316,11 @@ def _pose(s: _Session, obj) -> None:
     if pose.root_translation is not None:
         pb = bones.get(s.root_bone)
         if pb is not None:
-            pb.location = (s.root_origin + pose.root_translation @ s.root_matrix).tolist()
+            location = s.root_origin + pose.root_translation @ s.root_matrix
+            if s.root_up is not None:  # the vertical: the lift that stands the posed feet on the floor
+                lift = retarget.feet_lift(s.plan, bone_pose)[0]
+                location += (lift - location @ s.root_up) * s.root_up
+            pb.location = location.tolist()
     done = time.monotonic_ns()
     use = pose.used
     new = use & (arrival > s.last_arrival[ids])

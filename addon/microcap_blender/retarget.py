@@ -50,8 +50,9 @@ bone's and its descendants' heads and tails, and its sole, the point under the a
 floor, carried with the foot; the rest floor is the feet's lowest rest point). So the feet stand
 on the floor whatever height the rig rests its root at (Blender's BVH importer rests the hips at
 the origin) and however its feet are shaped, with or without foot-contact root motion:
-head(t) = head_rest + s C T(t) with its vertical replaced by that lift. Without feet mapped,
-or without the poses (root_location's lift None: live, for now), head(t) = head_rest + s C T(t).
+head(t) = head_rest + s C T(t) with its vertical replaced by that lift. Without feet mapped
+(root_location's lift None), head(t) = head_rest + s C T(t). Live (live.py) sets the same
+vertical each tick from that tick's pose.
 Written as the bone's location:
 loc = R_b* (head(t) - head_rest) (local location, the default; armature-space delta otherwise).
 
@@ -93,6 +94,7 @@ class RetargetPlan:
     warnings: List[str] = field(default_factory=list)
     # Per mapped foot: (plan index, (P, 3) its floor-contact points at rest, relative to its head).
     feet: List[tuple] = field(default_factory=list)
+    feet_chain: Optional[object] = None  # feet_lift's precomputation, made on first use
 
     def index(self, name: str) -> int:
         return [b.name for b in self.bones].index(name)
@@ -342,6 +344,12 @@ def solve_frame(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
     """(N, 4) x y z w local rotations of the keyed bones (fp.names order) for one frame of world
     rotations (J, 4) in the H-Anim frame: solve()'s rotations for that frame (up to sign; here
     w >= 0)."""
+    return solve_frame_pose(fp, world_rotations_hanim)[0]
+
+
+def solve_frame_pose(fp: FramePlan, world_rotations_hanim) -> tuple:
+    """(solve_frame's rotations, (1, bones, 4) the plan bones' world orientations P_b, which
+    feet_lift takes as bone_world's)."""
     q_b = blender_frames.rotations_to_blender(np.asarray(world_rotations_hanim, np.float64))
     pose = np.empty((len(fp.plan.bones), 4))
     if len(fp.mapped):
@@ -357,7 +365,7 @@ def solve_frame(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
     local[fp.keyed_unmapped] = qmath.IDENTITY
     local /= np.linalg.norm(local, axis=1, keepdims=True)
     local[local[:, 3] < 0] *= -1
-    return local
+    return local, pose[None]
 
 
 def solve_frames(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
@@ -384,27 +392,59 @@ def bone_world(fp: FramePlan, world_rotations_hanim) -> np.ndarray:
     return pose
 
 
+@dataclass
+class _FeetChain:
+    """What feet_lift needs of a plan, precomputed: the bones from the top of the plan down to
+    each foot, so a frame's lift is a few array operations (live pays it every tick)."""
+    parents: np.ndarray       # (n,) plan index of each chain bone's parent
+    parent_rest_conj: np.ndarray  # (n, 4) R_parent*
+    offsets: np.ndarray       # (n, 3) rest_head - parent's rest_head
+    paths: np.ndarray         # (feet, n) 1 where the chain bone lies between the top and the foot
+    tops: np.ndarray          # (feet, 3) the rest head of each foot's topmost bone
+    feet: np.ndarray          # (feet,) plan index of the foot
+    feet_rest_conj: np.ndarray  # (feet, 4) R_foot*
+    points: np.ndarray        # (feet, P, 3) contact points (plan.feet; a shorter list repeats its last)
+
+
+def _feet_chain(plan_: RetargetPlan) -> _FeetChain:
+    bones = plan_.bones
+    rows, paths, tops = {}, [], []
+    for foot, _ in plan_.feet:
+        path, i = [], foot
+        while bones[i].parent >= 0:
+            path.append(rows.setdefault(i, len(rows)))
+            i = bones[i].parent
+        paths.append(path)
+        tops.append(bones[i].rest_head)
+    chain = sorted(rows, key=rows.get)
+    mask = np.zeros((len(paths), len(chain)))
+    for f, path in enumerate(paths):
+        mask[f, path] = 1.0
+    P = max(len(points) for _, points in plan_.feet)
+    points = np.array([np.concatenate([pts, np.repeat(pts[-1:], P - len(pts), axis=0)]) for _, pts in plan_.feet])
+    return _FeetChain(parents=np.array([bones[i].parent for i in chain], np.int64),
+                      parent_rest_conj=np.array([qmath.conj(bones[bones[i].parent].rest) for i in chain]).reshape(-1, 4),
+                      offsets=np.array([bones[i].rest_head - bones[bones[i].parent].rest_head for i in chain]).reshape(-1, 3),
+                      paths=mask, tops=np.array(tops), feet=np.array([i for i, _ in plan_.feet], np.int64),
+                      feet_rest_conj=np.array([qmath.conj(bones[i].rest) for i, _ in plan_.feet]), points=points)
+
+
 def feet_lift(plan_: RetargetPlan, pose) -> Optional[np.ndarray]:
     """(K,) how far to raise the root (armature units) so the lowest contact point of the
     posed feet touches z = 0 (module docstring), from bone_world's poses; None without feet."""
     if not plan_.feet:
         return None
-    bones = plan_.bones
-    heads = np.empty((len(pose), len(bones), 3))
-    for i, b in enumerate(bones):  # parents first: a head follows its parent's turn
-        if b.parent < 0:
-            heads[:, i] = b.rest_head
-        else:
-            p = bones[b.parent]
-            turn = qmath.mul(pose[:, b.parent], qmath.conj(p.rest))
-            heads[:, i] = heads[:, b.parent] + qmath.rotate(turn, b.rest_head - p.rest_head)
-    lowest = np.full(len(pose), np.inf)
-    for i, points in plan_.feet:
-        turn = qmath.mul(pose[:, i], qmath.conj(bones[i].rest))[:, None]
-        z = heads[:, i, None, 2] + qmath.rotate(np.broadcast_to(turn, (len(pose), len(points), 4)),
-                                                np.broadcast_to(points, (len(pose),) + points.shape))[..., 2]
-        lowest = np.minimum(lowest, z.min(axis=1))
-    return -lowest
+    if plan_.feet_chain is None:
+        plan_.feet_chain = _feet_chain(plan_)
+    c = plan_.feet_chain
+    K = len(pose)
+    # A head is its parent's head plus its rest offset turned as the parent turned from rest.
+    moved = qmath.rotate(qmath.mul(pose[:, c.parents], c.parent_rest_conj), np.broadcast_to(c.offsets, (K,) + c.offsets.shape))
+    heads_z = c.tops[:, 2] + moved[..., 2] @ c.paths.T                              # (K, feet)
+    turn = qmath.mul(pose[:, c.feet], c.feet_rest_conj)                             # (K, feet, 4)
+    z = qmath.rotate(np.broadcast_to(turn[:, :, None], (K,) + c.points.shape[:2] + (4,)),
+                     np.broadcast_to(c.points, (K,) + c.points.shape))[..., 2]     # (K, feet, P)
+    return -(heads_z[..., None] + z).min(axis=(1, 2))
 
 
 def local_rotations(fp: FramePlan, pose) -> np.ndarray:

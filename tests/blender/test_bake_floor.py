@@ -50,7 +50,7 @@ def _planted(times, ankles, lowest):
             for s, o in (("l", "r"), ("r", "l"))}
 
 
-def _cmu_truth():
+def cmu_truth():
     """The walk's feet from the BVH's own animation (forward kinematics, root translation included)."""
     bvh = read_bvh(need_walk())
     world = bvh.world_rotations()
@@ -93,7 +93,7 @@ def take(request, tmp_path_factory):
     if request.param == "cmu_walk":
         need_walk()
         simulate_walk_take(path, seed=21)
-        planted, after = _cmu_truth(), PRELUDE_S + 1.0  # the prelude and its blend into the walk
+        planted, after = cmu_truth(), PRELUDE_S + 1.0  # the prelude and its blend into the walk
     else:
         simulate_to_take(None, SimulationOptions(rate_hz=100, seed=29), str(path))
         planted, after = _performance_truth(sk), 3.0  # after its T-pose and arms coming down
@@ -111,7 +111,7 @@ def _renamed(arm, source_preset, target_preset):
     return arm
 
 
-def _make_rig(kind, skeleton):
+def make_rig(kind, skeleton):
     if kind == "hanim":
         return armature.create_hanim_armature(skeleton)
     if kind == "bvh_importer":
@@ -130,25 +130,53 @@ def _make_rig(kind, skeleton):
     return _renamed(arm, "blender_metarig", "rigify_deform" if kind == "rigify_deform" else "mixamo")
 
 
+def foot_contact_points(arm, foot_bones):
+    """{side: (bone names, the sole under the ankle in the foot bone's own frame)} for the foot
+    bones {side: name}: the foot bone and its children, and the point straight below its head on
+    the rest floor (the feet's lowest rest point)."""
+    feet = {s: arm.data.bones[b] for s, b in foot_bones.items()}
+    names = {s: [b.name for b in [foot] + list(foot.children_recursive)] for s, foot in feet.items()}
+    floor = min(min(b.head_local[2], b.tail_local[2]) for s in names for n in names[s]
+                for b in [arm.data.bones[n]])
+    return {s: (names[s], feet[s].matrix_local.inverted() @ Vector((feet[s].head_local[0], feet[s].head_local[1], floor, 1.0)))
+            for s in feet}
+
+
+def lowest_now(arm, contact, foot_bones):
+    """{side: the lowest point of the evaluated foot now} (world z, rig units)."""
+    ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    m = ev.matrix_world
+    out = {}
+    for s, (names, sole) in contact.items():
+        z = [(m @ getattr(ev.pose.bones[n], end)).z for n in names for end in ("head", "tail")]
+        z.append((m @ (ev.pose.bones[foot_bones[s]].matrix @ sole)).z)
+        out[s] = min(z)
+    return out
+
+
 def _foot_heights(arm, result, frames):
     """{side: (K,) lowest point of the baked foot per frame, in the performer's metres}."""
-    feet = {s: arm.data.bones[result.mapping.bones[f"{s}_talocrural"]] for s in "lr"}
-    names = {s: [b.name for b in [foot] + list(foot.children_recursive)] for s, foot in feet.items()}
-    floor = min(min(b.head_local[2], b.tail_local[2]) for s in "lr" for n in names[s]
-                for b in [arm.data.bones[n]])
-    # The sole under each ankle in the foot bone's own frame (its rest: straight below its head).
-    soles = {s: foot.matrix_local.inverted() @ Vector((foot.head_local[0], foot.head_local[1], floor, 1.0))
-             for s, foot in feet.items()}
+    foot_bones = {s: result.mapping.bones[f"{s}_talocrural"] for s in "lr"}
+    contact = foot_contact_points(arm, foot_bones)
     out = {s: np.empty(len(frames)) for s in "lr"}
     for k, f in enumerate(frames):
         bpy.context.scene.frame_set(int(f))
-        ev = arm.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        m = ev.matrix_world
-        for s in "lr":
-            z = [(m @ getattr(ev.pose.bones[n], end)).z for n in names[s] for end in ("head", "tail")]
-            z.append((m @ (ev.pose.bones[feet[s].name].matrix @ soles[s])).z)
-            out[s][k] = min(z) / result.scale
+        for s, z in lowest_now(arm, contact, foot_bones).items():
+            out[s][k] = z / result.scale
     return out
+
+
+def planted_heights(heights, times, planted, rig, per_foot=10):
+    """The lowest points of the planted feet: heights {side: (K,)} at `times`, planted as
+    cmu_truth or _performance_truth give it (at least `per_foot` frames of each foot, and 10)."""
+    errors = []
+    for s in "lr":
+        t, still = planted[s]
+        on = np.interp(times, t, still.astype(float)) > 0.99
+        assert on.sum() >= per_foot, f"{rig}: too few planted frames of the {s} foot to check"
+        errors.append(np.abs(heights[s][on]))
+    assert sum(len(e) for e in errors) >= 10, f"{rig}: too few planted frames to check"
+    return np.concatenate(errors)
 
 
 @pytest.mark.parametrize("root_motion", ["none", "foot-contact"])
@@ -158,18 +186,12 @@ def test_the_feet_stand_on_the_floor_while_planted(scene, take, rig, root_motion
     addon_utils.enable("rigify", default_set=True)
     kind, motions, planted, after = take
     motion = motions[root_motion]
-    arm = _make_rig(rig, microcap.load_skeleton())
+    arm = make_rig(rig, microcap.load_skeleton())
     result = bake.bake_motion(arm, motion, "auto", action_name=f"{kind}, {root_motion}")
     times = np.arange(motion.times[0], motion.times[-1], 1.0 / FPS)
     pick = np.flatnonzero(times > after)  # every scene frame from there on
     heights = _foot_heights(arm, result, result.frame_start + pick)
-    errors = []
-    for s in "lr":
-        t, still = planted[s]
-        on = np.interp(times[pick], t, still.astype(float)) > 0.99
-        assert on.sum() >= 10, f"{rig}: too few planted frames of the {s} foot to check"
-        errors.append(np.abs(heights[s][on]))
-    err = np.concatenate(errors)
+    err = planted_heights(heights, times[pick], planted, rig)
     print(f"\n{kind} on {rig}, root motion {root_motion}: planted foot's lowest point above the floor "
           f"over {len(err)} frames: median {np.median(err) * 100:.1f} cm, worst {err.max() * 100:.1f} cm "
           f"(scale {result.scale:.3f}, {result.scale_from})")
@@ -184,7 +206,7 @@ def test_a_foot_stands_flat_where_the_performer_stands_flat(scene, rig):
     the vertical."""
     from microcap_blender import retarget
     sk = microcap.load_skeleton()
-    arm = _make_rig(rig, sk)
+    arm = make_rig(rig, sk)
     resolved = mapping.auto_detect(arm).mapping
     plan = retarget.plan(arm, resolved, sk, sk.joint_names, sk.rest_positions)
     pose = retarget.bone_world(retarget.frame_plan(plan), np.tile([0.0, 0.0, 0.0, 1.0], (1, len(sk.joint_names), 1)))

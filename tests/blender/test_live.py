@@ -24,10 +24,13 @@ from microcap_blender import armature, live
 from microcap_blender.errors import LiveError
 
 from bake_support import SceneGuard, angles_deg, expected_directions, need_walk, truth_directions
+from test_bake_floor import (FLOOR_M, PRELUDE_S, cmu_truth, foot_contact_points, lowest_now, make_rig,
+                             planted_heights)
 from live_support import drive, python_for_microcap, start_sender
 
 FPS = 30
 TOLERANCE_DEG = 2.0
+LIVE_FLOOR_M = 0.04  # test_live_walk_follows_the_solver: the known gap to FLOOR_M there
 
 
 @pytest.fixture
@@ -51,17 +54,18 @@ def bone_directions(arm, bones):
     return out
 
 
-def live_walk(tmp_path, restrict=True, seed=5):
-    """A live session on the H-Anim reference armature, the simulator streaming the walk: waits
-    for the stream, calibrates in its T-pose through a countdown the timer resolves, then drives
-    4 s of ticks. Returns what the tests compare: the bone directions and root bone locations
-    after every posed tick, the session (trace, calibration, mapping) and its final status."""
+def live_walk(tmp_path, restrict=True, seed=5, rig="hanim", record=None):
+    """A live session on the H-Anim reference armature (rig "hanim"; or test_bake_floor.make_rig's
+    `rig`, mapping auto), the simulator streaming the walk: waits for the stream, calibrates in
+    its T-pose through a countdown the timer resolves, then drives 4 s of ticks. Returns what the
+    tests compare: the bone directions and root bone locations after every posed tick (and
+    record(arm)'s), the session (trace, calibration, mapping) and its final status."""
     walk = need_walk()
     if python_for_microcap() is None:
         pytest.skip("no Python interpreter of Blender's version with numpy to run the simulator in")
-    arm = armature.create_hanim_armature()
-    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim", trace=True,
-                             restrict=restrict)
+    arm = armature.create_hanim_armature() if rig == "hanim" else make_rig(rig, microcap.load_skeleton())
+    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=microcap", "hanim" if rig == "hanim" else "auto",
+                             trace=True, restrict=restrict)
     assert bpy.app.timers.is_registered(live.tick)
     port = status["local_port"]
     assert status["running"] and not status["calibrated"] and port > 0
@@ -84,12 +88,14 @@ def live_walk(tmp_path, restrict=True, seed=5):
 
         bones = live._session.frame_plan.names
         live._session.trace.clear()  # from here on, one bone reading per posed tick
-        got, root_locations = [], []
+        got, root_locations, recorded = [], [], []
         root_bone = live._session.root_bone
 
         def after_tick(_k):
             got.append(bone_directions(arm, bones))
             root_locations.append(tuple(arm.pose.bones[root_bone].location))
+            if record is not None:
+                recorded.append(record(arm))
 
         drive(live.tick, 4.0, FPS, after_tick=after_tick)
         final = live.live_status()
@@ -100,12 +106,36 @@ def live_walk(tmp_path, restrict=True, seed=5):
     assert len(session.trace) == len(got) > 3 * FPS
     return types.SimpleNamespace(arm=arm, bones=bones, got=np.array(got), root_bone=root_bone,
                                  root_locations=root_locations, session=session, final=final,
-                                 truth_path=truth_path)
+                                 truth_path=truth_path, recorded=recorded)
+
+
+def tick_truth_times(run):
+    """(the simulation's ground truth, (ticks, sensors) the truth's time of the sample each
+    posed tick used, per sensor: from the counter it carried)."""
+    with np.load(run.truth_path) as f:
+        truth = {k: f[k] for k in f.files}
+    ids = [int(i) for i in truth["sensor_ids"]]
+    used = np.array([[dict(zip(t["sensor_id"].tolist(), t["counter"].tolist()))[i] for i in ids]
+                     for t in run.session.trace])                       # (ticks, sensors)
+    rows = {c: k for k, c in enumerate(truth["counter"][:, 0].tolist())}
+    assert (truth["counter"] == truth["counter"][:, :1]).all()  # one counter per instant
+    return truth, np.array([[truth["time_s"][rows[c]] for c in tick] for tick in used])
 
 
 def test_live_walk_follows_the_solver(scene, tmp_path):
+    """On the armature Blender's BVH importer builds (hips resting at the origin): every posed
+    tick's bones as the solver's own output, the root as the bake's (foot contact, the rig's
+    posed feet on the floor), and the planted feet on the floor within 2 cm."""
     threads_before = set(threading.enumerate())
-    run = live_walk(tmp_path)
+    heights = {}
+
+    def record(arm):  # the lowest point of each foot after a tick (rig units)
+        if not heights:
+            foot_bones = {s: live._session.mapping.mapped[f"{s}_talocrural"] for s in "lr"}
+            heights.update(bones=foot_bones, contact=foot_contact_points(arm, foot_bones))
+        return lowest_now(arm, heights["contact"], heights["bones"])
+
+    run = live_walk(tmp_path, rig="bvh_importer", record=record)
     arm, bones, got, root_bone, root_locations = run.arm, run.bones, run.got, run.root_bone, run.root_locations
     session, final = run.session, run.final
     trace, cal = session.trace, session.solver.calibration
@@ -133,18 +163,39 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
     assert err.max() < TOLERANCE_DEG
 
     # Root motion: the root bone walks as the bake's foot-contact root motion over the same
-    # solved frames would move it (the live path takes the same steps one tick at a time).
+    # solved frames would move it (the live path takes the same steps one tick at a time), at
+    # the bake's height (the rig's posed feet on the floor: retarget.feet_lift).
     from microcap_blender import retarget
     translations, _ = foot_contact_root_motion(skeleton, solved["world_rotations"],
                                                solved["world_positions"])
-    want_loc = retarget.root_location(session.plan, translations - translations[0])
-    live_loc = np.array(root_locations) - root_locations[0]
-    travel = np.linalg.norm(want_loc[-1, [0, 1]] - want_loc[0, [0, 1]])
+    plan = session.plan
+    lift = retarget.feet_lift(plan, retarget.bone_world(retarget.frame_plan(plan), solved["world_rotations"]))
+    want_loc = retarget.root_location(plan, translations - translations[0], lift)
+    up = retarget.root_location(plan, np.zeros((1, 3)), np.ones(1))[0]  # the vertical, unit
+    live_loc = np.array(root_locations)
+    live_loc -= live_loc[0] - (live_loc[0] @ up) * up  # the horizontal from where it started
+    travel = np.linalg.norm(want_loc[-1] - want_loc[0] - ((want_loc[-1] - want_loc[0]) @ up) * up)
     root_err = np.linalg.norm(live_loc - want_loc, axis=1)
     print(f"live root motion: {travel:.2f} m travelled in {len(trace) / FPS:.1f} s (bone '{root_bone}'), "
           f"worst difference from the batch foot-contact path {root_err.max() * 100:.2f} cm")
     assert travel > 0.3, "the walk did not move the root: nothing was compared"
     assert root_err.max() < 0.03
+
+    # The feet on the floor (the BVH importer's armature rests its hips at the origin): each
+    # planted foot's lowest point (test_bake_floor's, from the BVH's own animation). Known gap:
+    # the goal is 2 cm (FLOOR_M, which the bake meets on this rig), but live samples the first
+    # instant of a plant, where this rig's feet are 2.5-3.0 cm off: the simulated calibration
+    # pose holds the CMU left foot along LOA-1's 16 deg, 6 deg off the 10 deg it stands flat at
+    # in the walk (its rest pitch), and the rig's feet keep their rest pitch (retarget.py).
+    times = tick_truth_times(run)[1][:, 0]
+    scale, walking = plan.scale, times > PRELUDE_S + 1.0  # past the prelude's blend
+    lowest = {s: np.array([r[s] for r in run.recorded])[walking] / scale for s in "lr"}
+    # (4 s of ticks: the walk's strict plants there are mostly the left foot's)
+    floor = planted_heights(lowest, times[walking], cmu_truth(), "bvh_importer", per_foot=0)
+    print(f"live walk on the BVH importer's armature: planted foot's lowest point above the floor "
+          f"over {len(floor)} ticks: median {np.median(floor) * 100:.1f} cm, worst {floor.max() * 100:.1f} cm")
+    assert np.median(floor) < FLOOR_M and floor.max() < LIVE_FLOOR_M, \
+        f"a planted foot is {floor.max() * 100:.1f} cm off the floor"
     # The sample used is at most one sample period plus one tick old when its bone is set.
     assert lat["count"] > 1000 and lat["median"] < 1000 / FPS + 15 and lat["p99"] < 100
     assert final["state"] == "streaming" and all(s["rate_hz"] > 80 for s in final["sensors"])
@@ -223,15 +274,7 @@ def test_live_walk_follows_the_ground_truth(scene, tmp_path):
     itself: each mapped bone's world direction after every posed tick against the simulation's
     ground truth for the sample that tick used (the counter it carried), within 2 degrees."""
     run = live_walk(tmp_path, restrict=False, seed=7)
-    with np.load(run.truth_path) as f:
-        truth = {k: f[k] for k in f.files}
-    ids = [int(i) for i in truth["sensor_ids"]]
-    # The sample each tick used, per sensor: its counter, then its time in the truth.
-    used = np.array([[dict(zip(t["sensor_id"].tolist(), t["counter"].tolist()))[i] for i in ids]
-                     for t in run.session.trace])                       # (ticks, sensors)
-    rows = {c: k for k, c in enumerate(truth["counter"][:, 0].tolist())}
-    assert (truth["counter"] == truth["counter"][:, :1]).all()  # one counter per instant
-    times = np.array([[truth["time_s"][rows[c]] for c in tick] for tick in used])
+    truth, times = tick_truth_times(run)
     mapping = run.session.mapping.mapped
     order = [run.bones.index(b) for b in mapping.values()]
     skeleton = microcap.load_skeleton()
