@@ -166,16 +166,16 @@ def _foot_heights(arm, result, frames):
     return out
 
 
-def planted_heights(heights, times, planted, rig, per_foot=10):
+def planted_heights(heights, times, planted, rig, per_foot=10, total=10):
     """The lowest points of the planted feet: heights {side: (K,)} at `times`, planted as
-    cmu_truth or _performance_truth give it (at least `per_foot` frames of each foot, and 10)."""
+    cmu_truth or _performance_truth give it (at least `per_foot` frames of each foot, `total` in all)."""
     errors = []
     for s in "lr":
         t, still = planted[s]
         on = np.interp(times, t, still.astype(float)) > 0.99
         assert on.sum() >= per_foot, f"{rig}: too few planted frames of the {s} foot to check"
         errors.append(np.abs(heights[s][on]))
-    assert sum(len(e) for e in errors) >= 10, f"{rig}: too few planted frames to check"
+    assert sum(len(e) for e in errors) >= total, f"{rig}: too few planted frames to check"
     return np.concatenate(errors)
 
 

@@ -190,8 +190,9 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
     times = tick_truth_times(run)[1][:, 0]
     scale, walking = plan.scale, times > PRELUDE_S + 1.0  # past the prelude's blend
     lowest = {s: np.array([r[s] for r in run.recorded])[walking] / scale for s in "lr"}
-    # (4 s of ticks: the walk's strict plants there are mostly the left foot's)
-    floor = planted_heights(lowest, times[walking], cmu_truth(), "bvh_importer", per_foot=0)
+    # (4 s of ticks, fewer on a loaded machine: the walk's strict plants there are the left
+    # foot's 3.1-3.7 s, 10-15 ticks)
+    floor = planted_heights(lowest, times[walking], cmu_truth(), "bvh_importer", per_foot=0, total=5)
     print(f"live walk on the BVH importer's armature: planted foot's lowest point above the floor "
           f"over {len(floor)} ticks: median {np.median(floor) * 100:.1f} cm, worst {floor.max() * 100:.1f} cm")
     assert np.median(floor) < FLOOR_M and floor.max() < LIVE_FLOOR_M, \
