@@ -184,7 +184,7 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
     # The feet on the floor (the BVH importer's armature rests its hips at the origin): each
     # planted foot's lowest point (test_bake_floor's, from the BVH's own animation). Known gap:
     # the goal is 2 cm (FLOOR_M, which the bake meets on this rig), but live samples the first
-    # instant of a plant, where this rig's feet are 2.5-3.0 cm off: the simulated calibration
+    # instant of a plant, where this rig's feet were 1.3-3.0 cm off in four runs: the calibration
     # pose holds the CMU left foot along LOA-1's 16 deg, 6 deg off the 10 deg it stands flat at
     # in the walk (its rest pitch), and the rig's feet keep their rest pitch (retarget.py).
     times = tick_truth_times(run)[1][:, 0]
