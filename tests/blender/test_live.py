@@ -184,9 +184,9 @@ def test_live_walk_follows_the_solver(scene, tmp_path):
     # The feet on the floor (the BVH importer's armature rests its hips at the origin): each
     # planted foot's lowest point (test_bake_floor's, from the BVH's own animation). Known gap:
     # the goal is 2 cm (FLOOR_M, which the bake meets on this rig), but live samples the first
-    # instant of a plant, where this rig's feet were 1.3-3.0 cm off in four runs: the calibration
-    # pose holds the CMU left foot along LOA-1's 16 deg, 6 deg off the 10 deg it stands flat at
-    # in the walk (its rest pitch), and the rig's feet keep their rest pitch (retarget.py).
+    # instant of a plant, where this rig's feet were 1.3-3.0 cm off in four runs: the simulated
+    # calibration pose holds the CMU left foot along LOA-1's 16 deg, 6 deg off the 10 deg it
+    # stands flat at in the walk (its rest pitch), and the rig's feet keep their rest pitch.
     times = tick_truth_times(run)[1][:, 0]
     scale, walking = plan.scale, times > PRELUDE_S + 1.0  # past the prelude's blend
     lowest = {s: np.array([r[s] for r in run.recorded])[walking] / scale for s in "lr"}
