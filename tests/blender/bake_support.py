@@ -84,11 +84,38 @@ def slerp_at(sample_times, rotations, times):
     return out
 
 
+FEET = ("l_talocrural", "r_talocrural")
+
+
+def foot_rest_direction(arm, bone, segment_direction):
+    """A foot bone's rest direction as the bake aligns it (H-Anim frame, unit): the bone's own
+    rest direction (its pitch: the sole stays flat) turned about the vertical to the horizontal
+    heading of `segment_direction` (H-Anim frame), with microcap.quat (not retarget.py)."""
+    y_b = np.array(arm.data.bones[bone].matrix_local.col[1][:3], np.float64)
+    y = np.array([y_b[0], y_b[2], -y_b[1]])  # Blender -> H-Anim
+    d = np.asarray(segment_direction, np.float64)
+    yaw = math.atan2(d[0], d[2]) - math.atan2(y[0], y[2])  # about H-Anim's +Y (up)
+    turn = np.array([0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2)], np.float32)
+    return quat.rotate(turn, y.astype(np.float32))
+
+
+def _smallest_rotation(a, b):
+    """The x y z w rotation taking unit vector a onto b about the axis perpendicular to both."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    axis = np.cross(a, b)
+    n = float(np.linalg.norm(axis))
+    if n < 1e-9:
+        return np.float32([0, 0, 0, 1])
+    half = math.atan2(n, float(a @ b)) / 2
+    return np.float32(list(axis / n * math.sin(half)) + [math.cos(half)])
+
+
 def expected_directions(motion, skeleton, arm, bones, times):
     """(K, N, 3) unit world directions (Blender frame) the mapped bones {joint: bone} should
     have: the solver's world rotation times the H-Anim segment's rest direction (joint frame X),
-    into Blender's frame; for joints without a segment direction, the bone's own rest
-    direction turned by the joint's world rotation (in Blender's frame)."""
+    into Blender's frame (for a foot, foot_rest_direction of it); for joints without a segment
+    direction, the bone's own rest direction turned by the joint's world rotation (in Blender's
+    frame)."""
     names = list(motion.joint_names)
     frames = np.asarray(skeleton.joint_frames, np.float32)
     frameless = loa1_frameless()
@@ -104,6 +131,8 @@ def expected_directions(motion, skeleton, arm, bones, times):
             d = quat.rotate(q, np.broadcast_to(y_hanim, (len(q), 3)).copy())
         else:
             x = quat.rotate(frames[j], np.float32([1, 0, 0]))
+            if joint in FEET:
+                x = foot_rest_direction(arm, bone, x)
             d = quat.rotate(q, np.broadcast_to(x, (len(q), 3)).copy())
         d = to_blender(d)
         out[:, n] = d / np.linalg.norm(d, axis=-1, keepdims=True)
@@ -114,7 +143,9 @@ def truth_directions(truth, skeleton, arm, bones, times):
     """(K, N, 3) unit world directions the mapped bones {joint: bone} have in the simulated
     performance itself (the ground truth, independent of the solver): the BVH joint's world
     rotation (truth["segment_orientation"] of the sensor on the joint's H-Anim segment, slerped
-    at `times`) turning the BVH bone's rest direction (truth["segment_rest_direction"]); for
+    at `times`) turning the BVH bone's rest direction (truth["segment_rest_direction"]; a foot:
+    the rig's foot as the bake aligns it, foot_rest_direction, turned by the smallest rotation
+    taking H-Anim's segment direction onto the BVH's); for
     joints without a segment direction (humanoid_root, sacroiliac) turning the bone's own rest
     direction, as the bake does. humanoid_root's segment (sacrum) carries no sensor: H-Anim's
     root and pelvis are one rigid piece under the pelvis sensor (the BVH's Hips), so it takes
@@ -123,6 +154,7 @@ def truth_directions(truth, skeleton, arm, bones, times):
     segment_of = dict(zip(names, skeleton.segment_names))
     sensed = [str(s) for s in truth["segments"]]
     frameless = loa1_frameless()
+    frames = np.asarray(skeleton.joint_frames, np.float32)
     q_all = slerp_at(truth["time_s"], truth["segment_orientation"], times)
     to_world = np.array(arm.matrix_world.to_3x3(), np.float64)
     out = np.empty((len(times), len(bones), 3))
@@ -137,6 +169,9 @@ def truth_directions(truth, skeleton, arm, bones, times):
             rest_dir = np.array([y_b[0], y_b[2], -y_b[1]], np.float32)  # Blender -> H-Anim
         else:
             rest_dir = np.asarray(truth["segment_rest_direction"][s], np.float32)
+            if joint in FEET:  # the rig's foot as the bake aligns it, taken into the truth's rest
+                d = quat.rotate(frames[names.index(joint)], np.float32([1, 0, 0]))
+                rest_dir = quat.rotate(_smallest_rotation(d, rest_dir), foot_rest_direction(arm, bone, d))
         d = quat.rotate(q, np.broadcast_to(rest_dir, (len(q), 3)).copy())
         d = to_blender(d) @ to_world.T
         out[:, n] = d / np.linalg.norm(d, axis=-1, keepdims=True)
