@@ -436,12 +436,39 @@ class MICROCAP_OT_add_hanim_armature(_MicroCapOperator, bpy.types.Operator):
         return f"added '{obj.name}'"
 
 
+class MICROCAP_OT_warning_detail(bpy.types.Operator):
+    """The full text behind one of the panel's short lines (a kind of warning, a sensor's row):
+    its tooltip, and on a click the same text in Blender's report (the Info editor keeps it)"""
+    bl_idname = "microcap.warning_detail"
+    bl_label = "Warning Detail"
+    bl_options = {"INTERNAL"}
+
+    key: StringProperty(name="Key", default="", options={"HIDDEN", "SKIP_SAVE"},
+                        description="panel_messages.detail's key: kind:KIND, note:N or sensor:ID")
+
+    @classmethod
+    def description(cls, _context, properties):
+        return _warning_detail(properties.key) or "No warning"
+
+    def execute(self, _context):
+        text = _warning_detail(self.key)
+        for line in text.splitlines():
+            self.report({"WARNING"}, line)
+        return {"FINISHED"}
+
+
+def _warning_detail(key: str) -> str:
+    from . import panel_messages
+    return panel_messages.detail(live.live_status(), key, live.STALE_S)
+
+
 classes = (MICROCAP_OT_live_start, MICROCAP_OT_live_stop, MICROCAP_OT_calibrate,
            MICROCAP_OT_calibrate_cancel, MICROCAP_OT_heading_reset, MICROCAP_OT_reset_headings, MICROCAP_OT_nudge,
            MICROCAP_OT_record_start, MICROCAP_OT_record_stop, MICROCAP_OT_bake,
            MICROCAP_OT_assign_sensors,
            MICROCAP_OT_mapping_detect, MICROCAP_OT_mapping_load, MICROCAP_OT_mapping_save,
-           MICROCAP_OT_split_polygon_groups, MICROCAP_OT_export_mesh_cache, MICROCAP_OT_add_hanim_armature)
+           MICROCAP_OT_split_polygon_groups, MICROCAP_OT_export_mesh_cache, MICROCAP_OT_add_hanim_armature,
+           MICROCAP_OT_warning_detail)
 
 
 # Blender's own helper: registers in order, unregisters in reverse.

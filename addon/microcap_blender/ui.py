@@ -2,15 +2,60 @@
 """The 3D view sidebar (N panel), tab "MicroCap": Live (source, armature, start / stop),
 Mapping (auto-detect or load a preset into a joint -> bone table, edit it, save it as a preset),
 Calibrate (pose, countdown, heading reset, Reset Headings for sensors without a shared world,
-nudge), Sensors (per sensor: rate, missing, age, latency, calibration quality, and for per-sensor
-worlds heading offset and drift; per SlimeVR tracker: link, battery, last reconnect, details), Record & Bake, and Deform (split polygon groups, export the
+nudge), Sensors (per sensor: its segment with its state's icon, its state in a word, its rate,
+or for per-sensor worlds its heading offset and drift; its missing count, age, latency and every
+warning about it in its tooltip; per SlimeVR tracker: link, battery, last reconnect, details), Record & Bake, and Deform (split polygon groups, export the
 take's deformed mesh as a point cache). Drawing only reads live.live_status() and the
-scene's settings; every button is an operator of operators.py."""
+scene's settings; every button is an operator of operators.py. Text is made to fit the sidebar
+(panel_messages, measured with blf): the session's warnings one line per kind under the Live box,
+each line's and each sensor row's full text in its tooltip."""
 from __future__ import annotations
 
 import bpy
 
-from . import core, live
+from . import core, live, panel_messages
+
+# How much narrower than the sidebar a line's text must be for Blender not to clip it (pixels at
+# UI scale 1), measured on Blender 3.4's default sidebar (229 px with its tabs: a label in a box
+# clips past 141 px of text, a line with an icon past 129 px); the panel's lines are made to fit.
+TEXT_INSET_PX = 88
+ICON_TEXT_INSET_PX = 104
+
+
+def text_fits(context, icon: bool):
+    """panel_messages' `fits` for this sidebar: the text measured with Blender's UI font (blf) at
+    the UI scale, against the region's width (the default sidebar's without a region: a panel
+    drawn outside a window)."""
+    import blf
+    prefs = context.preferences
+    scale = getattr(prefs.system, "ui_scale", None) or prefs.view.ui_scale * prefs.system.pixel_size
+    styles = prefs.ui_styles
+    points = styles[0].widget.points if len(styles) else 11.0
+    region = getattr(context, "region", None)
+    width = region.width if region is not None and region.type == "UI" else panel_messages.SIDEBAR_DEFAULT_PX * scale
+    room = width - (ICON_TEXT_INSET_PX if icon else TEXT_INSET_PX) * scale
+
+    def fits(text: str) -> bool:
+        blf.size(0, points * scale)
+        return blf.dimensions(0, text)[0] <= room
+    return fits
+
+
+def draw_text(layout, text: str, fits, icon: str = "NONE") -> None:
+    """`text` wrapped into labels that fit (panel_messages.wrap), the icon on the first."""
+    for n, line in enumerate(panel_messages.wrap(text, fits)):
+        layout.label(text=line, icon=icon if n == 0 else "NONE")
+
+
+def draw_warnings(layout, context, status: dict) -> None:
+    """One line per kind of warning (panel_messages.warning_lines), each a flat button whose
+    tooltip (and, clicked, Blender's report) gives the full text."""
+    lines = panel_messages.warning_lines(status, text_fits(context, icon=True), live.STALE_S)
+    column = layout.column(align=True)
+    for line in lines:
+        row = column.row()
+        row.alignment = "LEFT"
+        row.operator("microcap.warning_detail", text=line.text, icon=line.icon, emboss=False).key = line.key
 
 
 class _Panel:
@@ -40,20 +85,22 @@ class MICROCAP_PT_live(_Panel, bpy.types.Panel):
         col.prop(st, "worlds")
         if status["running"]:
             layout.operator("microcap.live_stop", icon="PAUSE")
-            box = layout.box()
-            box.label(text=f"{status['state']}: {status['url']}")
-            box.label(text=f"'{status['armature']}' ({status['mapping']}), {status['fps']:g} fps")
+            fits = text_fits(context, icon=False)
+            box = layout.box().column(align=True)
+            # The source and armature are in the fields above (their tooltips hold them whole).
+            draw_text(box, f"{status['state']}, {status['fps']:g} fps, {status['mapping']} mapping", fits)
             work, lat = status["work_ms"], status["latency_ms"]
             if work["count"]:
-                box.label(text=f"work/tick {work['median']:.2f} ms (p99 {work['p99']:.2f})")
+                draw_text(box, f"tick {work['median']:.2f} ms (p99 {work['p99']:.2f})", fits)
             if lat["count"]:
-                box.label(text=f"latency {lat['median']:.1f} ms (p99 {lat['p99']:.1f})")
+                draw_text(box, f"latency {lat['median']:.1f} ms (p99 {lat['p99']:.1f})", fits)
             if status["message"]:
-                box.label(text=status["message"])
+                draw_text(box, status["message"], fits)
+            draw_warnings(layout, context, status)
         else:
             layout.operator("microcap.live_start", icon="PLAY")
             if status["message"]:
-                layout.label(text=status["message"], icon="INFO")
+                draw_text(layout, status["message"], text_fits(context, icon=True), icon="INFO")
 
 
 class MICROCAP_PT_mapping(_Panel, bpy.types.Panel):
@@ -114,8 +161,6 @@ class MICROCAP_PT_calibrate(_Panel, bpy.types.Panel):
         box.prop(st, "nudge_axis")
         box.prop(st, "nudge_degrees")
         box.operator("microcap.nudge")
-        for w in status.get("warnings", [])[:4]:
-            layout.label(text=w, icon="ERROR")
 
 
 class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
@@ -129,20 +174,27 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
             self._draw_take(context)
             return
         own = status.get("worlds") == "per-sensor"
-        heads = ("Sensor", "Rate", "Missing", "Age", "Latency", "Quality") + (("Heading", "Drift") if own else ())
-        grid = self.layout.grid_flow(columns=len(heads), row_major=True, align=True)
-        for head in heads:
-            grid.label(text=head)
+        # Few columns, so they fit the default sidebar: the sensor (its state's icon and its
+        # segment) and its state in a word; its rate, missing, age, latency and every warning
+        # about it in full are its name's tooltip. Own worlds: heading and drift for the rate.
+        heads = ("Sensor", "State") + (("Heading", "Drift") if own else ("Rate",))
+        column = self.layout.column(align=True)
+        for cell, head in zip(_table_row(column, len(heads)), heads):
+            cell.label(text=head)
+        rows = {r["sensor_id"]: r for r in panel_messages.sensor_rows(status, live.STALE_S)}
         for s in status["sensors"]:
-            grid.label(text=f"{s['sensor_id']} {s['segment'] or '-'}")
-            grid.label(text=f"{s['rate_hz']:.0f} Hz")
-            grid.label(text=str(s["missing"]))
-            grid.label(text=f"{s['age_s'] * 1000:.0f} ms" if s["age_s"] >= 0 else "-")
-            grid.label(text=f"{s['latency_ms']:.1f} ms" if s["latency_ms"] is not None else "-")
-            grid.label(text=s["quality"])
+            row = rows[s["sensor_id"]]
+            texts = [row["state"]]
             if own:
-                grid.label(text=f"{s['heading_deg']:+.1f}°" if s["heading_deg"] is not None else "-")
-                grid.label(text=f"{s['drift_deg_per_min']:+.1f}°/min" if s["drift_deg_per_min"] is not None else "-")
+                texts.append(f"{s['heading_deg']:+.1f}°" if s["heading_deg"] is not None else "-")
+                texts.append(f"{s['drift_deg_per_min']:+.1f}°/min" if s["drift_deg_per_min"] is not None else "-")
+            else:
+                texts.append(f"{s['rate_hz']:.0f} Hz")
+            first, *cells = _table_row(column, len(heads))
+            first.operator("microcap.warning_detail", text=row["label"], icon=row["icon"],
+                           emboss=False).key = f"sensor:{s['sensor_id']}"
+            for cell, text in zip(cells, texts):
+                cell.label(text=text)
         if status["connections"]:  # devices that keep a connection: SlimeVR trackers
             box = self.layout.box()
             table = box.grid_flow(columns=4, row_major=True, align=True)
@@ -170,6 +222,18 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
         column.scale_y = 0.8
         for line in st.assign_report.splitlines()[:16]:
             column.label(text=line)
+
+
+def _table_row(layout, count: int) -> list:
+    """The `count` cells of one Sensors table row: the first half of the width, the others
+    sharing the rest alike (nested splits: each takes its share of what is left)."""
+    split = layout.split(factor=0.5, align=True)
+    cells, rest = [split.row(align=True)], split
+    for n in range(1, count - 1):
+        rest = rest.split(factor=1.0 / (count - n), align=True)
+        cells.append(rest.row(align=True))
+    cells.append(rest.row(align=True))
+    return cells
 
 
 class MICROCAP_PT_record(_Panel, bpy.types.Panel):

@@ -31,6 +31,16 @@ class Layout:
     def column(self, **_kwargs):
         return Layout(self.labels)
 
+    def row(self, **_kwargs):
+        return Layout(self.labels)
+
+    def split(self, **_kwargs):
+        return Layout(self.labels)
+
+    def operator(self, _idname, text="", icon="NONE", **_kwargs):
+        self.labels.append(text)  # a flat button standing for a label (with a tooltip)
+        return type("OperatorProperties", (), {})()
+
     def __setattr__(self, name, value):
         object.__setattr__(self, name, value)  # scale_y and the like
 
