@@ -8,7 +8,7 @@ Enables the add-on, adds the H-Anim reference armature and starts live driving i
 every default suit sensor assigned (the simulator sends only some of them), calibrates on a second
 of walking (so the sensors moved in the pose), and saves the 3D view's sidebar, open on the
 MicroCap tab with the Sensors panel open, cropped to the sidebar. --status writes the warning
-lines as panel_messages made them, with each one's width measured against the room it had.
+lines as panel_messages made them, each one's width (blf) beside the room it had (room_px).
 
 Blender 3.4 has no Region.active_panel_category: the tab is clicked (Window.event_simulate, hence
 --enable-event-simulate) until the Live panel draws."""
@@ -141,7 +141,7 @@ def watch():
         live.calibrate_now("tpose", 1.0)
         state["calibrated"] = time.monotonic()
         say(live.live_status()["message"])
-    if state["calibrated"] and on_tab and time.monotonic() - state["calibrated"] > 1.5:
+    if state["calibrated"] and on_tab and time.monotonic() - state["calibrated"] > 4.0:
         finish(live.live_status())
         return None
     return 0.1
@@ -171,12 +171,16 @@ def finish(status):
     bpy.ops.screen.screenshot(filepath=out)
     crop_to_sidebar(out, region)
     if args.status:
+        import blf
         context = type("Context", (), {"preferences": bpy.context.preferences, "region": region})()
-        fits = ui.text_fits(context, icon=True)
-        lines = panel_messages.warning_lines(status, fits, live.STALE_S)
+        lines = panel_messages.warning_lines(status, ui.text_fits(context, icon=True), live.STALE_S)
+        scale = bpy.context.preferences.system.ui_scale
+        blf.size(0, bpy.context.preferences.ui_styles[0].widget.points * scale)
         with open(args.status, "w") as f:
             json.dump({"blender": bpy.app.version_string, "region_width": region.width,
-                       "lines": [{"text": line.text, "fits": fits(line.text), "key": line.key,
+                       "room_px": region.width - ui.ICON_TEXT_INSET_PX * scale,
+                       "lines": [{"text": line.text, "width_px": blf.dimensions(0, line.text)[0],
+                                  "key": line.key,
                                   "detail": panel_messages.detail(status, line.key, live.STALE_S)}
                                  for line in lines],
                        "warnings": status["warnings"], "message": status["message"]}, f, indent=1)

@@ -33,7 +33,7 @@ KINDS: Tuple[Tuple[str, str, Tuple[str, ...]], ...] = (
     ("upside_down", r"upside down", ("upside down?", "upside down")),
     ("off_mounting", r"from (its )?expected mounting", ("far from their mounting", "off mounting")),
     ("swapped", r"look swapped", ("look swapped", "swapped")),
-    ("off_rig", r"which rig .* does not have", ("not on the rig: ignored", "not on the rig")),
+    ("off_rig", r"which rig .* does not have", ("not on the rig: ignored", "off rig")),
     ("clock", r"device clock", ("clock worked around", "clock")),
     ("step", r"guided step did not turn", ("step did not turn them", "step")),
     ("heading", r"heading|hardly moved against", ("heading not pinned", "heading")),
@@ -262,7 +262,7 @@ def _state(sensor: dict, kinds: List[str]) -> str:
     if kinds:
         return dict((k, f[-1]) for k, _, f in KINDS)[kinds[0]]
     quality = sensor.get("quality", "")
-    return "ok" if quality == "good" else quality
+    return {"good": "ok", "not calibrated": "uncalibrated", "not assigned": "unassigned"}.get(quality, quality)
 
 
 def sensor_rows(status: dict, stale_s: float = 0.2) -> List[dict]:

@@ -2,8 +2,8 @@
 """The 3D view sidebar (N panel), tab "MicroCap": Live (source, armature, start / stop),
 Mapping (auto-detect or load a preset into a joint -> bone table, edit it, save it as a preset),
 Calibrate (pose, countdown, heading reset, Reset Headings for sensors without a shared world,
-nudge), Sensors (per sensor: its segment with its state's icon, its state in a word, its rate,
-or for per-sensor worlds its heading offset and drift; its missing count, age, latency and every
+nudge), Sensors (per sensor: its segment with its state's icon, and its state in a word, or for
+per-sensor worlds its heading offset and drift; its rate, missing count, age, latency and every
 warning about it in its tooltip; per SlimeVR tracker: link, battery, last reconnect, details), Record & Bake, and Deform (split polygon groups, export the
 take's deformed mesh as a point cache). Drawing only reads live.live_status() and the
 scene's settings; every button is an operator of operators.py. Text is made to fit the sidebar
@@ -175,22 +175,23 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
             return
         own = status.get("worlds") == "per-sensor"
         # Few columns, so they fit the default sidebar: the sensor (its state's icon and its
-        # segment) and its state in a word; its rate, missing, age, latency and every warning
-        # about it in full are its name's tooltip. Own worlds: heading and drift for the rate.
-        heads = ("Sensor", "State") + (("Heading", "Drift") if own else ("Rate",))
+        # segment) and its state in a word, or with per-sensor worlds its heading offset and
+        # drift; its rate, missing, age, latency and every warning about it in full are its
+        # name's tooltip.
+        heads = ("Sensor",) + (("Heading", "Drift") if own else ("State",))
         column = self.layout.column(align=True)
         for cell, head in zip(_table_row(column, len(heads)), heads):
             cell.label(text=head)
         rows = {r["sensor_id"]: r for r in panel_messages.sensor_rows(status, live.STALE_S)}
         for s in status["sensors"]:
             row = rows[s["sensor_id"]]
-            texts = [row["state"]]
             if own:
-                texts.append(f"{s['heading_deg']:+.1f}°" if s["heading_deg"] is not None else "-")
-                texts.append(f"{s['drift_deg_per_min']:+.1f}°/min" if s["drift_deg_per_min"] is not None else "-")
+                texts = [f"{s['heading_deg']:+.1f}°" if s["heading_deg"] is not None else "-",
+                         f"{s['drift_deg_per_min']:+.1f}°/min" if s["drift_deg_per_min"] is not None else "-"]
             else:
-                texts.append(f"{s['rate_hz']:.0f} Hz")
+                texts = [row["state"]]
             first, *cells = _table_row(column, len(heads))
+            first.alignment = "LEFT"
             first.operator("microcap.warning_detail", text=row["label"], icon=row["icon"],
                            emboss=False).key = f"sensor:{s['sensor_id']}"
             for cell, text in zip(cells, texts):
@@ -225,9 +226,10 @@ class MICROCAP_PT_sensors(_Panel, bpy.types.Panel):
 
 
 def _table_row(layout, count: int) -> list:
-    """The `count` cells of one Sensors table row: the first half of the width, the others
-    sharing the rest alike (nested splits: each takes its share of what is left)."""
-    split = layout.split(factor=0.5, align=True)
+    """The `count` cells of one Sensors table row: the first 0.6 of the width (an icon and a
+    segment's name), the others sharing the rest alike (nested splits: each takes its share of
+    what is left)."""
+    split = layout.split(factor=0.6 if count == 2 else 0.44, align=True)
     cells, rest = [split.row(align=True)], split
     for n in range(1, count - 1):
         rest = rest.split(factor=1.0 / (count - n), align=True)

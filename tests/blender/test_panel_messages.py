@@ -129,7 +129,7 @@ def test_the_full_text_stays_in_the_tooltip_and_the_table(monkeypatch):
     assert labels == [line.text for line in lines]
     labels = []
     ui.MICROCAP_PT_sensors.draw(type("Panel", (), {"layout": Layout(labels)})(), bpy.context)
-    assert labels[:3] == ["Sensor", "State", "Rate"] and labels.count("moved") == 12
+    assert labels[:2] == ["Sensor", "State"] and labels.count("moved") == 12
     assert "lost" in labels and "l_forearm" in labels
 
 

@@ -19,7 +19,7 @@ CLASSES = ("MicroCapJointBone", "MicroCapSettings", "MicroCapPreferences", "MICR
            "MICROCAP_OT_assign_sensors",
            "MICROCAP_OT_mapping_detect", "MICROCAP_OT_mapping_load", "MICROCAP_OT_mapping_save",
            "MICROCAP_OT_split_polygon_groups", "MICROCAP_OT_export_mesh_cache",
-           "MICROCAP_OT_add_hanim_armature", "MICROCAP_PT_live", "MICROCAP_PT_mapping", "MICROCAP_PT_calibrate",
+           "MICROCAP_OT_add_hanim_armature", "MICROCAP_OT_warning_detail", "MICROCAP_PT_live", "MICROCAP_PT_mapping", "MICROCAP_PT_calibrate",
            "MICROCAP_PT_sensors", "MICROCAP_PT_record", "MICROCAP_PT_deform")
 
 
