@@ -90,10 +90,12 @@ class MICROCAP_PT_live(_Panel, bpy.types.Panel):
             # The source and armature are in the fields above (their tooltips hold them whole).
             draw_text(box, f"{status['state']}, {status['fps']:g} fps, {status['mapping']} mapping", fits)
             work, lat = status["work_ms"], status["latency_ms"]
+            # Short enough for one line each: a line count changing from one redraw to the next
+            # leaves the sub-panels below a redraw behind (drawn over the last lines).
             if work["count"]:
-                draw_text(box, f"tick {work['median']:.2f} ms (p99 {work['p99']:.2f})", fits)
+                draw_text(box, f"tick {work['median']:.1f} ms, p99 {work['p99']:.0f}", fits)
             if lat["count"]:
-                draw_text(box, f"latency {lat['median']:.1f} ms (p99 {lat['p99']:.1f})", fits)
+                draw_text(box, f"latency {lat['median']:.1f} ms, p99 {lat['p99']:.0f}", fits)
             if status["message"]:
                 draw_text(box, status["message"], fits)
             draw_warnings(layout, context, status)
