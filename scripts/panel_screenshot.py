@@ -59,11 +59,15 @@ def say(message):
     print(f"panel_screenshot: {message}", flush=True)
 
 
-def fail(message):
-    say(message)
+def write_status(status: dict) -> None:
     if args.status:
         with open(args.status, "w") as f:
-            json.dump({"error": message}, f)
+            json.dump(status, f, indent=1)
+
+
+def fail(message):
+    say(message)
+    write_status({"error": message})
     bpy.ops.wm.quit_blender()
 
 
@@ -176,14 +180,13 @@ def finish(status):
         lines = panel_messages.warning_lines(status, ui.text_fits(context, icon=True), live.STALE_S)
         scale = bpy.context.preferences.system.ui_scale
         blf.size(0, bpy.context.preferences.ui_styles[0].widget.points * scale)
-        with open(args.status, "w") as f:
-            json.dump({"blender": bpy.app.version_string, "region_width": region.width,
-                       "room_px": region.width - ui.ICON_TEXT_INSET_PX * scale,
-                       "lines": [{"text": line.text, "width_px": blf.dimensions(0, line.text)[0],
-                                  "key": line.key,
-                                  "detail": panel_messages.detail(status, line.key, live.STALE_S)}
-                                 for line in lines],
-                       "warnings": status["warnings"], "message": status["message"]}, f, indent=1)
+        write_status({"blender": bpy.app.version_string, "region_width": region.width,
+                      "room_px": region.width - ui.ICON_TEXT_INSET_PX * scale,
+                      "lines": [{"text": line.text, "width_px": blf.dimensions(0, line.text)[0],
+                                 "key": line.key,
+                                 "detail": panel_messages.detail(status, line.key, live.STALE_S)}
+                                for line in lines],
+                      "warnings": status["warnings"], "message": status["message"]})
     say(f"screenshot: {out} ({os.path.getsize(out)} bytes)")
     live.stop_live()
     bpy.ops.wm.quit_blender()
