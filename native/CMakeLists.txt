@@ -28,6 +28,7 @@ microcap_library(microcap_body
   src/body/jacobian.cpp
   src/body/key_reduction.cpp
   src/body/euler.cpp
+  src/body/pose_map.cpp
 )
 target_link_libraries(microcap_body PUBLIC glm::glm microcap_simd PRIVATE nlohmann_json::nlohmann_json)
 
@@ -56,6 +57,8 @@ microcap_library(microcap_protocols
   src/protocols/slimevr.cpp
   src/protocols/hid_descriptor.cpp
   src/protocols/hid_orientation.cpp
+  src/protocols/vmc.cpp
+  src/protocols/pose_skeletons.cpp
 )
 target_link_libraries(microcap_protocols PUBLIC microcap_body)
 
@@ -91,6 +94,7 @@ if(MICROCAP_PYTHON)
     bindings/bind_body.cpp
     bindings/bind_solve.cpp
     bindings/bind_source.cpp
+    bindings/bind_pose.cpp
     bindings/bind_take.cpp
     bindings/bind_skin.cpp
     bindings/bind_text.cpp

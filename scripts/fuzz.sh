@@ -30,7 +30,7 @@ case "$out" in *"no work to do"*) ;; *) [ -z "$out" ] || echo "$out" ;; esac
 mkdir -p "$dir/crashes"
 
 # decoder_fuzzer: the first input byte picks the protocol (index in microcap::protocols():
-# 0 microcap, 1 xbus, 2 bno08x-rvc, 3 slimevr).
+# 0 microcap, 1 xbus, 2 bno08x-rvc, 3 slimevr, 4 vmc).
 corpus=$dir/corpus
 mkdir -p "$corpus"
 shared=../shared/data/xsens_xbus
@@ -39,6 +39,13 @@ for t in testdata1 testdata5; do
 done
 example=$(sed -n 's/^Example frame: `\(.*\)`$/\1/p' docs/protocol.md)
 { printf '\000'; for b in $example; do printf "\\x$b"; done; } >"$corpus/microcap-example"
+# vmc: an OSC bundle of a frame as the simulator's performer sends it (a nested bundle around it).
+PYTHONPATH=build/python /usr/bin/python3 -c '
+import sys, numpy, microcap
+from microcap import vmc_performer as v
+sk = microcap.load_skeleton()
+frame = v.Humanoid(sk).bundle(numpy.tile(numpy.float32([0, 0, 0, 1]), (len(sk), 1)), time_s=1.5)
+sys.stdout.buffer.write(b"\004" + v.osc_bundle([frame]))' >"$corpus/vmc-frame"
 
 # take_fuzzer: takes as the recorder writes them, from the Python package setup.sh just built.
 take_corpus=$dir/corpus-take

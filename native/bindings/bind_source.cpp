@@ -41,7 +41,7 @@ class SampleColumns final : public SampleSink {
     py::array_t<double> time(n);
     py::array_t<std::int64_t> arrival(n), sequence(n);
     FloatArray orientation({n, py::ssize_t(4)}), acceleration({n, py::ssize_t(3)}),
-        rate({n, py::ssize_t(3)});
+        rate({n, py::ssize_t(3)}), position({n, py::ssize_t(3)});
     for (py::ssize_t i = 0; i < n; ++i) {
       const SensorSample& s = samples_[std::size_t(i)];
       sensor.mutable_at(i) = s.sensor_id;
@@ -54,6 +54,7 @@ class SampleColumns final : public SampleSink {
       quats(orientation)[i] = s.orientation;
       vecs(acceleration)[i] = s.acceleration;
       vecs(rate)[i] = s.angular_rate;
+      vecs(position)[i] = s.position;
     }
     samples_.clear();
     py::dict d;
@@ -64,6 +65,7 @@ class SampleColumns final : public SampleSink {
     d["orientation"] = orientation;
     d["acceleration"] = acceleration;
     d["angular_rate"] = rate;
+    d["position"] = position;  // a pose source's bone (fields kPose | kPosition)
     d["status"] = status;
     d["fields"] = fields;
     d["sequence"] = sequence;
@@ -81,6 +83,7 @@ py::dict stats_dict(const DecodeStats& st) {
   d["samples"] = st.samples;
   d["other_messages"] = st.other_messages;
   d["garbage_bytes"] = st.garbage_bytes;
+  d["last_problem"] = std::string(st.problem());
   py::dict dropped;
   for (std::size_t r = 0; r < st.dropped.size(); ++r) dropped[to_string(DropReason(r))] = st.dropped[r];
   d["dropped"] = dropped;
@@ -247,8 +250,10 @@ void bind_decoders(py::module_& m) {
          "Decodes `data`; returns the completed samples as arrays: sensor_id, counter, "
          "device_time_s, orientation (N, 4) x y z w, acceleration, angular_rate, status, fields.")
       .def_property_readonly("protocol", [](const PyDecoder& self) { return self.decoder->protocol(); })
-      .def_property_readonly("stats", [](const PyDecoder& self) { return stats_dict(self.decoder->stats()); },
-                             "Bytes, frames, samples, other messages and drops by reason so far.");
+      .def_property_readonly("stats", [](const PyDecoder& self) {
+        return stats_dict(self.decoder->stats());
+      }, "Bytes, frames, samples, other messages and drops by reason so far, and last_problem: "
+         "the last drop in words where the decoder says more than its reason.");
 
   py::class_<Source>(m, "Source",
       "A sensor source named by a URL (udp://HOST:PORT, serial:///dev/tty..., file://PATH, with "

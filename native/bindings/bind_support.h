@@ -28,6 +28,7 @@ void bind_quat(py::module_& m);    // bind_quat.cpp: the quat submodule
 void bind_body(py::module_& m);    // bind_body.cpp: Skeleton, kinematics, restriction, Jacobian
 void bind_solve(py::module_& m);   // bind_solve.cpp: calibrate, solve, filter_orientations
 void bind_source(py::module_& m);  // bind_source.cpp: protocols, Decoder, Source, device discovery
+void bind_pose(py::module_& m);    // bind_pose.cpp: pose_skeleton, PoseMapper
 void bind_take(py::module_& m);    // bind_take.cpp: read_take
 void bind_skin(py::module_& m);    // bind_skin.cpp: Skin, build_skin
 void bind_text(py::module_& m);    // bind_text.cpp: format_table_into

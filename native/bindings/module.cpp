@@ -16,6 +16,7 @@ PYBIND11_MODULE(_core, m) {
   bind_body(m);
   bind_solve(m);
   bind_source(m);
+  bind_pose(m);
   bind_take(m);
   bind_skin(m);
   bind_text(m);

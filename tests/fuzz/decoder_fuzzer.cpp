@@ -7,6 +7,7 @@
 // fed as datagrams from several senders (Decoder::feed_datagram) with the clock moving and the
 // decoder ticking, checking that every answer and keep-alive goes to a sender that spoke.
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -25,6 +26,10 @@ struct Collector : microcap::SampleSink {
     if (!microcap::is_finite(s.orientation) ||
         std::abs(microcap::norm(s.orientation) - 1.0f) > 1e-4f) {
       std::abort();  // a decoder must never emit a bad orientation
+    }
+    if (s.has(microcap::SensorSample::kPosition) &&
+        !(std::isfinite(s.position.x) && std::isfinite(s.position.y) && std::isfinite(s.position.z))) {
+      std::abort();  // nor a pose source's bone at a position that is not finite
     }
     samples.push_back(s);
   }

@@ -21,6 +21,7 @@ microcap_tests(microcap_body_tests LIBRARIES microcap_body SOURCES
   body/jacobian_test.cpp
   body/key_reduction_test.cpp
   body/euler_test.cpp
+  body/pose_map_test.cpp
   allocation_counter.cpp
 )
 
@@ -44,6 +45,7 @@ microcap_tests(microcap_protocols_tests LIBRARIES microcap_protocols SOURCES
   protocols/slimevr_test.cpp
   protocols/slimevr_server_test.cpp
   protocols/hid_orientation_test.cpp
+  protocols/vmc_test.cpp
 )
 
 microcap_tests(microcap_io_tests LIBRARIES microcap_io SOURCES

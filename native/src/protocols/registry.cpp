@@ -5,6 +5,7 @@
 #include "microcap/protocols/hid_orientation.h"
 #include "microcap/protocols/microcap.h"
 #include "microcap/protocols/slimevr.h"
+#include "microcap/protocols/vmc.h"
 #include "microcap/protocols/xbus.h"
 
 namespace microcap {
@@ -22,6 +23,11 @@ constexpr ProtocolInfo kProtocols[] = {
     {.name = slimevr::SlimeVrDecoder::kName,
      .description = "SlimeVR tracker protocol (UDP; feed one datagram per call)",
      .default_udp_port = slimevr::kServerPort,
+     .byte_stream = false},
+    {.name = vmc::VmcDecoder::kName,
+     .description = "VMC over OSC 1.0: a performer program's solved humanoid, a pose source (UDP; "
+                    "one datagram per call)",
+     .default_udp_port = vmc::kReceiverPort,
      .byte_stream = false},
 };
 
@@ -43,6 +49,7 @@ std::unique_ptr<Decoder> make_decoder(std::string_view protocol, std::string* er
     return std::make_unique<bno08x_rvc::Bno08xRvcDecoder>();
   }
   if (protocol == slimevr::SlimeVrDecoder::kName) return std::make_unique<slimevr::SlimeVrDecoder>();
+  if (protocol == vmc::VmcDecoder::kName) return std::make_unique<vmc::VmcDecoder>();
   if (error) {
     *error = "unknown protocol '" + std::string(protocol) + "' (known:";
     for (const ProtocolInfo& p : kProtocols) *error += std::string(" ") + p.name;

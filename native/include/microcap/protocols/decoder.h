@@ -6,11 +6,13 @@
 // sources (io/) know decoders through this and the registry alone.
 #pragma once
 
+#include <algorithm>
 #include <array>
 #include <cstdint>
 #include <limits>
 #include <span>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "microcap/protocols/sample.h"
@@ -37,8 +39,13 @@ struct DecodeStats {
   std::uint64_t other_messages = 0;  // valid frames that carry no sample (acks, configuration)
   std::array<std::uint64_t, std::size_t(DropReason::count_)> dropped{};  // events per reason
   std::uint64_t garbage_bytes = 0;
+  // The last drop in words, naming what was wrong ("/VMC/Ext/Bone/Pos: type tags ',sfff',
+  // expected ',sfffffff'"), NUL-terminated and cut to fit; empty where a decoder says no more than
+  // the reason. A fixed array, so that the source copies the statistics without allocating.
+  std::array<char, 120> last_problem{};
 
   std::uint64_t drops(DropReason r) const { return dropped[std::size_t(r)]; }
+  std::string_view problem() const { return last_problem.data(); }
 };
 
 // Receives a decoder's output. Called on the thread that feeds the decoder.
@@ -139,6 +146,13 @@ class Decoder {
   void drop(SampleSink& sink, DropReason reason, std::size_t bytes) {
     ++stats_.dropped[std::size_t(reason)];
     sink.on_drop(reason, bytes);
+  }
+  // A drop with the words for DecodeStats::last_problem.
+  void drop(SampleSink& sink, DropReason reason, std::size_t bytes, std::string_view what) {
+    const std::size_t n = std::min(what.size(), stats_.last_problem.size() - 1);
+    std::copy_n(what.data(), n, stats_.last_problem.data());
+    stats_.last_problem[n] = '\0';
+    drop(sink, reason, bytes);
   }
   // Bytes skipped while looking for a frame. A run of them counts as one garbage event however
   // the input was cut into chunks, so the statistics, like the samples, do not depend on it.

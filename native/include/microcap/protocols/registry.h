@@ -2,7 +2,7 @@
 // Decoders by protocol name, as sources, the command line and Python name them, and what a
 // source guesses when its URL names none. Each protocol's decoder is <Name>Decoder in
 // protocols/<name>.h, and its registry name is that decoder's kName (the names users type in
-// URLs: "microcap", "xbus", "bno08x-rvc", "slimevr", "hid-orientation").
+// URLs: "microcap", "xbus", "bno08x-rvc", "slimevr", "vmc", "hid-orientation").
 #pragma once
 
 #include <memory>
