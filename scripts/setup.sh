@@ -19,6 +19,7 @@ packages=(
   xvfb xauth libgl1-mesa-dri libglx-mesa0  # a display and software OpenGL for Blender's window (live.sh tests, xvfb-run)
   debootstrap  # the Debian 13 and sid roots for Blender 4.3 and 5.x (scripts/blender43.sh)
   slurm-wlm munge  # a one-node Slurm cluster for batch_convert.py --slurm (tests/python/test_slurm_batch.py)
+  liblo-tools python3-liblo  # an independent OSC implementation: the VMC tests' real peer (oscsend, liblo)
 )
 
 missing=()

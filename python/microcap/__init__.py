@@ -17,6 +17,7 @@ format, each imported when first used (microcap.solver works after `import micro
   bvh          BVH files, read and written
   importers    other programs' recordings into takes (Xsens DOT CSV, OpenSense, MVNX)
   pointcache   deformed-mesh point caches (PC2, MDD)
+  pose_source  programs that stream their own solved skeleton (VMC): mapped onto LOA-1
   qmath        float64 quaternion helpers
   keyframes    keyframe reduction (reduce_keys, native)
   rig, take, skin, simulate, performance, encoders, evaluate, convert, cli
@@ -52,8 +53,8 @@ NATIVE_MODULE_PATH = _core.__file__
 # `microcap.bvh`... work after a plain `import microcap`, which stays quick.
 SUBMODULES = ("auto_assign", "bvh", "calibration", "cli", "convert", "encoders", "evaluate", "frames",
               "heading", "importers", "keyframes", "live_headings", "motion", "offhinge", "performance",
-              "pointcache", "qmath", "rig", "root_motion", "simulate", "skin", "solver", "take",
-              "worlds")
+              "pointcache", "pose_source", "qmath", "rig", "root_motion", "simulate", "skin", "solver", "take",
+              "vmc_performer", "worlds")
 
 __all__ = [
     "Decoder",

@@ -229,6 +229,8 @@ def cmd_simulate(args) -> int:
                                 prelude_rig=None if args.prelude_rig == "none" else args.prelude_rig,
                                 protocol=args.protocol, precision=args.precision or "float32",
                                 bundle=args.bundle, loop=args.loop)
+    if args.protocol == "vmc":  # a pose source: the solved pose itself, no sensors or faults
+        return _simulate_vmc(args)
     try:
         check_options(options, args.to)  # options that do not go together: a usage error
     except SimulationError as exc:
@@ -250,6 +252,23 @@ def cmd_simulate(args) -> int:
         print(f"tracker: {t['reconnects']} reconnects after {t['timeouts']} server time-outs, "
               f"{t['dropped_without_server']} datagrams dropped without a server, "
               f"{'bundles' if t['bundles'] else 'no bundles (the server allowed none)'}", file=sys.stderr)
+    return 0
+
+
+def _simulate_vmc(args) -> int:
+    from .vmc_performer import simulate_vmc
+
+    if args.motion:
+        print("microcap simulate: --protocol vmc plays the built-in performance (no --motion yet)",
+              file=sys.stderr)
+        return 2
+    try:
+        summary = simulate_vmc(args.to, rate_hz=args.rate, realtime=not args.fast, truth_path=args.truth)
+    except (ValueError, OSError) as exc:
+        print(f"microcap simulate: {exc}", file=sys.stderr)
+        return 1
+    print(f"sent {summary['frames_sent']} vmc bundles of {summary['sensors']} bones to {args.to}; "
+          f"ground truth in {summary['truth']}", file=sys.stderr)
     return 0
 
 

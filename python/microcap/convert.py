@@ -28,6 +28,7 @@ from .frames import Frames, frames_from_take
 from .heading import world_to_hanim
 from .importers.mvnx import motion_from_mvnx, mvnx_not_captured
 from .motion import Motion, write_csv
+from .pose_source import take_pose_motion, take_pose_protocol
 from .rig import load_skeleton
 from .root_motion import foot_contact_root_motion
 from .solver import SolveFlags, solve
@@ -195,6 +196,12 @@ def convert(input_path: str, output_path: Optional[str], options: Optional[Conve
         if kind == "mvnx" and options.source in ("auto", "segments"):
             say(f"{input_path}: the file's own solved segments (use --from sensors to solve its sensors)")
             motion = motion_from_mvnx(input_path, rig=options.rig)
+            missing = limited = 0
+        elif kind == "take" and take_pose_protocol(input_path):
+            say(f"{input_path}: a pose source's take ({take_pose_protocol(input_path)}): the "
+                f"sender's own solved skeleton, from its packets (no calibration)")
+            skeleton = load_skeleton(options.rig, options.height, options.segment_lengths)
+            motion = take_pose_motion(input_path, skeleton)
             missing = limited = 0
         else:
             skeleton = load_skeleton(options.rig, options.height, options.segment_lengths)

@@ -190,7 +190,7 @@ PROTOCOLS: Dict[str, str] = {
     "xbus": "Xsens Xbus MTData2, one sensor: choose it with --sensor (file, serial or udp)",
     "slimevr": "a SlimeVR tracker: handshake, then rotation data (udp only)",
     "bno08x-rvc": "a BNO08x in UART-RVC mode, one sensor: choose it with --sensor (file, serial or udp)",
-}
+    "vmc": "a VMC performer: the solved pose as a Unity humanoid, OSC bundles (udp only; vmc_performer.py)"}
 PRELUDE_KINDS = ("tpose", "npose", "rest")
 NO_MAGNETOMETER = ("slimevr", "bno08x-rvc")  # protocols whose fusion has none: headings are own
 STREAM_SINKS = ("file://", "serial")  # byte streams: no datagram boundaries

@@ -29,6 +29,13 @@
 // `bad_length` (and ends that bundle, keeping the elements before it), a packet that is neither
 // a message nor a bundle is `garbage`, a rotation that is not finite or zero or a position that
 // is not finite `bad_orientation`. DecodeStats::last_problem says the last in words.
+//
+// Our own decoder rather than liblo's: liblo can be fed bytes (lo_server_dispatch_data) and so
+// fuzzed, but it allocates a message and its arguments for every OSC message (a frame is ~60),
+// drops what it cannot parse without saying which element or why, and would be the one C library
+// the protocols stage links. VMC needs four addresses and three type tag strings; the decoder is
+// allocates nothing for a good packet and counts every drop by reason in the Decoder way.
+// liblo stays the independent peer the tests send with (tests/python/test_vmc.py).
 #pragma once
 
 #include <array>
