@@ -98,6 +98,7 @@ class _Session:
     posed_ticks: int = 0
     last_redraw: float = 0.0
     trace: Optional[list] = None                       # tests: per posed tick (readings, world)
+    vmc_out: object = None                             # microcap.vmc_performer.VmcOut, or None
 
 
 _session: Optional[_Session] = None
@@ -118,14 +119,16 @@ def _scene_fps(scene) -> float:
 
 def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene=None,
                packets: bool = True, register_timer: bool = True, trace: bool = False,
-               root_motion: str = "foot-contact", restrict: bool = True, worlds: str = "auto") -> dict:
+               root_motion: str = "foot-contact", restrict: bool = True, worlds: str = "auto",
+               vmc_out: Optional[str] = None) -> dict:
     """Opens `url` (anything microcap.Source takes) and drives `armature_obj` through `mapping`
     (a mapping.Mapping, preset name or file, {joint: bone} dict, or "auto"). `assignment`: which
     segment each sensor id is on (parse_assignment). packets=True keeps raw packets so a take can
     be recorded. root_motion: "foot-contact" or "none" (module docstring). restrict: the dynamics
     model limits each joint's degrees of freedom (the default, as the bake); False poses every
     joint as its segment's sensor says. worlds: "auto", "shared" or "per-sensor" (module
-    docstring). The timer runs at
+    docstring). vmc_out: udp://HOST:PORT to send every posed tick's solved pose to as a VMC
+    performer (Unity humanoid locals with the root; vmc_performer.VmcOut). The timer runs at
     the scene's frame rate. Raises NotAnArmatureError,
     MissingBonesError / MappingError, SourceError or LiveError before anything is changed.
     Returns live_status()."""
@@ -166,14 +169,24 @@ def start_live(armature_obj, url: str, mapping="auto", assignment=None, *, scene
     if root_motion == "none":
         root_bone = None
     try:
-        solver = microcap.solver.LiveSolver(skeleton, restrict=restrict, root_motion=root_bone is not None)
+        if microcap.pose_source.is_pose_protocol(source.protocol):  # VMC: the sender solved it
+            solver = microcap.pose_source.PoseLiveSolver(skeleton, source.protocol,
+                                                         root_motion=root_bone is not None)
+            if assignment is None:  # its "sensors" are the bones LOA-1 takes, by their names
+                sender = microcap.pose_source.pose_skeleton(source.protocol)
+                used = set(sender["joints"].values())
+                sensors = {i: name for i, name in enumerate(sender["bones"]) if name in used}
+        else:
+            solver = microcap.solver.LiveSolver(skeleton, restrict=restrict, root_motion=root_bone is not None)
+        sender_out = microcap.vmc_performer.VmcOut(skeleton, vmc_out.strip()) if vmc_out else None
     except Exception:
         source.close()  # nothing is left running when the start fails
         raise
     _session = _Session(url=url.strip(), source=source, scene_name=scene.name, armature_name=obj.name,
                         mapping=resolved, plan=plan, frame_plan=retarget.frame_plan(plan),
                         assignment=sensors, fps=fps, bones=bones, old_pose=old_pose, solver=solver,
-                        trace=[] if trace else None, root_bone=root_bone, worlds=worlds)
+                        trace=[] if trace else None, root_bone=root_bone, worlds=worlds,
+                        vmc_out=sender_out)
     if root_bone is not None:
         # retarget.root_location is linear in the translation: its rows for the unit vectors.
         _session.root_matrix = np.asarray(retarget.root_location(plan, np.eye(3)), np.float64)
@@ -207,6 +220,8 @@ def stop_live(reason: str = "stopped", restore_pose: bool = False) -> Optional[d
     finally:
         try:
             s.source.close()
+            if s.vmc_out is not None:
+                s.vmc_out.close()
         finally:
             if restore_pose:
                 obj = bpy.data.objects.get(s.armature_name)
@@ -299,7 +314,10 @@ def _pose(s: _Session, obj) -> None:
     ids = latest["sensor_id"].astype(np.int64)
     arrival = latest["arrival_ns"]
     fresh = time.monotonic_ns() - arrival <= int(STALE_S * 1e9)
-    pose = s.solver.solve(ids, latest["orientation"], fresh)
+    if getattr(s.solver, "pose_source", False):  # its samples are bones, with positions
+        pose = s.solver.solve(ids, latest["orientation"], fresh, latest["fields"], latest["position"])
+    else:
+        pose = s.solver.solve(ids, latest["orientation"], fresh)
     wxyz = blender_frames.xyzw_to_wxyz(retarget.solve_frame(s.frame_plan, pose.world_rotations)).tolist()
     bones = obj.pose.bones
     for n, q in zip(s.bones, wxyz):
@@ -310,6 +328,8 @@ def _pose(s: _Session, obj) -> None:
         pb = bones.get(s.root_bone)
         if pb is not None:
             pb.location = (s.root_origin + pose.root_translation @ s.root_matrix).tolist()
+    if s.vmc_out is not None:
+        s.vmc_out.send(pose.world_rotations, pose.root_translation)
     done = time.monotonic_ns()
     use = pose.used
     new = use & (arrival > s.last_arrival[ids])
@@ -578,6 +598,7 @@ def live_status() -> dict:
     cal = dict(zip(s.solver.sensor_ids, calibration.sensors)) if calibration is not None else {}
     own = s.solver.worlds == "per-sensor" and calibration is not None
     headings = dict(zip(s.solver.sensor_ids, s.solver.headings.describe())) if own else {}
+    pose_source = getattr(s.solver, "pose_source", False)  # bones of a sender's skeleton (VMC)
     sensors = []
     seen = set()
     for x in st["sensors"]:
@@ -590,8 +611,8 @@ def live_status() -> dict:
             "missing": int(x["missing"]), "samples": int(x["samples"]), "age_s": float(x["age_s"]),
             "latency_ms": lat * 1e-6 if lat >= 0 else None,
             "stillness_deg": float(sc.stillness_deg) if sc is not None else None,
-            "quality": _quality(sc) if sc is not None else ("not calibrated" if s.assignment.get(sid)
-                                                             else "not assigned"),
+            "quality": _quality(sc) if sc is not None else (
+                "pose source" if pose_source else "not calibrated" if s.assignment.get(sid) else "not assigned"),
             "heading_deg": headings[sid]["offset_deg"] if sid in headings else None,
             "drift_deg_per_min": headings[sid]["drift_deg_per_min"] if sid in headings else None,
         })
@@ -606,7 +627,7 @@ def live_status() -> dict:
     return {
         "running": True, "url": s.url, "local_port": int(s.source.local_port), "armature": s.armature_name, "mapping": s.mapping.name,
         "state": st["state"], "source_message": st["message"], "fps": s.fps,
-        "calibrated": calibration is not None,
+        "calibrated": bool(s.solver.calibrated),  # a pose source's sender calibrates
         "pose": calibration.pose if calibration is not None else None,
         "heading_deg": s.solver.heading_deg, "countdown_s": countdown,
         "worlds": s.solver.worlds if calibration is not None else s.worlds,
