@@ -4,12 +4,12 @@ MVN fit the same path) instead of raw sensors.
 
 Their samples come through the same Source as sensors' (drain(), latest(), status(), the raw
 packets a take keeps), marked by the SAMPLE_POSE field: each is one bone of the sender's skeleton,
-sensor_id = actor << 8 | bone (the bone as `_core.pose_skeleton(protocol)["bones"]` lists them),
+sensor_id = actor << 8 | bone (the bone as `pose_skeleton(protocol)["bones"]` lists them),
 its local rotation in the sender's frame made right-handed at the decoder, and its local position
 (docs/conventions.md "Pose sources"). The samples of one sender packet share its counter.
 
 The sender's skeleton is mapped onto the MicroCap rig (H-Anim LOA-1) once, in the native core
-(`_core.PoseMapper`, body/pose_map.h: through rest frames, as the retarget maps LOA-1 onto an
+(`PoseMapper`, body/pose_map.h: through rest frames, as the retarget maps LOA-1 onto an
 armature, the other way), and the result is what a solve gives: local rotations and the root's
 translation, so live posing, bake and batch take it as they take a solved sensor pose. There is
 no calibration: the sender has done it.
@@ -30,6 +30,9 @@ import numpy as np
 
 from . import _core
 
+# The native mapping of a pose protocol's skeleton onto a MicroCap skeleton: PoseMapper(skeleton,
+# protocol).map(rotations (F, B, 4), positions (F, B, 3)) -> (local_rotations, root_translations).
+PoseMapper = _core.PoseMapper
 SAMPLE_POSE = int(_core.SAMPLE_POSE)
 SAMPLE_POSITION = int(_core.SAMPLE_POSITION)
 
@@ -111,7 +114,7 @@ def pose_motion(skeleton, protocol: str, samples: dict, actor: int = 0, times=No
     frames = PoseFrames(protocol, actor).add(samples)
     if not len(frames["counter"]):
         raise PoseSourceError(f"no {protocol} pose samples of actor {actor} in the samples given")
-    mapper = _core.PoseMapper(skeleton, protocol)
+    mapper = PoseMapper(skeleton, protocol)
     local, root = mapper.map(frames["rotations"], frames["positions"])
     if times is None:
         t = frames["device_time_s"]
@@ -151,7 +154,7 @@ class PoseLiveSolver:
         self.protocol = protocol
         self.actor = int(actor)
         self.root_motion = bool(root_motion)
-        self.mapper = _core.PoseMapper(skeleton, protocol)
+        self.mapper = PoseMapper(skeleton, protocol)
         n = self.mapper.bone_count
         self._rotations = np.zeros((1, n, 4), np.float32)
         self._rotations[..., 3] = 1.0

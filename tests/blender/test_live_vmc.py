@@ -4,10 +4,12 @@
 H-Anim reference armature. The session poses it without a calibration and records it (the raw
 OSC datagrams), and the take is baked. The live pose after the last bundle and the baked action
 are checked against the simulation's truth within 0.05 degrees on every bone whose joint the
-Unity humanoid carries (all but the pelvis, sacroiliac: Unity's hips are H-Anim's root and pelvis
+Unity humanoid carries, and the session's VMC out, read by liblo, against its solved pose within
+0.01 degrees (all but the pelvis, sacroiliac: Unity's hips are H-Anim's root and pelvis
 at once, so its turn is carried by the thighs)."""
 import os
 import subprocess
+import time
 
 import bpy
 import numpy as np
@@ -30,6 +32,43 @@ simulate_vmc(sys.argv[1], rate_hz=60.0, start_s=8.0, duration_s=1.5, truth_path=
 """
 
 
+class VmcReceiver:
+    """liblo (Debian's python3-liblo) listening as a VMC marionette, keeping each bone's last
+    transform; None where Blender's Python cannot import liblo (the chroots' Blenders)."""
+
+    def __init__(self):
+        try:
+            import liblo
+        except ImportError as exc:
+            print(f"VMC out not checked here: python3-liblo is not importable from Blender's Python ({exc})")
+            self.server, self.url = None, None
+            return
+        self.bones = {}
+        self.server = liblo.ServerThread()
+        self.server.add_method("/VMC/Ext/Bone/Pos", "sfffffff", self._bone)
+        self.server.add_method("/VMC/Ext/Root/Pos", "sfffffff", self._bone)
+        self.server.start()
+        self.url = f"udp://127.0.0.1:{self.server.port}"
+
+    def _bone(self, path, args):
+        self.bones["Root" if path.endswith("Root/Pos") else args[0]] = args[1:]
+
+    def pose(self, skeleton):
+        """The last bones received as LOA-1 world rotations (Unity's frame mirrored back)."""
+        names = microcap.pose_source.pose_skeleton("vmc")["bones"]
+        rotations = np.tile(np.float32([0, 0, 0, 1]), (1, len(names), 1))
+        positions = np.zeros((1, len(names), 3), np.float32)
+        for name, (x, y, z, qx, qy, qz, qw) in dict(self.bones).items():
+            positions[0, names.index(name)] = (-x, y, z)
+            rotations[0, names.index(name)] = microcap.qmath.normalize(np.array([qx, -qy, -qz, qw]))
+        local, root = microcap.pose_source.PoseMapper(skeleton, "vmc").map(rotations, positions)
+        return microcap.forward_kinematics(skeleton, local[0], root[0])[0]
+
+    def close(self):
+        self.server.stop()
+        self.server.free()
+
+
 def test_vmc_live_record_and_bake_match_the_truth(scene, tmp_path):
     exe = python_for_microcap()
     if exe is None:
@@ -37,7 +76,9 @@ def test_vmc_live_record_and_bake_match_the_truth(scene, tmp_path):
     bpy.context.scene.render.fps = RATE
     bpy.context.scene.render.fps_base = 1.0
     arm = armature.create_hanim_armature()
-    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=vmc", "hanim", trace=True)
+    receiver = VmcReceiver()
+    status = live.start_live(arm, "udp://127.0.0.1:0?protocol=vmc", "hanim", trace=True,
+                             vmc_out=receiver.url)
     assert status["calibrated"], "a pose source needs no calibration"
     take_path = live.start_recording(str(tmp_path / "vmc.mctake"))
     truth_path = tmp_path / "truth.npz"
@@ -61,6 +102,14 @@ def test_vmc_live_record_and_bake_match_the_truth(scene, tmp_path):
     last = live._session.trace[-1]["world"]
     err_live = np.degrees(microcap.qmath.angle(last[keep], truth["world_rotations"][-1][keep]))
     assert err_live.max() < TOLERANCE_DEG, dict(zip([names[j] for j in keep], err_live))
+
+    if receiver.server is not None:  # VMC out, read by liblo: the last tick's solved pose
+        time.sleep(0.2)
+        received = receiver.pose(skeleton)
+        receiver.close()
+        err_out = np.degrees(microcap.qmath.angle(received[keep], last[keep]))
+        print(f"VMC out against the solved pose: worst {err_out.max():.5f} deg")
+        assert err_out.max() < 0.01, dict(zip([names[j] for j in keep], err_out))
 
     path = live.stop_recording()
     live.stop_live()

@@ -372,8 +372,10 @@ def test_command_line_usage_errors(cmu_motion, tmp_path, capsys):
     assert "--sensor Tail=SEGMENT" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "x.bin.truth.npz")
     with pytest.raises(SystemExit) as exit:
-        cli.main(["simulate", "--motion", cmu_motion, "--protocol", "vmc", "--to", sink])
+        cli.main(["simulate", "--motion", cmu_motion, "--protocol", "nonesuch", "--to", sink])
     assert exit.value.code == 2
+    assert cli.main(["simulate", "--motion", cmu_motion, "--protocol", "vmc", "--to", "udp://127.0.0.1:39539"]) == 2
+    assert "vmc plays the built-in performance" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("bundle", [False, True], ids=["per-sensor", "bundles"])

@@ -79,9 +79,9 @@ def test_the_performer_round_trips_through_the_decoder_and_the_mapping(loa1, per
 def test_a_sensor_protocol_is_not_a_pose_source(loa1):
     assert not pose_source.is_pose_protocol("slimevr") and pose_source.is_pose_protocol("vmc")
     with pytest.raises(ValueError, match="not a pose source"):
-        microcap._core.PoseMapper(loa1, "microcap")
+        microcap.pose_source.PoseMapper(loa1, "microcap")
     with pytest.raises(ValueError, match=r"rotations: expected shape \(F, 56, 4\), got \(2, 3, 4\)"):
-        microcap._core.PoseMapper(loa1, "vmc").map(np.zeros((2, 3, 4), np.float32))
+        microcap.pose_source.PoseMapper(loa1, "vmc").map(np.zeros((2, 3, 4), np.float32))
 
 
 def _receive(source, frames, timeout=10.0):
@@ -178,7 +178,7 @@ def test_vmc_out_is_read_by_liblo_as_the_pose_sent(loa1, performance):
         x, y, z, qx, qy, qz, qw = values
         positions[0, b] = (-x, y, z)                      # Unity's left-handed frame, mirrored
         rotations[0, b] = qmath.normalize(np.array([qx, -qy, -qz, qw]))
-    local, translation = microcap._core.PoseMapper(loa1, "vmc").map(rotations, positions)
+    local, translation = microcap.pose_source.PoseMapper(loa1, "vmc").map(rotations, positions)
     received, _ = microcap.forward_kinematics(loa1, local[0], translation[0])
     for j, name in enumerate(loa1.joint_names):
         if name != SACROILIAC:
