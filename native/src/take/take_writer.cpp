@@ -312,9 +312,12 @@ std::size_t CounterOrder::ready(std::int64_t now_ns, bool everything, std::vecto
   out.clear();
   order_.resize(pending_.size());
   std::iota(order_.begin(), order_.end(), 0u);
-  std::stable_sort(order_.begin(), order_.end(), [&](std::uint32_t a, std::uint32_t b) {
+  // std::sort with the arrival index as the last key: stable_sort's order without its temporary
+  // buffer (an allocation on every batch).
+  std::sort(order_.begin(), order_.end(), [&](std::uint32_t a, std::uint32_t b) {
     const SensorSample &x = pending_[a], &y = pending_[b];
-    return x.sensor_id != y.sensor_id ? x.sensor_id < y.sensor_id : x.sequence < y.sequence;
+    if (x.sensor_id != y.sensor_id) return x.sensor_id < y.sensor_id;
+    return x.sequence != y.sequence ? x.sequence < y.sequence : a < b;
   });
   // Held: a recent sample and every one after it in its sensor's order. order_ is reused to
   // collect the held indices, in place (they are never ahead of where they are read).
