@@ -99,10 +99,12 @@ std::unique_ptr<TakeWriter> TakeWriter::create(const std::string& path,
   }
   std::vector<std::pair<std::string, std::string>> rows = {
       {"format", "microcap-take"}, {"version", "1"}, {"created_utc", utc_now()}};
-  for (const auto& [key, value] : meta) {  // later entries replace earlier ones, as a dict's update
-    auto same = std::find_if(rows.begin(), rows.end(), [&](const auto& r) { return r.first == key; });
-    if (same != rows.end()) same->second = value;
-    else rows.emplace_back(key, value);
+  for (const auto& entry : meta) {  // later entries replace earlier ones, as a dict's update
+    // Not a structured binding: Debian 12's clang (the fuzzing build) cannot capture one.
+    auto same = std::find_if(rows.begin(), rows.end(),
+                             [&](const auto& r) { return r.first == entry.first; });
+    if (same != rows.end()) same->second = entry.second;
+    else rows.emplace_back(entry.first, entry.second);
   }
   for (const auto& [key, value] : rows) {
     if (!run(db, "INSERT INTO meta VALUES (?, ?)", {&key, &value})) {
